@@ -1,0 +1,503 @@
+"""SE(3) and SO(3) toolkit in the thesis's conventions.
+
+Tangent vectors and twists are ``[linear; angular]`` = ``[rho; phi]`` (eq. 2.68–2.69);
+Drake's ``SpatialVelocity``, ``SpatialAcceleration`` and Jacobian rows are
+``[angular; linear]``: :func:`drake_to_thesis` / :func:`thesis_to_drake` are the one place
+where the two orders meet.
+
+Poses are 4×4 homogeneous arrays or Drake ``RigidTransform``; every public function that
+takes a pose accepts both and validates it (finite, orthonormal rotation with det +1,
+last row ``[0, 0, 0, 1]``), raising ``ValueError`` that says what is wrong.
+
+Closed forms follow Barfoot & Furgale (2014) and Solà et al. (2018). Every coefficient
+with a removable singularity at θ = 0 switches to its Taylor series below ``_SMALL``;
+``so3_log`` goes through a unit quaternion (Shepperd's method), which stays exact as
+θ → π where the ``vee(R − Rᵀ)`` formula loses the axis.
+
+Hot path note: these functions are called every control tick, so they are written for
+small fixed sizes with plain numpy and no per-call validation beyond the pose check.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
+
+__all__ = [
+    "Ad",
+    "ad",
+    "as_pose",
+    "as_rotation",
+    "drake_to_thesis",
+    "hat",
+    "interpolate",
+    "lift",
+    "me2",
+    "retract",
+    "right_jacobian",
+    "right_jacobian_inv",
+    "se3_exp",
+    "se3_inverse",
+    "se3_log",
+    "se3_log_near",
+    "so3_exp",
+    "so3_left_jacobian",
+    "so3_log",
+    "so3_right_jacobian",
+    "so3_right_jacobian_inv",
+    "spatial_acceleration_to_twist",
+    "spatial_velocity_to_twist",
+    "thesis_to_drake",
+    "to_rigid_transform",
+    "twist_to_spatial_acceleration",
+    "twist_to_spatial_velocity",
+    "vee",
+]
+
+# Below this angle the closed-form coefficients switch to their Taylor series; the
+# truncation errors are O(θ^6) ≈ 1e-18 there, well under double precision.
+_SMALL = 1e-3
+# Q's coefficients cancel to O(θ^4)–O(θ^5) in their numerators, so their closed forms lose
+# about eps/θ^4 and switch to series (kept to θ^6, truncation < 1e-16) much earlier.
+_SMALL_Q = 0.1
+# Tolerance on ‖RᵀR − I‖∞ and |det R − 1| when a pose or rotation enters.
+ORTHONORMAL_TOL = 1e-6
+
+_I3 = np.eye(3)
+_I6 = np.eye(6)
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def as_rotation(R, name: str = "R") -> np.ndarray:
+    """Return ``R`` as a validated 3×3 rotation matrix (accepts ``RotationMatrix``)."""
+    if isinstance(R, RotationMatrix):
+        return R.matrix()
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"{name} must be a 3x3 rotation matrix, got shape {R.shape}")
+    _check_rotation(R, name)
+    return R
+
+
+def as_pose(X, name: str = "X") -> np.ndarray:
+    """Return ``X`` as a validated 4×4 homogeneous matrix (accepts ``RigidTransform``)."""
+    if isinstance(X, RigidTransform):
+        return X.GetAsMatrix4()
+    X = np.asarray(X, dtype=float)
+    if X.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 homogeneous matrix, got shape {X.shape}")
+    if not np.isfinite(X).all():
+        raise ValueError(f"{name} has non-finite entries: {X.tolist()}")
+    if X[3, 0] != 0.0 or X[3, 1] != 0.0 or X[3, 2] != 0.0 or X[3, 3] != 1.0:
+        raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {X[3].tolist()}")
+    _check_rotation(X[:3, :3], name)
+    return X
+
+
+def _check_rotation(R: np.ndarray, name: str) -> None:
+    if not np.isfinite(R).all():
+        raise ValueError(f"{name} has non-finite rotation entries: {R.tolist()}")
+    err = np.abs(R.T @ R - _I3).max()
+    if err > ORTHONORMAL_TOL:
+        raise ValueError(
+            f"{name} rotation is not orthonormal: max |R^T R - I| = {err:.3g} "
+            f"(allowed {ORTHONORMAL_TOL:g})"
+        )
+    # det of an orthonormal matrix is ±1; the triple product is cheaper than linalg.det
+    det = (
+        R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
+        - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+        + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0])
+    )
+    if abs(det - 1.0) > ORTHONORMAL_TOL:
+        raise ValueError(f"{name} rotation must have det +1, got {det:.6g}")
+
+
+def _as_vec(x, n: int, name: str) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.shape != (n,):
+        raise ValueError(f"{name} must be a {n}-vector, got shape {x.shape}")
+    return x
+
+
+def to_rigid_transform(X) -> RigidTransform:
+    """A 4×4 pose (or ``RigidTransform``) as a Drake ``RigidTransform``."""
+    if isinstance(X, RigidTransform):
+        return X
+    return RigidTransform(as_pose(X))
+
+
+def se3_inverse(X) -> np.ndarray:
+    """Inverse of a homogeneous transform, ``[Rᵀ, −Rᵀp; 0, 1]``."""
+    X = as_pose(X)
+    return _inv(X)
+
+
+def _inv(X: np.ndarray) -> np.ndarray:
+    Rt = X[:3, :3].T
+    out = np.eye(4)
+    out[:3, :3] = Rt
+    out[:3, 3] = -Rt @ X[:3, 3]
+    return out
+
+
+# --------------------------------------------------------------------------- hat / vee
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def hat(x) -> np.ndarray:
+    """``x^``: a 3-vector to its skew matrix in so(3); a 6-vector ``[ρ; φ]`` to 4×4 se(3)."""
+    x = np.asarray(x, dtype=float)
+    if x.shape == (3,):
+        return _skew(x)
+    if x.shape == (6,):
+        out = np.zeros((4, 4))
+        out[:3, :3] = _skew(x[3:])
+        out[:3, 3] = x[:3]
+        return out
+    raise ValueError(f"hat takes a 3- or 6-vector, got shape {x.shape}")
+
+
+def vee(M) -> np.ndarray:
+    """Inverse of :func:`hat`: 3×3 skew → 3-vector, 4×4 se(3) → ``[ρ; φ]``."""
+    M = np.asarray(M, dtype=float)
+    if M.shape == (3, 3):
+        return np.array([M[2, 1], M[0, 2], M[1, 0]])
+    if M.shape == (4, 4):
+        return np.array([M[0, 3], M[1, 3], M[2, 3], M[2, 1], M[0, 2], M[1, 0]])
+    raise ValueError(f"vee takes a 3x3 or 4x4 matrix, got shape {M.shape}")
+
+
+# --------------------------------------------------------------------------- SO(3)
+
+
+def _so3_coeffs(theta: float) -> tuple[float, float]:
+    """``a = sin θ / θ`` and ``b = (1 − cos θ) / θ²``."""
+    if theta < _SMALL:
+        t2 = theta * theta
+        return 1.0 - t2 / 6.0 + t2 * t2 / 120.0, 0.5 - t2 / 24.0 + t2 * t2 / 720.0
+    return math.sin(theta) / theta, (1.0 - math.cos(theta)) / (theta * theta)
+
+
+def _c_theta(theta: float) -> float:
+    """``c = (θ − sin θ) / θ³``."""
+    if theta < _SMALL:
+        t2 = theta * theta
+        return 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0
+    return (theta - math.sin(theta)) / theta**3
+
+
+def _so3_exp(phi: np.ndarray) -> np.ndarray:
+    theta = math.sqrt(phi @ phi)
+    a, b = _so3_coeffs(theta)
+    K = _skew(phi)
+    return _I3 + a * K + b * (K @ K)
+
+
+def so3_exp(phi) -> np.ndarray:
+    """Rodrigues' formula, ``exp(φ^)`` (2.49 for SO(3))."""
+    return _so3_exp(_as_vec(phi, 3, "phi"))
+
+
+def _so3_log(R: np.ndarray) -> np.ndarray:
+    # Shepperd's method: the largest of the four quaternion candidates is well conditioned.
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr >= max(R[0, 0], R[1, 1], R[2, 2]):
+        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        w = 0.25 * s
+        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / s
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
+        w = (R[2, 1] - R[1, 2]) / s
+        v = np.array([0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] >= R[2, 2]:
+        s = 2.0 * math.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
+        w = (R[0, 2] - R[2, 0]) / s
+        v = np.array([(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * math.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
+        w = (R[1, 0] - R[0, 1]) / s
+        v = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    if w < 0.0:  # the same rotation; pick the branch with θ ∈ [0, π]
+        w, v = -w, -v
+    n = math.sqrt(v @ v)
+    if n < 1e-8:
+        # θ ≈ 2n/w: 2·atan2(n, w)/n = (2/w)(1 − n²/(3w²) + ...)
+        return (2.0 / w) * (1.0 - n * n / (3.0 * w * w)) * v
+    return (2.0 * math.atan2(n, w) / n) * v
+
+
+def so3_log(R) -> np.ndarray:
+    """``log(R)^∨`` with ‖φ‖ ∈ [0, π]; exact as θ → 0 and as θ → π."""
+    return _so3_log(as_rotation(R))
+
+
+def so3_left_jacobian(phi) -> np.ndarray:
+    """SO(3) left Jacobian ``J_l(φ) = I + b φ^ + c φ^²`` (the V of ``se3_exp``)."""
+    phi = _as_vec(phi, 3, "phi")
+    theta = math.sqrt(phi @ phi)
+    _, b = _so3_coeffs(theta)
+    K = _skew(phi)
+    return _I3 + b * K + _c_theta(theta) * (K @ K)
+
+
+def so3_right_jacobian(phi) -> np.ndarray:
+    """SO(3) right Jacobian ``J_r(φ) = J_l(−φ)``."""
+    return so3_left_jacobian(-_as_vec(phi, 3, "phi"))
+
+
+def _so3_jr_inv_coeff(theta: float) -> float:
+    """``1/θ² − (1 + cos θ)/(2θ sin θ)``, written with cot(θ/2) so it is finite at θ = π."""
+    if theta < _SMALL:
+        t2 = theta * theta
+        return 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
+    half = 0.5 * theta
+    return 1.0 / (theta * theta) - math.cos(half) / (2.0 * theta * math.sin(half))
+
+
+def _so3_jr_inv(phi: np.ndarray) -> np.ndarray:
+    theta = math.sqrt(phi @ phi)
+    K = _skew(phi)
+    return _I3 + 0.5 * K + _so3_jr_inv_coeff(theta) * (K @ K)
+
+
+def so3_right_jacobian_inv(phi) -> np.ndarray:
+    """SO(3) ``J_r⁻¹(φ) = I + ½φ^ + (1/θ² − (1+cos θ)/(2θ sin θ)) φ^²``."""
+    return _so3_jr_inv(_as_vec(phi, 3, "phi"))
+
+
+# --------------------------------------------------------------------------- SE(3)
+
+
+def se3_exp(xi) -> np.ndarray:
+    """``exp(ξ^)`` for ``ξ = [ρ; φ]``: ``[exp(φ^), J_l(φ) ρ; 0, 1]``."""
+    xi = _as_vec(xi, 6, "xi")
+    return _se3_exp(xi)
+
+
+def _se3_exp(xi: np.ndarray) -> np.ndarray:
+    phi = xi[3:]
+    theta = math.sqrt(phi @ phi)
+    a, b = _so3_coeffs(theta)
+    c = _c_theta(theta)
+    K = _skew(phi)
+    K2 = K @ K
+    out = np.eye(4)
+    out[:3, :3] = _I3 + a * K + b * K2
+    out[:3, 3] = (_I3 + b * K + c * K2) @ xi[:3]
+    return out
+
+
+def se3_log(X) -> np.ndarray:
+    """``log(X)^∨ = [J_l(φ)⁻¹ p; φ]`` with ‖φ‖ ∈ [0, π]."""
+    return _se3_log(as_pose(X))
+
+
+def _se3_log(X: np.ndarray) -> np.ndarray:
+    phi = _so3_log(X[:3, :3])
+    theta = math.sqrt(phi @ phi)
+    K = _skew(phi)
+    # J_l⁻¹(φ) = I − ½φ^ + coeff·φ^²  (the left/right inverses differ only in the sign of ½φ^)
+    V_inv = _I3 - 0.5 * K + _so3_jr_inv_coeff(theta) * (K @ K)
+    out = np.empty(6)
+    out[:3] = V_inv @ X[:3, 3]
+    out[3:] = phi
+    return out
+
+
+def se3_log_near(X, phi_hint=None, max_angle: float = math.pi + 0.3) -> np.ndarray:
+    """``log(X)`` on the branch whose angular part is nearest ``phi_hint``.
+
+    A rotation by θ about â equals one by θ − 2π about â. Near θ = π the principal log
+    flips between the two as the pose moves by a hair; a receding-horizon planner that
+    lifts the same target every tick passes its previous lifted angle as the hint and so
+    keeps one direction of rotation. The other branch is only taken while its angle stays
+    below ``max_angle``.
+    """
+    X = as_pose(X)
+    xi = _se3_log(X)
+    if phi_hint is None:
+        return xi
+    phi = xi[3:]
+    theta = math.sqrt(phi @ phi)
+    if theta < 1e-9 or 2.0 * math.pi - theta > max_angle:
+        return xi
+    phi_alt = phi * (1.0 - 2.0 * math.pi / theta)
+    hint = _as_vec(phi_hint, 3, "phi_hint")
+    if np.sum((phi_alt - hint) ** 2) >= np.sum((phi - hint) ** 2):
+        return xi
+    K = _skew(phi_alt)
+    V_inv = _I3 - 0.5 * K + _so3_jr_inv_coeff(2.0 * math.pi - theta) * (K @ K)
+    return np.concatenate((V_inv @ X[:3, 3], phi_alt))
+
+
+def ad(xi) -> np.ndarray:
+    """The 6×6 adjoint of se(3), ``ad_ξ = [φ^, ρ^; 0, φ^]`` (2.69), so ``ad_ξ η = [ξ, η]``."""
+    xi = _as_vec(xi, 6, "xi")
+    return _ad(xi)
+
+
+def _ad(xi: np.ndarray) -> np.ndarray:
+    out = np.zeros((6, 6))
+    P = _skew(xi[3:])
+    out[:3, :3] = P
+    out[3:, 3:] = P
+    out[:3, 3:] = _skew(xi[:3])
+    return out
+
+
+def Ad(X) -> np.ndarray:  # noqa: N802 - the thesis's name
+    """Adjoint action of SE(3) on twists ``[v; ω]``: ``Ad_X = [R, p^R; 0, R]`` (3.21–3.22).
+
+    ``Ad(X) @ ξ == vee(X hat(ξ) X⁻¹)``, so ``ᵂv = Ad(X_WB) ᴮv``. The matrix printed in
+    (3.21) has the lower-left block form, which is the same map written for ``[ω; v]``.
+    """
+    X = as_pose(X)
+    R = X[:3, :3]
+    out = np.zeros((6, 6))
+    out[:3, :3] = R
+    out[3:, 3:] = R
+    out[:3, 3:] = _skew(X[:3, 3]) @ R
+    return out
+
+
+def _Q_left(rho: np.ndarray, phi: np.ndarray) -> np.ndarray:  # noqa: N802
+    """The off-diagonal block of the SE(3) left Jacobian (Barfoot & Furgale 2014, eq. 102)."""
+    theta = math.sqrt(phi @ phi)
+    P = _skew(phi)
+    Rh = _skew(rho)
+    if theta < _SMALL_Q:
+        t2 = theta * theta
+        t4 = t2 * t2
+        c1 = 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0 - t4 * t2 / 362880.0
+        c2 = 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0 - t4 * t2 / 3628800.0
+        c3 = 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0 - t4 * t2 / 9979200.0
+    else:
+        s, co = math.sin(theta), math.cos(theta)
+        t2 = theta * theta
+        c1 = (theta - s) / (t2 * theta)
+        c2 = (t2 + 2.0 * co - 2.0) / (2.0 * t2 * t2)
+        c3 = (2.0 * theta - 3.0 * s + theta * co) / (2.0 * t2 * t2 * theta)
+    PR = P @ Rh
+    RP = Rh @ P
+    PRP = PR @ P
+    return (
+        0.5 * Rh
+        + c1 * (PR + RP + PRP)
+        + c2 * (P @ PR + RP @ P - 3.0 * PRP)
+        + c3 * (PRP @ P + P @ PRP)
+    )
+
+
+def right_jacobian(xi) -> np.ndarray:
+    """SE(3) right Jacobian (dexp): ``exp(ξ + δ) ≈ exp(ξ) exp(J_R(ξ) δ)`` (2.53).
+
+    ``J_R(ξ) = J_L(−ξ) = [J_r(φ), Q(−ρ, −φ); 0, J_r(φ)]`` in closed form.
+    """
+    xi = _as_vec(xi, 6, "xi")
+    J = np.zeros((6, 6))
+    Jr = so3_left_jacobian(-xi[3:])
+    J[:3, :3] = Jr
+    J[3:, 3:] = Jr
+    J[:3, 3:] = _Q_left(-xi[:3], -xi[3:])
+    return J
+
+
+def right_jacobian_inv(xi) -> np.ndarray:
+    """SE(3) inverse right Jacobian (dlog): ``log(exp(ξ) exp(δ)) ≈ ξ + J_R⁻¹(ξ) δ`` (2.55).
+
+    Closed form ``[J_r⁻¹, −J_r⁻¹ Q J_r⁻¹; 0, J_r⁻¹]`` with ``Q = Q(−ρ, −φ)``; it is what
+    the truncated series :func:`me2` approximates.
+    """
+    xi = _as_vec(xi, 6, "xi")
+    return _right_jacobian_inv(xi)
+
+
+def _right_jacobian_inv(xi: np.ndarray) -> np.ndarray:
+    Jinv = _so3_jr_inv(xi[3:])
+    Q = _Q_left(-xi[:3], -xi[3:])
+    out = np.zeros((6, 6))
+    out[:3, :3] = Jinv
+    out[3:, 3:] = Jinv
+    out[:3, 3:] = -Jinv @ Q @ Jinv
+    return out
+
+
+def me2(xi) -> np.ndarray:
+    """ME2: dexp⁻¹ as the Magnus/Bernoulli series truncated at n = 2 (2.70–2.73).
+
+    ``K = I + ad_ξ/2 + ad_ξ²/12`` agrees with :func:`right_jacobian_inv` to O(‖ξ‖³)
+    (the odd terms beyond n = 1 vanish, so ME3 ≡ ME2).
+    """
+    xi = _as_vec(xi, 6, "xi")
+    A = _ad(xi)
+    return _I6 + 0.5 * A + (A @ A) / 12.0
+
+
+# --------------------------------------------------------------------------- lift / retract
+
+
+def lift(X, X_ref) -> np.ndarray:
+    """``ψ(X) = log(X_ref⁻¹ X)``: the pose as a tangent vector at ``X_ref`` (3.45, 4.47)."""
+    return _se3_log(_inv(as_pose(X_ref, "X_ref")) @ as_pose(X, "X"))
+
+
+def retract(xi, X_ref) -> np.ndarray:
+    """``ψ⁻¹(ξ) = X_ref exp(ξ)``: back from the tangent space at ``X_ref`` to SE(3)."""
+    return as_pose(X_ref, "X_ref") @ _se3_exp(_as_vec(xi, 6, "xi"))
+
+
+def interpolate(X_a, X_b, alpha: float) -> np.ndarray:
+    """``X_a exp(α log(X_a⁻¹ X_b))`` (4.59): the geodesic from X_a (α = 0) to X_b (α = 1)."""
+    Xa = as_pose(X_a, "X_a")
+    delta = _se3_log(_inv(Xa) @ as_pose(X_b, "X_b"))
+    return Xa @ _se3_exp(float(alpha) * delta)
+
+
+# --------------------------------------------------------------------------- Drake order
+
+
+def drake_to_thesis(M) -> np.ndarray:
+    """Rows ``[angular; linear]`` (Drake) → ``[linear; angular]`` (thesis); 6-vector or 6×n."""
+    M = np.asarray(M, dtype=float)
+    if M.shape[0] != 6:
+        raise ValueError(f"expected 6 rows ([angular; linear]), got shape {M.shape}")
+    return np.concatenate((M[3:], M[:3]), axis=0)
+
+
+def thesis_to_drake(M) -> np.ndarray:
+    """Rows ``[linear; angular]`` (thesis) → ``[angular; linear]`` (Drake); 6-vector or 6×n."""
+    M = np.asarray(M, dtype=float)
+    if M.shape[0] != 6:
+        raise ValueError(f"expected 6 rows ([linear; angular]), got shape {M.shape}")
+    return np.concatenate((M[3:], M[:3]), axis=0)
+
+
+def spatial_velocity_to_twist(V: SpatialVelocity) -> np.ndarray:
+    """Drake ``SpatialVelocity`` [ω; v] → thesis twist ``[v; ω]``."""
+    return np.concatenate((V.translational(), V.rotational()))
+
+
+def twist_to_spatial_velocity(twist) -> SpatialVelocity:
+    """Thesis twist ``[v; ω]`` → Drake ``SpatialVelocity(w=ω, v=v)``."""
+    twist = _as_vec(twist, 6, "twist")
+    return SpatialVelocity(w=twist[3:], v=twist[:3])
+
+
+def spatial_acceleration_to_twist(A: SpatialAcceleration) -> np.ndarray:
+    """Drake ``SpatialAcceleration`` [α; a] → thesis order ``[a; α]``."""
+    return np.concatenate((A.translational(), A.rotational()))
+
+
+def twist_to_spatial_acceleration(acc) -> SpatialAcceleration:
+    """Thesis order ``[a; α]`` → Drake ``SpatialAcceleration(alpha=α, a=a)``."""
+    acc = _as_vec(acc, 6, "acc")
+    return SpatialAcceleration(alpha=acc[3:], a=acc[:3])

@@ -1,0 +1,342 @@
+"""The Franka Emika Panda model, its manufacturer limits and kinematic queries.
+
+The Panda is loaded from the ``example-robot-data`` package (installed from PyPI through
+cmeel; no network). Its ``panda.urdf`` is preprocessed in memory before Drake parses it,
+because as shipped it does not suit Drake or this project:
+
+- its ``.stl`` collision meshes are rejected by Drake's parser (convex hulls are supported
+  for .obj/.vtk/.gltf only), so every *mesh* collision element is dropped. The finger
+  collision *boxes* are kept: they are primitives, and they give the tool a minimal contact
+  geometry in a discrete simulation. The arm links therefore have no collision geometry;
+  the ``.dae`` visual meshes stay and render in Meshcat;
+- the two prismatic finger joints become fixed joints (the hand is welded open at
+  ``finger_position`` per finger, so the model has exactly the 7 arm degrees of freedom);
+- it has no ``<transmission>`` elements, so Drake would create no actuators; one
+  ``SimpleTransmission`` per arm joint is added, and Drake gives each actuator the joint's
+  URDF effort limit (87 N·m on joints 1-4, 12 N·m on joints 5-7);
+- the ``<safety_controller>`` elements (Drake warns about and ignores them) and the
+  non-standard ``<dynamics>`` attributes (D, K, mu_*) are removed; ``damping`` is kept.
+
+``FrankaLimits`` holds the manufacturer limits of thesis Tables 5.3 (Cartesian) and 5.4
+(joint). Errata in the thesis tables, applied here: in Table 5.4 the row labelled
+:math:`\\dot q_m` is the joint *acceleration* limit (rad/s²) and the row labelled
+:math:`\\ddot q_M` is the *jerk* limit (rad/s³); in Table 5.3 the linear acceleration and
+jerk units are m/s² and m/s³ (printed as rad/s² and rad/s³).
+
+Twists and Jacobians returned here are in the thesis order **[linear; angular]**; Drake's
+``CalcJacobianSpatialVelocity`` rows are [angular; linear] and are converted with
+:func:`drake_lmpc.lie.drake_to_thesis`.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.resources
+import sys
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import (
+    Frame,
+    JacobianWrtVariable,
+    JointActuator,
+    ModelInstanceIndex,
+)
+
+from drake_lmpc.lie import drake_to_thesis
+
+__all__ = [
+    "ARM_JOINT_NAMES",
+    "EE_FRAME_NAME",
+    "FRANKA_LIMITS",
+    "HOME_Q",
+    "NQ",
+    "FrankaLimits",
+    "PandaKinematics",
+    "PandaModel",
+    "add_panda",
+    "make_panda_plant",
+    "model_path",
+    "panda_description_path",
+    "panda_urdf_text",
+]
+
+NQ = 7
+"""Number of arm joints (the fingers are welded)."""
+
+ARM_JOINT_NAMES: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, NQ + 1))
+FINGER_JOINT_NAMES: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
+BASE_FRAME_NAME = "panda_link0"
+EE_FRAME_NAME = "panda_hand_tcp"
+"""The end effector frame: the hand's tool centre point, 0.1034 m beyond the flange."""
+
+PACKAGE_NAME = "example-robot-data"
+_URDF_RELPATH = "robots/panda_description/urdf/panda.urdf"
+
+
+def _readonly(values) -> np.ndarray:
+    a = np.array(values, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+HOME_Q = _readonly([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+"""The Panda's usual neutral configuration (TCP in front of the base, pointing down)."""
+
+
+# --------------------------------------------------------------------------- limits
+
+
+def _ro_field(values):
+    return field(default_factory=lambda: _readonly(values))
+
+
+@dataclass(frozen=True, eq=False)
+class FrankaLimits:
+    """Franka Emika Panda limits (thesis Tables 5.3 and 5.4, with the errata applied).
+
+    Joint arrays have 7 entries and are read-only. Cartesian limits are symmetric
+    magnitudes; ``v_max6``, ``a_max6`` and ``j_max6`` stack them as 6-vectors in the
+    thesis order [linear; angular].
+    """
+
+    # Table 5.3, Cartesian (translation in m/s, m/s², m/s³; rotation in rad/s, rad/s², rad/s³).
+    lin_vel_max: float = 1.7
+    lin_acc_max: float = 13.0
+    lin_jerk_max: float = 6500.0
+    ang_vel_max: float = 2.5
+    ang_acc_max: float = 25.0
+    ang_jerk_max: float = 12500.0
+    # Table 5.4, joint space.
+    q_max: np.ndarray = _ro_field([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+    q_min: np.ndarray = _ro_field([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+    qd_max: np.ndarray = _ro_field([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # rad/s
+    qdd_max: np.ndarray = _ro_field([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # rad/s²
+    qddd_max: np.ndarray = _ro_field([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
+    tau_max: np.ndarray = _ro_field([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # N·m
+    taud_max: np.ndarray = _ro_field([1000.0] * 7)  # N·m/s
+
+    def __post_init__(self) -> None:
+        for name in ("q_max", "q_min", "qd_max", "qdd_max", "qddd_max", "tau_max", "taud_max"):
+            a = _readonly(getattr(self, name))
+            if a.shape != (NQ,):
+                raise ValueError(f"FrankaLimits.{name} must have shape ({NQ},), got {a.shape}")
+            object.__setattr__(self, name, a)
+        if np.any(self.q_min >= self.q_max):
+            raise ValueError("FrankaLimits: q_min must be below q_max")
+
+    @property
+    def v_max6(self) -> np.ndarray:
+        """Twist bound [v; ω] magnitudes, thesis order."""
+        return np.array([self.lin_vel_max] * 3 + [self.ang_vel_max] * 3)
+
+    @property
+    def a_max6(self) -> np.ndarray:
+        """Twist-derivative bound [v̇; ω̇] magnitudes, thesis order."""
+        return np.array([self.lin_acc_max] * 3 + [self.ang_acc_max] * 3)
+
+    @property
+    def j_max6(self) -> np.ndarray:
+        """Twist second-derivative (jerk) bound [v̈; ω̈] magnitudes, thesis order."""
+        return np.array([self.lin_jerk_max] * 3 + [self.ang_jerk_max] * 3)
+
+
+FRANKA_LIMITS = FrankaLimits()
+
+
+# --------------------------------------------------------------------------- files
+
+
+def panda_description_path() -> Path:
+    """The ``share/example-robot-data`` folder of the installed example-robot-data package.
+
+    Found through the distribution's metadata, then by scanning ``sys.path`` for a
+    ``cmeel.prefix`` folder. Raises ``RuntimeError`` if the package is not installed.
+    """
+    candidates: list[Path] = []
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+        candidates.append(Path(dist.locate_file("cmeel.prefix/share/example-robot-data")))
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    for entry in [*sys.path, sys.prefix]:
+        if entry:
+            candidates.append(Path(entry) / "cmeel.prefix" / "share" / "example-robot-data")
+    for c in candidates:
+        if (c / _URDF_RELPATH).is_file():
+            return c.resolve()
+    raise RuntimeError(
+        "example-robot-data not found: expected <site-packages>/cmeel.prefix/share/"
+        f"example-robot-data/{_URDF_RELPATH}. Install it with `pip install example-robot-data`."
+    )
+
+
+def model_path(name: str) -> str:
+    """Absolute path of a scene file shipped in ``drake_lmpc.models`` (e.g. ``"brick.sdf"``).
+
+    Falls back to the ``models/`` folder of a source checkout when the ``drake_lmpc.models``
+    package is not importable (e.g. an install that did not map it).
+    """
+    try:
+        folder = importlib.resources.files("drake_lmpc.models")
+    except ModuleNotFoundError:
+        folder = Path(__file__).resolve().parent.parent / "models"
+    p = folder.joinpath(name)
+    if not p.is_file():
+        raise FileNotFoundError(f"no scene file {name!r} in drake_lmpc.models ({folder})")
+    return str(p)
+
+
+@lru_cache(maxsize=8)
+def panda_urdf_text(finger_position: float = 0.04, name: str = "panda") -> str:
+    """The preprocessed Panda URDF (see the module docstring), as a string.
+
+    ``finger_position`` is the welded opening of each finger in metres (0 = closed,
+    0.04 = fully open); ``name`` becomes the robot (model instance) name.
+    """
+    root = ET.parse(panda_description_path() / _URDF_RELPATH).getroot()
+    root.set("name", name)
+    for link in root.iter("link"):
+        for col in list(link.findall("collision")):
+            if col.find("geometry/mesh") is not None:
+                link.remove(col)
+    for joint in root.iter("joint"):
+        jname = joint.get("name")
+        for sc in joint.findall("safety_controller"):
+            joint.remove(sc)
+        if jname in FINGER_JOINT_NAMES:
+            axis = np.array([float(s) for s in joint.find("axis").get("xyz").split()])
+            origin = joint.find("origin")
+            xyz = np.array([float(s) for s in origin.get("xyz").split()]) + finger_position * axis
+            origin.set("xyz", " ".join(repr(float(x)) for x in xyz))
+            joint.set("type", "fixed")
+            for tag in ("axis", "limit", "dynamics", "mimic"):
+                for el in joint.findall(tag):
+                    joint.remove(el)
+        for dyn in joint.findall("dynamics"):
+            for attr in list(dyn.attrib):
+                if attr not in ("damping", "friction"):
+                    del dyn.attrib[attr]
+    for jname in ARM_JOINT_NAMES:
+        tr = ET.SubElement(root, "transmission", name=f"{jname}_transmission")
+        ET.SubElement(tr, "type").text = "transmission_interface/SimpleTransmission"
+        j = ET.SubElement(tr, "joint", name=jname)
+        ET.SubElement(j, "hardwareInterface").text = "hardware_interface/EffortJointInterface"
+        a = ET.SubElement(tr, "actuator", name=f"{jname}_actuator")
+        ET.SubElement(a, "mechanicalReduction").text = "1"
+    return ET.tostring(root, encoding="unicode")
+
+
+# --------------------------------------------------------------------------- plant
+
+
+@dataclass(frozen=True)
+class PandaModel:
+    """Handles to a Panda added to a ``MultibodyPlant`` by :func:`add_panda`."""
+
+    model_instance: ModelInstanceIndex
+    ee_frame: Frame
+    base_frame: Frame
+    joint_names: tuple[str, ...]
+    actuators: tuple[JointActuator, ...]
+
+
+def add_panda(
+    plant: MultibodyPlant,
+    *,
+    X_WB: RigidTransform | None = None,
+    finger_position: float = 0.04,
+    name: str = "panda",
+    limits: FrankaLimits = FRANKA_LIMITS,
+) -> PandaModel:
+    """Parse the Panda into an unfinalized ``plant`` and weld ``panda_link0`` at ``X_WB``.
+
+    Works for continuous (``time_step=0``) and discrete plants, with or without a
+    SceneGraph (visual meshes are registered only with one). The caller finalizes the
+    plant. The joints' acceleration limits are set to ``limits.qdd_max`` (Drake stores
+    them; no solver enforces them).
+    """
+    parser = Parser(plant)
+    parser.package_map().Add(PACKAGE_NAME, str(panda_description_path()))
+    (instance,) = parser.AddModelsFromString(panda_urdf_text(finger_position, name), "urdf")
+    base = plant.GetFrameByName(BASE_FRAME_NAME, instance)
+    plant.WeldFrames(plant.world_frame(), base, X_WB if X_WB is not None else RigidTransform())
+    actuators = []
+    for i, jname in enumerate(ARM_JOINT_NAMES):
+        joint = plant.GetJointByName(jname, instance)
+        joint.set_acceleration_limits([-limits.qdd_max[i]], [limits.qdd_max[i]])
+        actuators.append(plant.GetJointActuatorByName(f"{jname}_actuator", instance))
+    return PandaModel(
+        model_instance=instance,
+        ee_frame=plant.GetFrameByName(EE_FRAME_NAME, instance),
+        base_frame=base,
+        joint_names=ARM_JOINT_NAMES,
+        actuators=tuple(actuators),
+    )
+
+
+def make_panda_plant(time_step: float = 0.0) -> tuple[MultibodyPlant, PandaModel]:
+    """A standalone, finalized plant holding only the Panda (no SceneGraph), for controllers."""
+    plant = MultibodyPlant(time_step)
+    model = add_panda(plant)
+    plant.Finalize()
+    return plant, model
+
+
+# --------------------------------------------------------------------------- kinematics
+
+
+class PandaKinematics:
+    """Forward kinematics and end effector Jacobians on a private continuous plant.
+
+    Built once and reused; the context is updated only when ``q`` changes. Pass an
+    existing finalized ``plant`` and its ``model`` to share them instead.
+    """
+
+    def __init__(self, plant: MultibodyPlant | None = None, model: PandaModel | None = None):
+        if plant is None:
+            plant, model = make_panda_plant(0.0)
+        elif model is None:
+            raise ValueError("PandaKinematics: pass the PandaModel with the plant")
+        self.plant = plant
+        self.model = model
+        self._context = plant.CreateDefaultContext()
+        self._world = plant.world_frame()
+        self._ee = model.ee_frame
+        self._q = np.full(NQ, np.nan)
+        self._zero = np.zeros(3)
+
+    def _set_q(self, q) -> None:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (NQ,):
+            raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
+        if not np.array_equal(q, self._q):
+            self.plant.SetPositions(self._context, self.model.model_instance, q)
+            self._q[:] = q
+
+    def ee_pose(self, q) -> RigidTransform:
+        """X_WE: pose of the end effector (hand TCP) frame in the world."""
+        self._set_q(q)
+        return self._ee.CalcPoseInWorld(self._context)
+
+    def jacobian_body(self, q) -> np.ndarray:
+        """6×7 Jacobian of the EE body twist (X⁻¹Ẋ)^∨, expressed in E, order [v; ω]."""
+        self._set_q(q)
+        J = self.plant.CalcJacobianSpatialVelocity(
+            self._context, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
+        )
+        return drake_to_thesis(J)
+
+    def jacobian_world(self, q) -> np.ndarray:
+        """6×7 Jacobian of [ṗ_WE; ω_WE] (EE origin velocity, expressed in world), order [v; ω]."""
+        self._set_q(q)
+        J = self.plant.CalcJacobianSpatialVelocity(
+            self._context, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._world
+        )
+        return drake_to_thesis(J)

@@ -1,0 +1,8 @@
+"""Numerical studies that reproduce the thesis's tables and figures.
+
+- :mod:`drake_lmpc.studies.me2`: linear pose propagation in a horizon with the ME2
+  truncation of dlog (chapter 2, section 2.5, Table 2.1, Figs 2.9–2.11).
+
+Each study is a plain function that computes, writes its files (``metrics.json``, a
+markdown table, figures) and returns the metrics; ``drake-lmpc study NAME`` runs it.
+"""
