@@ -1,0 +1,24 @@
+"""Linear MPC on SE(3) in the tangent space (ch. 3–5): formulation, horizons, the LeafSystem."""
+
+from .acceleration import AccelerationMPC
+from .config import MpcConfig, MpcWeights, SolverSettings
+from .constraints import ConstraintSet, Polyhedron
+from .horizon import Horizon, PositionHorizon
+from .position import PositionMPC
+from .system import STATUS_FIELDS, TangentSpaceMPC
+from .velocity import VelocityMPC
+
+__all__ = [
+    "AccelerationMPC",
+    "ConstraintSet",
+    "Horizon",
+    "MpcConfig",
+    "MpcWeights",
+    "Polyhedron",
+    "PositionHorizon",
+    "PositionMPC",
+    "STATUS_FIELDS",
+    "SolverSettings",
+    "TangentSpaceMPC",
+    "VelocityMPC",
+]

@@ -1,0 +1,122 @@
+"""The acceleration-based MPC in the tangent space of SE(3) (ch. 4, 4.45–4.57; ch. 5, 5.58–5.63).
+
+State ``x = [ξ; v]`` (lifted pose, body twist), input ``u = v̇``. Lifting at the current pose,
+ψ(X) = log(X0⁻¹ X) (4.47), makes ξ0 = 0 and ``dlog(ξ0) = I``, so
+
+    A = [I, T·I; 0, I],   B = [T²/2·I; T·I]                                  (4.53)
+
+are constant and the condensed Hessian is built once. The target is ``x_t = [ψ(X_t); 0]``
+(4.56). Boxes on the twist (steps 1..h), acceleration (0..h−1) and jerk
+``(u_{k+1} − u_k)/T`` (4.42; the first step against the previously applied acceleration)
+come from the configuration; polyhedra on ``pose``, ``twist``, ``acceleration`` and
+``jerk`` come from a :class:`ConstraintSet` expressed in the body frame at X0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import lie
+from .base import CondensedMpc, finite_vector, symmetric_box
+from .condensed import Channel
+from .config import MpcConfig
+from .constraints import ConstraintSet
+from .horizon import Horizon
+
+__all__ = ["AccelerationMPC"]
+
+
+class AccelerationMPC(CondensedMpc):
+    """``AccelerationMPC(config).solve(X, v, X_target) -> Horizon``."""
+
+    nx, nu = 12, 6
+    channels = {
+        "pose": Channel("state", slice(0, 6)),
+        "twist": Channel("state", slice(6, 12)),
+        "acceleration": Channel("input"),
+        "jerk": Channel("rate"),
+    }
+
+    def __init__(self, config: MpcConfig | None = None):
+        super().__init__(config if config is not None else MpcConfig())
+        I6 = np.eye(6)
+        Z6 = np.zeros((6, 6))
+        tau = self.config.step_durations
+        self._A = [np.block([[I6, t * I6], [Z6, I6]]) for t in tau]
+        self._B = [np.vstack((0.5 * t * t * I6, t * I6)) for t in tau]
+        c = self.config
+        self._boxes = ConstraintSet(
+            twist=symmetric_box(c.v_max),
+            acceleration=symmetric_box(c.a_max),
+            jerk=symmetric_box(c.j_max),
+        )
+        self._phi_hint: np.ndarray | None = None
+
+    def _box_sets(self) -> ConstraintSet:
+        return self._boxes
+
+    def lift_target(self, X, X_target) -> np.ndarray:
+        """ψ(X_t) = log(X⁻¹ X_t), on the rotation branch of the previous solve near |φ| = π."""
+        return lie.se3_log_near(
+            lie.se3_inverse(lie.as_pose(X, "X")) @ lie.as_pose(X_target, "X_target"),
+            self._phi_hint,
+        )
+
+    def solve(
+        self,
+        X,
+        v,
+        X_target,
+        a_prev=None,
+        constraints: ConstraintSet | None = None,
+        elapsed: float | None = None,
+    ) -> Horizon:
+        """Plan from pose ``X`` with body twist ``v`` towards ``X_target``.
+
+        ``a_prev``: the acceleration applied last (bounds the first jerk step);
+        ``elapsed``: seconds since the previous solve, to shift its solution as the warm
+        start (default: one step). A failed solve returns a Horizon with ``status`` set and
+        no motion planned; callers keep their previous plan (see TangentSpaceMPC).
+        """
+        X0 = lie.as_pose(X, "X")
+        v = finite_vector("v", v, 6)
+        if a_prev is not None:
+            a_prev = finite_vector("a_prev", a_prev, 6)
+        xi_t = self.lift_target(X0, X_target)
+        h = self.config.horizon_steps
+        x0 = np.concatenate((np.zeros(6), v))
+        X_goal = np.tile(np.concatenate((xi_t, np.zeros(6))), h)
+        out = self._solve_qp(self._A, self._B, x0, X_goal, constraints, a_prev, elapsed)
+        times = self.config.knot_times
+        if out.U is None:
+            return _failed_horizon(X0, v, times, out.status, out.solve_time)
+        self._phi_hint = xi_t[3:].copy()
+        U = out.U.reshape(h, 6)
+        states = np.vstack((x0, self._qp.predict(x0, out.U)))
+        poses = np.array([X0 @ lie._se3_exp(s[:6]) for s in states])  # retract (4.50)
+        acc = np.vstack((U, U[-1]))
+        jerks = np.diff(acc, axis=0) / self.config.step_durations[:, None]
+        return Horizon(
+            times,
+            poses,
+            states[:, 6:],
+            acc,
+            jerks,
+            "ok",
+            out.solve_time,
+            self.config.acceleration_interpolation,
+            out.solver,
+        )
+
+
+def _failed_horizon(X0, v, times, status, solve_time) -> Horizon:
+    n = times.shape[0]
+    return Horizon(
+        times,
+        np.repeat(X0[None], n, axis=0),
+        np.repeat(v[None], n, axis=0),
+        np.zeros((n, 6)),
+        np.zeros((n - 1, 6)),
+        status,
+        solve_time,
+    )

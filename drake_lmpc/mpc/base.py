@@ -1,0 +1,156 @@
+"""Shared machinery of the condensed MPCs: weights, boxes, warm start, solve, checks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .condensed import Channel, CondensedQp
+from .config import MpcConfig
+from .constraints import ConstraintSet, Polyhedron
+from .qp import make_backend
+
+__all__ = ["CondensedMpc", "SolveOutcome"]
+
+
+class SolveOutcome:
+    __slots__ = ("U", "status", "solve_time", "max_violation", "solver")
+
+    def __init__(self, U, status, solve_time, max_violation, solver):
+        self.U, self.status = U, status
+        self.solve_time, self.max_violation = solve_time, max_violation
+        self.solver = solver
+
+
+class CondensedMpc:
+    """Base of :class:`AccelerationMPC`, :class:`VelocityMPC` and :class:`PositionMPC`.
+
+    Subclasses give the state/input sizes, the channels (which variable a constraint set
+    names), the box constraints from the configuration and the per-solve dynamics.
+    """
+
+    nx: int
+    nu: int
+    channels: dict[str, Channel]
+
+    def __init__(self, config: MpcConfig):
+        if not isinstance(config, MpcConfig):
+            raise TypeError(f"config must be an MpcConfig, got {type(config).__name__}")
+        self.config = config
+        h = config.horizon_steps
+        self._qp = CondensedQp(self.nx, self.nu, config.step_durations, self.channels)
+        self._backend = make_backend(h * self.nu, config.solver)
+        fb = config.solver.fallback_settings
+        self._fallback = make_backend(h * self.nu, fb) if fb is not None else None
+        self._U_prev: np.ndarray | None = None
+
+    # ------------------------------------------------------------- overridable pieces
+    def _stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Diagonals ``(P̄, R̄)`` of (4.29): pose/twist at steps 1..h−1, P_T at step h."""
+        w = self.config.weights
+        h = self.config.horizon_steps
+        stage = np.concatenate((w.pose, w.twist))
+        terminal = np.concatenate((w.terminal_pose, w.terminal_twist))
+        P = np.concatenate([np.tile(stage, h - 1), terminal])
+        R = np.tile(w.input, h)
+        return P, R
+
+    def _box_sets(self) -> ConstraintSet:
+        return ConstraintSet()
+
+    def _validate(self, constraints) -> None:
+        """Each constrained variable exists in this MPC and has the right dimension."""
+        if not isinstance(constraints, ConstraintSet):
+            raise TypeError(
+                f"constraints must be a ConstraintSet, got {type(constraints).__name__}"
+            )
+        for name, sets in constraints.items():
+            ch = self.channels.get(name)
+            if ch is None:
+                raise ValueError(
+                    f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
+                )
+            dim = len(range(self.nx)[ch.rows]) if ch.kind == "state" else self.nu
+            for P in sets if isinstance(sets, tuple) else (sets,):
+                if P.dim != dim:
+                    raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
+
+    # ------------------------------------------------------------- warm start
+    def reset(self) -> None:
+        """Forget the previous solution (the next solve starts cold)."""
+        self._U_prev = None
+
+    def _warm_start(self, elapsed: float | None) -> np.ndarray | None:
+        """The previous input sequence shifted by ``elapsed`` seconds (default one step)."""
+        if self._U_prev is None:
+            return None
+        h, nu = self.config.horizon_steps, self.nu
+        U = self._U_prev.reshape(h, nu)
+        if h == 1:
+            return U.reshape(-1).copy()
+        knots = self.config.knot_times[:-1]
+        dt = self.config.step_durations[0] if elapsed is None else max(float(elapsed), 0.0)
+        t = np.clip(knots + dt, knots[0], knots[-1])
+        return np.stack([np.interp(t, knots, U[:, i]) for i in range(nu)], axis=1).reshape(-1)
+
+    # ------------------------------------------------------------- the solve
+    def _solve_qp(self, A, B, x0, X_target, constraints, u_prev, elapsed) -> SolveOutcome:
+        qp = self._qp
+        qp.set_dynamics(A, B)
+        P, R = self._stage_weights()
+        H, f = qp.cost(x0, X_target, P, R)
+        sets = self._box_sets()
+        if constraints is not None:
+            self._validate(constraints)
+            sets = sets.intersect(constraints)
+        items = list(sets.items())
+        # the first rate step runs over the time since u_prev was applied, when known
+        G, lo, hi = qp.constraints(items, x0, u_prev, elapsed)
+        # unit-norm rows: solver tolerances then mean the same thing for every constraint,
+        # whatever the units of its variable (OSQP's residuals are absolute)
+        if G.shape[0]:
+            scale = np.linalg.norm(G, axis=1)
+            scale[scale == 0.0] = 1.0
+            Gs, his = G / scale[:, None], hi / scale
+        else:
+            Gs, his = G, hi
+        guess = self._warm_start(elapsed)
+        out = self._checked(
+            self._backend, self.config.solver.solver, H, f, Gs, lo, his, guess, G, hi
+        )
+        if not out.status == "ok" and self._fallback is not None:
+            second = self._checked(
+                self._fallback, self.config.solver.fallback, H, f, Gs, lo, his, guess, G, hi
+            )
+            second.solve_time += out.solve_time
+            if second.status == "ok" or out.U is None:
+                out = second
+        if out.status == "ok":
+            self._U_prev = out.U.copy()
+        return out
+
+    def _checked(self, backend, name, H, f, Gs, lo, his, guess, G, hi) -> SolveOutcome:
+        """Solve and verify: a solution outside its constraints is a failure."""
+        result = backend.solve(H, f, Gs, lo, his, guess)
+        if not result.success:
+            return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
+        U = result.x
+        if not np.isfinite(U).all():
+            return SolveOutcome(None, "non_finite_solution", result.solve_time, np.inf, name)
+        excess = (G @ U - hi) / np.maximum(1.0, np.abs(hi)) if G.shape[0] else np.zeros(0)
+        violation = float(excess.max()) if excess.size else 0.0
+        if violation > self.config.solver.feasibility_tol:
+            return SolveOutcome(None, "constraint_violation", result.solve_time, violation, name)
+        return SolveOutcome(U, "ok", result.solve_time, violation, name)
+
+
+def symmetric_box(bound: np.ndarray | None) -> Polyhedron | None:
+    return None if bound is None else Polyhedron.symmetric_box(bound)
+
+
+def finite_vector(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be a {n}-vector, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr

@@ -1,0 +1,183 @@
+"""The condensed (reduced) linear MPC of §4.3.1, in plain numpy.
+
+For ``x_{k+1} = A x_k + B u_k`` over ``h`` steps the stacked future states are
+``X̄ = Â U + B̂ x0`` (4.37–4.38), with ``Â`` block lower-triangular (``A^{k−j} B``) and
+``B̂ = [A; A²; …; A^h]``. Substituting into the weighted target distance (4.39) gives a QP
+over ``U`` alone:
+
+    min ½ Uᵀ H U + fᵀ U,   H = 2(Âᵀ P̄ Â + R̄),   f = 2 Âᵀ P̄ (B̂ x0 − X̄_t)
+
+and every constraint on a state channel at step k (4.40, 4.43), on an input (4.41) or on
+the input rate (u_{k+1} − u_k)/T (4.42) becomes rows of ``lo <= G U <= hi``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from .constraints import Polyhedron
+
+__all__ = ["Channel", "CondensedQp", "prediction_matrices"]
+
+
+def prediction_matrices(A, B, h: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(Â, B̂)`` of (4.37): ``X̄ = Â U + B̂ x0``, with ``X̄ = [x_1; …; x_h]``.
+
+    ``A``, ``B`` are one pair (time-invariant, with ``h`` steps) or sequences of ``h`` pairs
+    ``(A_k, B_k)`` (time-varying, e.g. a first step shorter than the others); the blocks
+    are then ``Φ(k, j+1) B_j`` with ``Φ(k, j) = A_{k−1} ⋯ A_j``.
+    """
+    if isinstance(A, np.ndarray) and A.ndim == 2:
+        As, Bs = [A] * h, [B] * h
+    else:
+        As, Bs = list(A), list(B)
+    h = len(As)
+    nx, nu = Bs[0].shape
+    A_hat = np.zeros((h * nx, h * nu))
+    B_hat = np.zeros((h * nx, nx))
+    # row block k is x_{k+1} = A_k x_k + B_k u_k, unrolled
+    prev_x0 = np.eye(nx)
+    prev_u = np.zeros((nx, 0))
+    for k in range(h):
+        prev_x0 = As[k] @ prev_x0
+        prev_u = np.hstack((As[k] @ prev_u, Bs[k]))
+        B_hat[k * nx : (k + 1) * nx] = prev_x0
+        A_hat[k * nx : (k + 1) * nx, : (k + 1) * nu] = prev_u
+    return A_hat, B_hat
+
+
+@dataclass(frozen=True)
+class Channel:
+    """Where a named MPC variable lives: a slice of the state (steps 1..h), the input
+    (steps 0..h−1), or the input rate (steps 0..h−2, plus the first step against the
+    previously applied input when one is given)."""
+
+    kind: str  # "state" | "input" | "rate"
+    rows: slice | None = None  # for "state": which state components
+
+    def __post_init__(self):
+        if self.kind not in ("state", "input", "rate"):
+            raise ValueError(f"unknown channel kind {self.kind!r}")
+
+
+class CondensedQp:
+    """Builds ``H, f, G, lo, hi`` of the condensed MPC for the current ``x0``.
+
+    The prediction matrices are cached and rebuilt only when ``A`` or ``B`` change, so an
+    MPC whose linearisation is constant (the ch. 4 lift at the current pose) pays for them
+    once.
+    """
+
+    def __init__(self, nx: int, nu: int, durations, channels: Mapping[str, Channel]):
+        durations = np.asarray(durations, dtype=float)
+        self.nx, self.nu, self.h = nx, nu, durations.shape[0]
+        self.durations = durations
+        # (u_{k+1} − u_k) / τ_k: the interpolated input (4.58) changes over interval k
+        self._rate_dt = durations[:-1]
+        self.channels = dict(channels)
+        self._AB_key = None
+        self.A_hat = self.B_hat = None
+        self._H_key = None
+        self._H = None
+
+    # ---------------------------------------------------------------- dynamics and cost
+    def set_dynamics(self, A, B) -> None:
+        """One ``(A, B)`` for every step, or sequences of ``h`` matrices each."""
+        key = (np.asarray(A).tobytes(), np.asarray(B).tobytes())
+        if key != self._AB_key:
+            self.A_hat, self.B_hat = prediction_matrices(A, B, self.h)
+            self._AB_key = key
+            self._H_key = None
+
+    def cost(self, x0, X_target, P_diag, R_diag) -> tuple[np.ndarray, np.ndarray]:
+        """``H, f`` of ½UᵀHU + fᵀU for the weighted target distance (4.39)."""
+        key = (P_diag.tobytes(), R_diag.tobytes())
+        if key != self._H_key:
+            AtP = self.A_hat.T * P_diag
+            self._AtP = AtP
+            self._H = 2.0 * (AtP @ self.A_hat + np.diag(R_diag))
+            self._H_key = key
+        f = 2.0 * self._AtP @ (self.B_hat @ x0 - X_target)
+        return self._H, f
+
+    def predict(self, x0, U) -> np.ndarray:
+        """``X̄`` as an (h, nx) array."""
+        return (self.A_hat @ U + self.B_hat @ x0).reshape(self.h, self.nx)
+
+    # ---------------------------------------------------------------- constraints
+    def rows(self, name: str, sets, x0, u_prev=None, first_rate_dt: float | None = None):
+        """``(G, hi)`` rows of ``G U <= hi`` for one polyhedron (all steps) or one per step.
+
+        The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
+        time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
+        """
+        ch = self.channels[name]
+        h, nu = self.h, self.nu
+        n_steps = {"state": h, "input": h, "rate": h - 1 + (u_prev is not None)}[ch.kind]
+        if n_steps <= 0:
+            return np.zeros((0, h * nu)), np.zeros(0)
+        per_step = isinstance(sets, tuple)
+        if per_step and len(sets) != n_steps:
+            raise ValueError(
+                f"constraint on {name!r}: expected {n_steps} per-step polyhedra, got {len(sets)}"
+            )
+        Gs, his = [], []
+        # M_k maps U to the constrained variable at step k; c_k is its constant part.
+        if ch.kind == "state":
+            sel = ch.rows
+            M = self.A_hat.reshape(h, self.nx, h * nu)[:, sel, :]
+            c = (self.B_hat @ x0).reshape(h, self.nx)[:, sel]
+        elif ch.kind == "input":
+            M = np.zeros((h, nu, h * nu))
+            for k in range(h):
+                M[k, :, k * nu : (k + 1) * nu] = np.eye(nu)
+            c = np.zeros((h, nu))
+        else:
+            first = u_prev is not None
+            M = np.zeros((n_steps, nu, h * nu))
+            c = np.zeros((n_steps, nu))
+            eye = np.eye(nu)
+            i = 0
+            if first:
+                dt0 = self.durations[0] if first_rate_dt is None else first_rate_dt
+                M[0, :, :nu] = eye / dt0
+                c[0] = -np.asarray(u_prev, dtype=float) / dt0
+                i = 1
+            for k in range(h - 1):
+                M[i + k, :, k * nu : (k + 1) * nu] = -eye / self._rate_dt[k]
+                M[i + k, :, (k + 1) * nu : (k + 2) * nu] = eye / self._rate_dt[k]
+        dim = M.shape[1]
+        if not per_step:
+            P: Polyhedron = sets
+            if P.dim != dim:
+                raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
+            G = np.matmul(P.C, M).reshape(-1, h * nu)
+            hi = (P.d[None, :] - c @ P.C.T).reshape(-1)
+            return G, hi
+        for k, P in enumerate(sets):
+            if P.dim != dim:
+                raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D, got {P.dim}-D")
+            Gs.append(P.C @ M[k])
+            his.append(P.d - P.C @ c[k])
+        return np.vstack(Gs), np.concatenate(his)
+
+    def constraints(self, items, x0, u_prev=None, first_rate_dt: float | None = None):
+        """Stack every ``(name, sets)`` into ``G, lo, hi`` (rows with hi = +inf dropped)."""
+        Gs, his = [], []
+        for name, sets in items:
+            if name not in self.channels:
+                raise ValueError(
+                    f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
+                )
+            G, hi = self.rows(name, sets, x0, u_prev, first_rate_dt)
+            keep = np.isfinite(hi)
+            Gs.append(G[keep])
+            his.append(hi[keep])
+        if not Gs:
+            return np.zeros((0, self.h * self.nu)), np.zeros(0), np.zeros(0)
+        G = np.vstack(Gs)
+        hi = np.concatenate(his)
+        return G, np.full(hi.shape, -np.inf), hi

@@ -1,0 +1,230 @@
+"""MPC configuration: horizon, Cartesian limits, weights and solver settings, validated on entry.
+
+Limits are 6-vectors in the thesis's ``[linear; angular]`` order; the defaults are the
+chapter-4 experiment's Table 4.2 (v 0.2 m/s / 0.8 rad/s, v̇ 2 m/s² / 5 rad/s²,
+v̈ 1000 m/s³ / 3000 rad/s³) with ``h = 5``, ``T = 150 ms``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+__all__ = [
+    "MpcConfig",
+    "MpcWeights",
+    "SolverSettings",
+    "TABLE_4_2_A_MAX",
+    "TABLE_4_2_J_MAX",
+    "TABLE_4_2_V_MAX",
+]
+
+TABLE_4_2_V_MAX = (0.2, 0.2, 0.2, 0.8, 0.8, 0.8)
+TABLE_4_2_A_MAX = (2.0, 2.0, 2.0, 5.0, 5.0, 5.0)
+TABLE_4_2_J_MAX = (1000.0, 1000.0, 1000.0, 3000.0, 3000.0, 3000.0)
+
+SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
+
+
+def _positive_vector(name: str, value, n: int = 6, allow_none: bool = True):
+    if value is None:
+        if allow_none:
+            return None
+        raise ValueError(f"{name} is required")
+    arr = np.array(value, dtype=float).reshape(-1)
+    if arr.size == 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or a {n}-vector, got shape {arr.shape}")
+    if not np.isfinite(arr).all() or (arr <= 0).any():
+        raise ValueError(f"{name} must be finite and > 0 in every component, got {arr.tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _nonnegative_vector(name: str, value, n: int):
+    arr = np.array(value, dtype=float).reshape(-1)
+    if arr.size == 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must be a scalar or a {n}-vector, got shape {arr.shape}")
+    if not np.isfinite(arr).all() or (arr < 0).any():
+        raise ValueError(f"{name} must be finite and >= 0 in every component, got {arr.tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class MpcWeights:
+    """Diagonal weights of the condensed cost (4.29–4.32, 4.39).
+
+    ``pose``/``twist`` weight the state error at steps 1..h−1, ``terminal_pose``/
+    ``terminal_twist`` at step h (P_T), ``input`` is γ on every input (R = γI). Each is a
+    scalar or a 6-vector ``[linear; angular]``.
+    """
+
+    pose: object = 1.0
+    twist: object = 0.0
+    terminal_pose: object = 1.0
+    terminal_twist: object = 0.1
+    input: object = 1e-6
+
+    def __post_init__(self):
+        for name in ("pose", "twist", "terminal_pose", "terminal_twist", "input"):
+            object.__setattr__(
+                self, name, _nonnegative_vector(f"weights.{name}", getattr(self, name), 6)
+            )
+        if not (self.input > 0).all():
+            raise ValueError("weights.input (γ) must be > 0 so the QP is strictly convex")
+
+    @classmethod
+    def thesis(cls, step_duration: float) -> MpcWeights:
+        """The thesis's weights, for reproduction: P_k = I (4.30), P_T = diag(I, T·I)
+        with w_T = 1 and γ = 10⁻² T/2 (Table 5.2)."""
+        T = float(step_duration)
+        return cls(pose=1.0, twist=1.0, terminal_pose=1.0, terminal_twist=T, input=1e-2 * T / 2)
+
+    def as_dict(self) -> dict:
+        return {
+            k: getattr(self, k).tolist()
+            for k in ("pose", "twist", "terminal_pose", "terminal_twist", "input")
+        }
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """QP solver selection, OSQP's tolerances and limits, and a fallback solver.
+
+    ``solver``: ``"osqp"`` (Drake ``MathematicalProgram`` + ``OsqpSolver``, default),
+    ``"daqp"`` (dense dual active-set, the qpOASES family; the fastest here),
+    ``"osqp-persistent"`` (one ``osqp`` workspace updated in place, warm-started in primal
+    and dual), or another Drake solver (``"clarabel"``, ``"scs"``).
+
+    ``fallback``: solver tried on the same QP when the first one fails or returns a
+    solution outside its constraints (``None``: no second try). ADMM (OSQP) converges
+    slowly on the degenerate vertex solutions that polytope constraints produce; the
+    interior-point Clarabel (also through ``MathematicalProgram``) does not.
+    """
+
+    solver: str = "osqp"
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 2000
+    time_limit: float = 0.0  # seconds; 0 means no limit
+    polishing: bool = True
+    # A returned solution whose constraint excess exceeds this (relative to max(1, |bound|))
+    # is treated as a failure: the caller then keeps its last valid plan.
+    feasibility_tol: float = 1e-6
+    fallback: str | None = "clarabel"
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.fallback is not None and self.fallback not in SOLVERS:
+            raise ValueError(
+                f"solver.fallback must be None or one of {SOLVERS}, got {self.fallback!r}"
+            )
+        for name in ("eps_abs", "eps_rel", "feasibility_tol"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"solver.{name} must be finite and > 0, got {v}")
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
+            raise ValueError(f"solver.max_iter must be an integer >= 1, got {self.max_iter}")
+        if not (math.isfinite(self.time_limit) and self.time_limit >= 0):
+            raise ValueError(f"solver.time_limit must be finite and >= 0, got {self.time_limit}")
+
+    @property
+    def fallback_settings(self) -> SolverSettings | None:
+        if self.fallback is None or self.fallback == self.solver:
+            return None
+        return replace(self, solver=self.fallback, fallback=None)
+
+
+@dataclass(frozen=True, eq=False)
+class MpcConfig:
+    """Horizon, limits, weights and solver of a tangent-space MPC.
+
+    ``v_max``, ``a_max``, ``j_max``: symmetric boxes on the body twist, spatial acceleration
+    and jerk (4.41–4.42), scalars or 6-vectors ``[linear; angular]``; ``None`` drops the box.
+
+    ``first_step_fraction`` shortens the first interval (τ_0 = f·T). On the thesis's uniform
+    grid (f = 1) the twist bound at the first knot, T away, caps how fast the plan may
+    accelerate towards it, so the twist approaches its bound only exponentially with time
+    constant T; a short first interval lets re-planning saturate the bounds. ``"hold"``
+    executes each interval's acceleration as planned (4.45–4.46); ``"linear"`` is (4.58).
+    :meth:`thesis` restores the thesis's grid, weights and interpolation.
+    """
+
+    horizon_steps: int = 5
+    step_duration: float = 0.15
+    first_step_fraction: float = 1.0 / 3.0
+    acceleration_interpolation: str = "hold"
+    v_max: object = TABLE_4_2_V_MAX
+    a_max: object = TABLE_4_2_A_MAX
+    j_max: object = TABLE_4_2_J_MAX
+    weights: MpcWeights = field(default_factory=MpcWeights)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+
+    def __post_init__(self):
+        h = self.horizon_steps
+        if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
+            raise ValueError(f"horizon_steps must be an integer >= 1, got {h!r}")
+        object.__setattr__(self, "horizon_steps", int(h))
+        T = self.step_duration
+        if not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:
+            raise ValueError(f"step_duration must be finite and > 0 (seconds), got {T!r}")
+        object.__setattr__(self, "step_duration", float(T))
+        f = self.first_step_fraction
+        if not isinstance(f, (int, float)) or not math.isfinite(f) or not 0 < f <= 1:
+            raise ValueError(f"first_step_fraction must be in (0, 1], got {f!r}")
+        object.__setattr__(self, "first_step_fraction", float(f))
+        for name in ("v_max", "a_max", "j_max"):
+            object.__setattr__(self, name, _positive_vector(name, getattr(self, name)))
+        if self.acceleration_interpolation not in ("hold", "linear"):
+            raise ValueError(
+                "acceleration_interpolation must be 'hold' or 'linear', "
+                f"got {self.acceleration_interpolation!r}"
+            )
+        if not isinstance(self.weights, MpcWeights):
+            raise ValueError(f"weights must be MpcWeights, got {type(self.weights).__name__}")
+        if not isinstance(self.solver, SolverSettings):
+            raise ValueError(f"solver must be SolverSettings, got {type(self.solver).__name__}")
+
+    @property
+    def step_durations(self) -> np.ndarray:
+        """τ_k of every horizon interval: ``step_duration``, the first one scaled by
+        ``first_step_fraction``."""
+        tau = np.full(self.horizon_steps, self.step_duration)
+        tau[0] *= self.first_step_fraction
+        return tau
+
+    @property
+    def knot_times(self) -> np.ndarray:
+        """t_0 = 0, t_1, …, t_h: seconds after the solve."""
+        return np.concatenate(([0.0], np.cumsum(self.step_durations)))
+
+    @property
+    def horizon_duration(self) -> float:
+        return float(self.knot_times[-1])
+
+    def with_thesis_weights(self) -> MpcConfig:
+        """This configuration with :meth:`MpcWeights.thesis` (Table 5.2)."""
+        return replace(self, weights=MpcWeights.thesis(self.step_duration))
+
+    @classmethod
+    def thesis(cls, horizon_steps: int = 5, step_duration: float = 0.15, **kw) -> MpcConfig:
+        """The thesis's formulation taken literally: uniform grid, weights of (4.30)/Table 5.2,
+        accelerations interpolated by (4.58). Defaults are the ch. 4 experiment's."""
+        return cls(
+            horizon_steps=horizon_steps,
+            step_duration=step_duration,
+            first_step_fraction=1.0,
+            acceleration_interpolation="linear",
+            weights=MpcWeights.thesis(step_duration),
+            **kw,
+        )
+
+    def replace(self, **changes) -> MpcConfig:
+        return replace(self, **changes)

@@ -1,0 +1,145 @@
+"""Polyhedral constraint sets that the MPCs consume (5.35–5.37, 5.73–5.82).
+
+A :class:`Polyhedron` is ``{y : C y <= d}`` on one named MPC variable; a
+:class:`ConstraintSet` maps variable names (``pose``, ``twist``, ``acceleration``,
+``jerk`` for the SE(3) MPCs; ``position``, ``velocity``, ``acceleration``, ``jerk`` for
+the position MPC) to one polyhedron applied at every horizon step, or to a tuple with one
+polyhedron per step. Producers (the WorkspaceAnalyzer) express each set in the frame the
+MPC optimises in; the MPC only stacks them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+__all__ = ["ConstraintSet", "Polyhedron"]
+
+
+@dataclass(frozen=True, eq=False)
+class Polyhedron:
+    """``{y ∈ Rⁿ : C y <= d}``; rows with ``d = +inf`` are inactive."""
+
+    C: np.ndarray
+    d: np.ndarray
+
+    def __post_init__(self):
+        C = np.array(self.C, dtype=float, ndmin=2)
+        d = np.array(self.d, dtype=float).reshape(-1)
+        if C.ndim != 2 or C.shape[0] != d.shape[0]:
+            raise ValueError(
+                f"Polyhedron: C must be (m, n) and d (m,), got C {C.shape}, d {d.shape}"
+            )
+        if not np.isfinite(C).all():
+            raise ValueError("Polyhedron: C has non-finite entries")
+        if np.isnan(d).any() or (d == -np.inf).any():
+            raise ValueError("Polyhedron: d must be finite or +inf (NaN and -inf are not allowed)")
+        C.setflags(write=False)
+        d.setflags(write=False)
+        object.__setattr__(self, "C", C)
+        object.__setattr__(self, "d", d)
+
+    @property
+    def dim(self) -> int:
+        return self.C.shape[1]
+
+    @property
+    def num_facets(self) -> int:
+        return self.C.shape[0]
+
+    @classmethod
+    def box(cls, lower, upper) -> Polyhedron:
+        """The interval set ``lower <= y <= upper`` as ``[I; −I] y <= [upper; −lower]`` (5.37)."""
+        lower = np.asarray(lower, dtype=float).reshape(-1)
+        upper = np.asarray(upper, dtype=float).reshape(-1)
+        if lower.shape != upper.shape:
+            raise ValueError(f"box bounds differ in shape: {lower.shape} vs {upper.shape}")
+        if (lower > upper).any():
+            raise ValueError(f"box lower bound exceeds upper bound: {lower} > {upper}")
+        n = lower.size
+        eye = np.eye(n)
+        return cls(np.vstack((eye, -eye)), np.concatenate((upper, -lower)))
+
+    @classmethod
+    def symmetric_box(cls, bound) -> Polyhedron:
+        bound = np.asarray(bound, dtype=float).reshape(-1)
+        return cls.box(-bound, bound)
+
+    def intersect(self, *others: Polyhedron) -> Polyhedron:
+        """Row-stacked intersection (5.47–5.50, 5.73–5.76)."""
+        for o in others:
+            if o.dim != self.dim:
+                raise ValueError(f"cannot intersect polyhedra of dimension {self.dim} and {o.dim}")
+        return Polyhedron(
+            np.vstack([self.C, *(o.C for o in others)]),
+            np.concatenate([self.d, *(o.d for o in others)]),
+        )
+
+    def violation(self, y) -> float:
+        """``max(C y − d)``: ≤ 0 inside, the largest facet excess outside."""
+        y = np.asarray(y, dtype=float)
+        return float(np.max(self.C @ y - self.d)) if self.num_facets else -np.inf
+
+    def contains(self, y, tol: float = 1e-9) -> bool:
+        return self.violation(y) <= tol
+
+
+StepSets = Polyhedron | tuple[Polyhedron, ...]
+
+
+@dataclass(frozen=True)
+class ConstraintSet:
+    """Named polyhedra on MPC variables; each a single set or one per horizon step."""
+
+    pose: StepSets | None = None
+    twist: StepSets | None = None
+    acceleration: StepSets | None = None
+    jerk: StepSets | None = None
+    position: StepSets | None = None
+    velocity: StepSets | None = None
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is None or isinstance(value, Polyhedron):
+                continue
+            if isinstance(value, Sequence) and all(isinstance(p, Polyhedron) for p in value):
+                object.__setattr__(self, f.name, tuple(value))
+                continue
+            raise TypeError(
+                f"ConstraintSet.{f.name} must be a Polyhedron or a sequence of them, "
+                f"got {type(value).__name__}"
+            )
+
+    def items(self):
+        """``(name, sets)`` for every variable that has a constraint."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                yield f.name, value
+
+    def intersect(self, other: ConstraintSet) -> ConstraintSet:
+        """Variable-wise intersection of two sets (per-step tuples must match in length)."""
+        merged = {}
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if a is None or b is None:
+                merged[f.name] = a if b is None else b
+            elif isinstance(a, Polyhedron) and isinstance(b, Polyhedron):
+                merged[f.name] = a.intersect(b)
+            else:
+                a_steps = a if isinstance(a, tuple) else None
+                b_steps = b if isinstance(b, tuple) else None
+                n = len(a_steps or b_steps)
+                if a_steps is not None and b_steps is not None and len(a_steps) != len(b_steps):
+                    raise ValueError(
+                        f"ConstraintSet.{f.name}: per-step tuples differ in length "
+                        f"({len(a_steps)} vs {len(b_steps)})"
+                    )
+                merged[f.name] = tuple(
+                    (a_steps[k] if a_steps else a).intersect(b_steps[k] if b_steps else b)
+                    for k in range(n)
+                )
+        return ConstraintSet(**merged)

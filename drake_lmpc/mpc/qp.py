@@ -1,0 +1,209 @@
+"""Dense QP backends for the condensed MPC: ``min ½ uᵀHu + fᵀu  s.t.  lo <= G u <= hi``.
+
+``DrakeQp`` is the default: one ``MathematicalProgram`` built once, its cost and linear
+constraint updated in place every solve (``UpdateCoefficients``), solved by a Drake solver
+(OSQP by default). ``DaqpQp`` hands the same matrices to DAQP, a dual active-set solver of
+the qpOASES family. ``OsqpPersistentQp`` keeps one ``osqp`` workspace and only refreshes
+its numbers when the sparsity pattern (here: the dense shape) is unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import SolverSettings
+
+__all__ = ["QpResult", "make_backend"]
+
+# Bounds past this magnitude are "no bound" for the solvers that do not take inf.
+_INF = 1e20
+
+
+@dataclass
+class QpResult:
+    x: np.ndarray | None
+    success: bool
+    status: str
+    solve_time: float
+
+
+class DrakeQp:
+    """A persistent ``MathematicalProgram`` over ``n`` variables, solved with a Drake solver."""
+
+    def __init__(self, n: int, settings: SolverSettings):
+        from pydrake.solvers import (
+            ClarabelSolver,
+            MathematicalProgram,
+            OsqpSolver,
+            ScsSolver,
+            SolverOptions,
+        )
+
+        solver_cls = {"osqp": OsqpSolver, "clarabel": ClarabelSolver, "scs": ScsSolver}[
+            settings.solver
+        ]
+        self._solver = solver_cls()
+        if not self._solver.available() or not self._solver.enabled():
+            raise RuntimeError(f"Drake's {settings.solver} solver is not available")
+        self.prog = MathematicalProgram()
+        self.u = self.prog.NewContinuousVariables(n, "u")
+        self._cost = self.prog.AddQuadraticCost(np.eye(n), np.zeros(n), self.u, is_convex=True)
+        self._constraint = None
+        self._options = SolverOptions()
+        sid = solver_cls.id()
+        if settings.solver == "osqp":
+            self._options.SetOption(sid, "eps_abs", settings.eps_abs)
+            self._options.SetOption(sid, "eps_rel", settings.eps_rel)
+            self._options.SetOption(sid, "max_iter", settings.max_iter)
+            self._options.SetOption(sid, "polishing", int(settings.polishing))
+            self._options.SetOption(sid, "verbose", 0)
+            if settings.time_limit > 0:
+                self._options.SetOption(sid, "time_limit", settings.time_limit)
+        self._n = n
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+        from pydrake.solvers import SolutionResult
+
+        t0 = time.perf_counter()
+        self._cost.evaluator().UpdateCoefficients(H, f, 0.0, True)
+        if self._constraint is None:
+            self._constraint = self.prog.AddLinearConstraint(G, lo, hi, self.u)
+        else:
+            self._constraint.evaluator().UpdateCoefficients(G, lo, hi)
+        result = self._solver.Solve(self.prog, guess, self._options)
+        dt = time.perf_counter() - t0
+        status = result.get_solution_result()
+        if not result.is_success():
+            name = {
+                SolutionResult.kInfeasibleConstraints: "infeasible",
+                SolutionResult.kIterationLimit: "iteration_limit",
+                SolutionResult.kDualInfeasible: "dual_infeasible",
+            }.get(status, str(status).split(".")[-1])
+            return QpResult(None, False, name, dt)
+        return QpResult(np.asarray(result.GetSolution(self.u)), True, "ok", dt)
+
+
+class DaqpQp:
+    """DAQP on the dense matrices (no model kept: DAQP's set-up cost is negligible)."""
+
+    _EXIT = {
+        1: "ok",
+        2: "ok",
+        -1: "infeasible",
+        -2: "cycling",
+        -3: "unbounded",
+        -4: "iteration_limit",
+        -5: "nonconvex",
+        -6: "initial_infeasible",
+    }
+
+    def __init__(self, n: int, settings: SolverSettings):
+        import daqp  # noqa: F401  - fail at construction, not at the first tick
+
+        self._settings = settings
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+        import daqp
+
+        t0 = time.perf_counter()
+        m = G.shape[0]
+        x, _, exitflag, _ = daqp.solve(
+            np.ascontiguousarray(H, dtype=np.float64),
+            np.ascontiguousarray(f, dtype=np.float64),
+            np.ascontiguousarray(G, dtype=np.float64),
+            np.clip(hi, -_INF, _INF).astype(np.float64),
+            np.clip(lo, -_INF, _INF).astype(np.float64),
+            np.zeros(m, dtype=np.intc),
+        )
+        dt = time.perf_counter() - t0
+        status = self._EXIT.get(int(exitflag), f"exitflag_{exitflag}")
+        if status != "ok":
+            return QpResult(None, False, status, dt)
+        return QpResult(np.asarray(x, dtype=float), True, "ok", dt)
+
+
+def _dense_csc(M: np.ndarray, upper: bool = False):
+    """A CSC matrix that stores every entry (zeros included) so its pattern never changes."""
+    import scipy.sparse as sp
+
+    rows, cols = M.shape
+    if upper:
+        r, c = np.triu_indices(rows)
+        order = np.lexsort((r, c))
+        r, c = r[order], c[order]
+    else:
+        c, r = np.meshgrid(np.arange(cols), np.arange(rows), indexing="ij")
+        r, c = r.ravel(), c.ravel()
+    return sp.csc_matrix((M[r, c], (r, c)), shape=M.shape), (r, c)
+
+
+class OsqpPersistentQp:
+    """One ``osqp`` workspace: numbers refreshed in place while the shape is unchanged."""
+
+    def __init__(self, n: int, settings: SolverSettings):
+        import osqp  # noqa: F401
+
+        self._settings = settings
+        self._solver = None
+        self._shape = None
+
+    def _setup(self, H, f, G, lo, hi):
+        import osqp
+
+        s = self._settings
+        P, self._p_idx = _dense_csc(H, upper=True)
+        A, self._a_idx = _dense_csc(G)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            f,
+            A,
+            lo,
+            hi,
+            verbose=False,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            polishing=s.polishing,
+            warm_starting=True,
+            **({"time_limit": s.time_limit} if s.time_limit > 0 else {}),
+        )
+        self._shape = G.shape
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+        t0 = time.perf_counter()
+        lo = np.clip(lo, -_INF, _INF)
+        hi = np.clip(hi, -_INF, _INF)
+        if self._solver is None or G.shape != self._shape:
+            self._setup(H, f, G, lo, hi)
+            self._H, self._G = H.copy(), G.copy()
+        else:
+            # new matrix values force a KKT refactorisation: only send them when they changed
+            mats = {}
+            if not np.array_equal(H, self._H):
+                pr, pc = self._p_idx
+                mats["Px"] = H[pr, pc]
+                self._H = H.copy()
+            if not np.array_equal(G, self._G):
+                ar, ac = self._a_idx
+                mats["Ax"] = G[ar, ac]
+                self._G = G.copy()
+            self._solver.update(q=f, l=lo, u=hi, **mats)
+        if guess is not None:
+            self._solver.warm_start(x=guess)
+        res = self._solver.solve()
+        dt = time.perf_counter() - t0
+        if res.info.status_val not in (1, 2):  # solved, solved inaccurate
+            return QpResult(None, False, str(res.info.status), dt)
+        return QpResult(np.asarray(res.x, dtype=float), True, "ok", dt)
+
+
+def make_backend(n: int, settings: SolverSettings):
+    if settings.solver == "daqp":
+        return DaqpQp(n, settings)
+    if settings.solver == "osqp-persistent":
+        return OsqpPersistentQp(n, settings)
+    return DrakeQp(n, settings)

@@ -1,0 +1,219 @@
+"""``TangentSpaceMPC``: the MPC as a Drake LeafSystem with its own periodic update.
+
+Every ``period`` seconds it lifts the measured end-effector pose and the target, solves
+the condensed QP and stores the new :class:`Horizon` with the time it was computed. Its
+outputs sample the stored horizon at the context time (4.58–4.59), so they depend on
+state only (no direct feedthrough) and stay smooth between updates.
+
+When a solve fails (infeasible, solver failure, a solution that breaks its constraints)
+or an input is not finite, the system keeps following its last successful horizon (thesis
+§4.5, §5.4.8) and counts the event on the status port. Before any solve succeeds, the
+plan is a standstill at the pose measured at initialisation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from .acceleration import AccelerationMPC
+from .constraints import ConstraintSet
+from .horizon import Horizon
+from .velocity import VelocityMPC
+
+__all__ = ["STATUS_FIELDS", "TangentSpaceMPC"]
+
+#: Entries of the ``status`` output port, in order.
+STATUS_FIELDS = (
+    "last_solve_ok",  # 1 if the last attempted update produced a new horizon
+    "consecutive_failures",  # failed or rejected updates since the last success
+    "solve_time",  # seconds spent in the QP solver by the last attempted solve
+    "total_failures",  # failed solves since initialisation
+    "rejected_inputs",  # updates skipped because an input was not finite / not a pose
+    "horizon_age",  # seconds since the horizon being followed was computed
+    "used_fallback",  # 1 if the last new horizon came from the fallback solver
+)
+
+# discrete state layout
+_T_SOLVE, _OK, _CONSEC, _SOLVE_TIME, _FAILS, _REJECTS, _FALLBACK = range(7)
+
+
+def _standstill(X: np.ndarray, mpc, interpolation: str) -> Horizon:
+    times = mpc.config.knot_times
+    n = times.shape[0]
+    return Horizon(
+        times,
+        np.repeat(X[None], n, 0),
+        np.zeros((n, 6)),
+        np.zeros((n, 6)),
+        np.zeros((n - 1, 6)),
+        "standstill",
+        0.0,
+        interpolation,
+    )
+
+
+def _valid_pose(X: RigidTransform) -> np.ndarray | None:
+    M = X.GetAsMatrix4()
+    if not np.isfinite(M).all():
+        return None
+    R = M[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
+        return None
+    return M
+
+
+class TangentSpaceMPC(LeafSystem):
+    """Re-plans the end-effector pose over a receding horizon every ``period`` seconds.
+
+    Input ports
+        ``ee_pose`` (RigidTransform, X_WE), ``ee_twist`` (6, body twist ``[v; ω]`` in E),
+        ``target_pose`` (RigidTransform), ``constraints`` (ConstraintSet; optional —
+        unconnected means only the configuration's boxes).
+    Output ports
+        ``horizon`` (Horizon), ``desired_pose`` (RigidTransform), ``desired_twist`` (6),
+        ``desired_acceleration`` (6), ``status`` (see :data:`STATUS_FIELDS`).
+
+    ``mpc`` is an :class:`AccelerationMPC` (ch. 4–5) or a :class:`VelocityMPC` (ch. 3).
+    The MPC object keeps the warm start between solves; it belongs to this system, so
+    one instance serves one simulation at a time.
+    """
+
+    def __init__(self, mpc: AccelerationMPC | VelocityMPC, period: float = 1e-3):
+        super().__init__()
+        if not isinstance(mpc, (AccelerationMPC, VelocityMPC)):
+            raise TypeError(f"mpc must be an AccelerationMPC or VelocityMPC, got {type(mpc)}")
+        if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+            raise ValueError(f"period must be finite and > 0 seconds, got {period!r}")
+        self.mpc = mpc
+        self.period = float(period)
+        self._uses_acceleration = isinstance(mpc, AccelerationMPC)
+        self._interp = mpc.config.acceleration_interpolation
+
+        self.DeclareAbstractInputPort("ee_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorInputPort("ee_twist", 6)
+        self.DeclareAbstractInputPort("target_pose", AbstractValue.Make(RigidTransform()))
+        self._constraints_port = self.DeclareAbstractInputPort(
+            "constraints", AbstractValue.Make(ConstraintSet())
+        )
+
+        self._horizon_index = self.DeclareAbstractState(
+            AbstractValue.Make(_standstill(np.eye(4), mpc, self._interp))
+        )
+        self._status_index = self.DeclareDiscreteState(np.zeros(7))
+
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+
+        state = {self.all_state_ticket(), self.time_ticket()}
+        self.DeclareAbstractOutputPort(
+            "horizon",
+            lambda: AbstractValue.Make(_standstill(np.eye(4), mpc, self._interp)),
+            self._calc_horizon,
+            prerequisites_of_calc={self.all_state_ticket()},
+        )
+        self.DeclareAbstractOutputPort(
+            "desired_pose",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self._calc_pose,
+            prerequisites_of_calc=state,
+        )
+        self.DeclareVectorOutputPort(
+            "desired_twist", 6, self._calc_twist, prerequisites_of_calc=state
+        )
+        self.DeclareVectorOutputPort(
+            "desired_acceleration", 6, self._calc_acceleration, prerequisites_of_calc=state
+        )
+        self.DeclareVectorOutputPort(
+            "status", len(STATUS_FIELDS), self._calc_status, prerequisites_of_calc=state
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _followed(self, context) -> tuple[Horizon, float]:
+        hz = context.get_abstract_state(self._horizon_index).get_value()
+        t_solve = context.get_discrete_state(self._status_index).get_value()[_T_SOLVE]
+        return hz, context.get_time() - t_solve
+
+    def _read_inputs(self, context):
+        X = _valid_pose(self.get_input_port(0).Eval(context))
+        v = np.asarray(self.get_input_port(1).Eval(context), dtype=float)
+        Xt = _valid_pose(self.get_input_port(2).Eval(context))
+        if X is None or Xt is None or not np.isfinite(v).all():
+            return None
+        constraints = None
+        if self._constraints_port.HasValue(context):
+            constraints = self._constraints_port.Eval(context)
+        return X, v, Xt, constraints
+
+    # ------------------------------------------------------------------ events
+    def _initialize(self, context, state):
+        status = np.zeros(7)
+        status[_T_SOLVE] = context.get_time()
+        inputs = self._read_inputs(context)
+        X = inputs[0] if inputs is not None else np.eye(4)
+        state.get_mutable_abstract_state(self._horizon_index).set_value(
+            _standstill(X, self.mpc, self._interp)
+        )
+        state.get_mutable_discrete_state(self._status_index).set_value(status)
+        self.mpc.reset()
+        self._solve_into(context, state, status, inputs)
+
+    def _update(self, context, state):
+        status = context.get_discrete_state(self._status_index).get_value().copy()
+        self._solve_into(context, state, status, self._read_inputs(context))
+
+    def _solve_into(self, context, state, status, inputs):
+        t = context.get_time()
+        if inputs is None:
+            status[_OK] = 0.0
+            status[_CONSEC] += 1
+            status[_REJECTS] += 1
+            state.get_mutable_discrete_state(self._status_index).set_value(status)
+            return
+        X, v, Xt, constraints = inputs
+        hz_old, age = self._followed(context)
+        elapsed = age if age > 0 else None
+        if self._uses_acceleration:
+            _, _, a_prev = hz_old.sample(age)
+            hz = self.mpc.solve(X, v, Xt, a_prev=a_prev, constraints=constraints, elapsed=elapsed)
+        else:
+            hz = self.mpc.solve(X, v, Xt, constraints=constraints, elapsed=elapsed)
+        status[_SOLVE_TIME] = hz.solve_time
+        if hz.ok:
+            status[_OK] = 1.0
+            status[_CONSEC] = 0.0
+            status[_T_SOLVE] = t
+            status[_FALLBACK] = float(hz.solver != self.mpc.config.solver.solver)
+            state.get_mutable_abstract_state(self._horizon_index).set_value(hz)
+        else:
+            status[_OK] = 0.0
+            status[_CONSEC] += 1
+            status[_FAILS] += 1
+        state.get_mutable_discrete_state(self._status_index).set_value(status)
+
+    # ------------------------------------------------------------------ outputs
+    def _calc_horizon(self, context, output):
+        output.set_value(context.get_abstract_state(self._horizon_index).get_value())
+
+    def _calc_pose(self, context, output):
+        hz, age = self._followed(context)
+        output.set_value(RigidTransform(hz.sample_pose(age)))
+
+    def _calc_twist(self, context, output: BasicVector):
+        hz, age = self._followed(context)
+        output.SetFromVector(hz.sample(age)[1])
+
+    def _calc_acceleration(self, context, output: BasicVector):
+        hz, age = self._followed(context)
+        output.SetFromVector(hz.sample(age)[2])
+
+    def _calc_status(self, context, output: BasicVector):
+        s = context.get_discrete_state(self._status_index).get_value()
+        _, age = self._followed(context)
+        output.SetFromVector(
+            [s[_OK], s[_CONSEC], s[_SOLVE_TIME], s[_FAILS], s[_REJECTS], age, s[_FALLBACK]]
+        )

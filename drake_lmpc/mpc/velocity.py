@@ -1,0 +1,98 @@
+"""The velocity-based MPC in the tangent space of SE(3) (ch. 3, 3.46–3.50).
+
+State ``x = ξ = ψ(X)`` lifted at the target, ψ(X) = log(X_t⁻¹ X) (3.45), so the target is
+the origin; input ``u = ν`` (body twist). The linearisation at the initial pose gives
+
+    A = I₆,   B = dlog(ξ_i)·Δt                                               (3.50)
+
+with the closed-form dlog (:func:`lie.right_jacobian_inv`), re-evaluated every solve.
+Twist bounds on ``u_k`` and twist-rate bounds ``(u_{k+1} − u_k)/Δt`` (3.49, the first step
+against the measured twist) come from ``v_max`` and ``a_max``; ``j_max`` is not used.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import lie
+from .base import CondensedMpc, finite_vector, symmetric_box
+from .condensed import Channel
+from .config import MpcConfig
+from .constraints import ConstraintSet
+from .horizon import Horizon
+
+__all__ = ["VelocityMPC"]
+
+
+class VelocityMPC(CondensedMpc):
+    """``VelocityMPC(config).solve(X, v, X_target) -> Horizon`` (twists piecewise constant)."""
+
+    nx, nu = 6, 6
+    channels = {
+        "pose": Channel("state", slice(0, 6)),
+        "twist": Channel("input"),
+        "acceleration": Channel("rate"),
+    }
+
+    def __init__(self, config: MpcConfig | None = None):
+        super().__init__(config if config is not None else MpcConfig(step_duration=5e-3))
+        c = self.config
+        self._boxes = ConstraintSet(
+            twist=symmetric_box(c.v_max), acceleration=symmetric_box(c.a_max)
+        )
+        self._phi_hint: np.ndarray | None = None
+
+    def _box_sets(self) -> ConstraintSet:
+        return self._boxes
+
+    def _stage_weights(self):
+        """(3.47): ‖X̄ − X̄_t‖² + γ‖U‖², the terminal pose weighted by ``terminal_pose``."""
+        w = self.config.weights
+        h = self.config.horizon_steps
+        P = np.concatenate([np.tile(w.pose, h - 1), w.terminal_pose])
+        return P, np.tile(w.input, h)
+
+    def solve(
+        self, X, v, X_target, constraints: ConstraintSet | None = None, elapsed: float | None = None
+    ) -> Horizon:
+        """Plan from ``X`` (current body twist ``v``) towards ``X_target``."""
+        X = lie.as_pose(X, "X")
+        Xt = lie.as_pose(X_target, "X_target")
+        v = finite_vector("v", v, 6)
+        h = self.config.horizon_steps
+        tau = self.config.step_durations
+        xi0 = lie.se3_log_near(lie.se3_inverse(Xt) @ X, self._phi_hint)
+        dlog = lie.right_jacobian_inv(xi0)
+        out = self._solve_qp(
+            [np.eye(6)] * h, [dlog * t for t in tau], xi0, np.zeros(6 * h), constraints, v, elapsed
+        )
+        times = self.config.knot_times
+        if out.U is None:
+            n = h + 1
+            return Horizon(
+                times,
+                np.repeat(X[None], n, 0),
+                np.repeat(v[None], n, 0),
+                np.zeros((n, 6)),
+                np.zeros((h, 6)),
+                out.status,
+                out.solve_time,
+            )
+        self._phi_hint = xi0[3:].copy()
+        U = out.U.reshape(h, 6)
+        xis = np.vstack((xi0, self._qp.predict(xi0, out.U)))
+        poses = np.array([Xt @ lie._se3_exp(x) for x in xis])  # retract (3.51)
+        twists = np.vstack((U, U[-1]))
+        acc = np.vstack((np.diff(twists, axis=0) / tau[:, None], np.zeros(6)))
+        jerks = np.diff(acc, axis=0) / tau[:, None]
+        return Horizon(
+            times,
+            poses,
+            twists,
+            acc,
+            jerks,
+            "ok",
+            out.solve_time,
+            self.config.acceleration_interpolation,
+            out.solver,
+        )

@@ -1,0 +1,388 @@
+"""The tangent-space MPCs as numpy/QP objects: constraints, convergence, invariances."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_lmpc import lie
+from drake_lmpc.mpc import (
+    AccelerationMPC,
+    ConstraintSet,
+    MpcConfig,
+    MpcWeights,
+    Polyhedron,
+    PositionMPC,
+    SolverSettings,
+    VelocityMPC,
+)
+from drake_lmpc.mpc.condensed import prediction_matrices
+
+X_TARGET = RigidTransform(RollPitchYaw(0.4, -0.3, 0.5), [0.2, -0.15, 0.15]).GetAsMatrix4()
+BACKENDS = ["osqp", "daqp"]
+
+
+def random_polytope(rng, dim, facets, scale):
+    """A bounded polytope containing the origin: random unit normals, offsets in [0.3, 1]·scale."""
+    C = rng.normal(size=(facets, dim))
+    C /= np.linalg.norm(C, axis=1, keepdims=True)
+    d = rng.uniform(0.3, 1.0, size=facets) * scale
+    return Polyhedron(C, d)
+
+
+def relative_excess(P: Polyhedron, y) -> float:
+    return float(np.max((P.C @ y - P.d) / np.maximum(1.0, np.abs(P.d))))
+
+
+def step(X, v, a, dt):
+    """Exact SE(3) integration of a constant body acceleration over dt."""
+    return X @ lie.se3_exp(dt * v + 0.5 * dt * dt * a), v + dt * a
+
+
+def run_closed_loop(mpc, X, Xt, duration, replan=0.01, dt=1e-3, constraints=None):
+    v, a = np.zeros(6), np.zeros(6)
+    horizons = []
+    for _ in range(int(round(duration / replan))):
+        hz = mpc.solve(X, v, Xt, a_prev=a, constraints=constraints, elapsed=replan)
+        assert hz.ok, hz.status
+        horizons.append(hz)
+        for i in range(int(round(replan / dt))):
+            _, _, a = hz.sample(i * dt)
+            X, v = step(X, v, a, dt)
+    return X, v, horizons
+
+
+# ------------------------------------------------------------------ condensed algebra
+
+
+def test_prediction_matrices_reproduce_the_recursion():
+    rng = np.random.default_rng(0)
+    As = [rng.normal(size=(4, 4)) for _ in range(3)]
+    Bs = [rng.normal(size=(4, 2)) for _ in range(3)]
+    A_hat, B_hat = prediction_matrices(As, Bs)
+    x0, U = rng.normal(size=4), rng.normal(size=6)
+    x, xs = x0, []
+    for k in range(3):
+        x = As[k] @ x + Bs[k] @ U[2 * k : 2 * k + 2]
+        xs.append(x)
+    np.testing.assert_allclose(A_hat @ U + B_hat @ x0, np.concatenate(xs), atol=1e-12)
+
+
+def test_planned_poses_match_exact_integration_of_the_plan():
+    """Without rotation the linear model (4.52) with dlog(0) = I is exact; with rotation the
+    retracted plan departs from the exact SE(3) integration of its own twists and
+    accelerations (4.45) only at second order."""
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    translation = np.eye(4)
+    translation[:3, 3] = [0.2, -0.1, 0.05]
+    for Xt, v0, rel_tol in [
+        (translation, np.array([0.1, -0.05, 0.02, 0, 0, 0]), 1e-9),
+        (X_TARGET, np.array([0.1, -0.05, 0.02, 0.3, 0.2, -0.4]), 0.1),
+    ]:
+        mpc.reset()
+        hz = mpc.solve(np.eye(4), v0, Xt)
+        X = hz.poses[0]
+        for k in range(hz.steps):
+            tau = hz.times[k + 1] - hz.times[k]
+            X, _ = step(X, hz.twists[k], hz.accelerations[k], tau)
+            travelled = np.linalg.norm(hz.poses[k + 1][:3, 3] - hz.poses[0][:3, 3])
+            assert np.linalg.norm(X[:3, 3] - hz.poses[k + 1][:3, 3]) <= rel_tol * travelled
+
+
+# ------------------------------------------------------------------ constraints hold
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_boxes_and_polytopes_hold_at_every_step(solver):
+    rng = np.random.default_rng(1)
+    config = MpcConfig(solver=SolverSettings(solver=solver))
+    twist_set = random_polytope(rng, 6, 42, 0.15)
+    acc_set = random_polytope(rng, 6, 42, 1.5)
+    pose_set = Polyhedron.box(-np.full(6, 0.25), np.full(6, 0.25))
+    constraints = ConstraintSet(pose=pose_set, twist=twist_set, acceleration=acc_set)
+    mpc = AccelerationMPC(config)
+    X, _, horizons = run_closed_loop(mpc, np.eye(4), X_TARGET, 1.0, constraints=constraints)
+    for hz in horizons:
+        for k in range(1, hz.steps + 1):
+            assert relative_excess(twist_set, hz.twists[k]) <= 1e-6
+            assert np.all(np.abs(hz.twists[k]) <= config.v_max * (1 + 1e-6))
+            xi = lie.lift(hz.poses[k], hz.poses[0])
+            # the pose set constrains the linear prediction; the retraction differs by O(ξ²)
+            assert relative_excess(pose_set, xi) <= 1e-2
+        for k in range(hz.steps):
+            assert relative_excess(acc_set, hz.accelerations[k]) <= 1e-6
+            assert np.all(np.abs(hz.accelerations[k]) <= config.a_max * (1 + 1e-6))
+        assert np.all(np.abs(hz.jerks[: hz.steps - 1]) <= config.j_max * (1 + 1e-6))
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_per_step_polyhedra_and_jerk_polytope(solver):
+    rng = np.random.default_rng(2)
+    config = MpcConfig(solver=SolverSettings(solver=solver))
+    h = config.horizon_steps
+    per_step = tuple(random_polytope(rng, 6, 12, 0.05 + 0.03 * k) for k in range(h))
+    jerk_set = random_polytope(rng, 6, 20, 5.0)
+    mpc = AccelerationMPC(config)
+    hz = mpc.solve(
+        np.eye(4),
+        np.zeros(6),
+        X_TARGET,
+        a_prev=np.zeros(6),
+        constraints=ConstraintSet(twist=per_step, jerk=jerk_set),
+        elapsed=1e-3,
+    )
+    assert hz.ok
+    for k in range(h):
+        assert relative_excess(per_step[k], hz.twists[k + 1]) <= 1e-6
+    jerks = np.vstack(((hz.accelerations[0] - 0) / 1e-3, hz.jerks[: h - 1]))
+    for j in jerks:
+        assert relative_excess(jerk_set, j) <= 1e-6
+
+
+def test_backends_agree():
+    sols = []
+    for solver in ["osqp", "daqp", "clarabel"]:
+        mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver=solver)))
+        hz = mpc.solve(np.eye(4), np.zeros(6), X_TARGET)
+        assert hz.ok, (solver, hz.status)
+        sols.append(hz.accelerations)
+    for s in sols[1:]:
+        np.testing.assert_allclose(s, sols[0], atol=1e-4)
+
+
+# ------------------------------------------------------------------ behaviour
+
+
+def test_replanning_from_rest_converges_to_a_static_target():
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    X, v, _ = run_closed_loop(mpc, np.eye(4), X_TARGET, 2.5)
+    err = lie.lift(X_TARGET, X)
+    assert np.linalg.norm(X[:3, 3] - X_TARGET[:3, 3]) < 1e-3
+    assert np.linalg.norm(err[3:]) < 1e-2
+    assert np.linalg.norm(v) < 1e-2
+
+
+def test_thesis_weights_are_slower_but_still_head_for_the_target():
+    fast = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    thesis = AccelerationMPC(MpcConfig.thesis(solver=SolverSettings(solver="daqp")))
+    X_fast, _, _ = run_closed_loop(fast, np.eye(4), X_TARGET, 1.0)
+    X_thesis, _, _ = run_closed_loop(thesis, np.eye(4), X_TARGET, 1.0)
+    d0 = np.linalg.norm(lie.se3_log(X_TARGET))
+    d_fast = np.linalg.norm(lie.lift(X_TARGET, X_fast))
+    d_thesis = np.linalg.norm(lie.lift(X_TARGET, X_thesis))
+    assert d_thesis < d0
+    assert d_fast < d_thesis
+
+
+def test_plan_is_independent_of_the_world_frame():
+    G = RigidTransform(RollPitchYaw(1.0, -2.0, 0.5), [3.0, -1.0, 2.0]).GetAsMatrix4()
+    X0 = RigidTransform(RollPitchYaw(0.1, 0.2, 0.3), [0.4, 0.0, 0.5]).GetAsMatrix4()
+    v0 = np.array([0.05, 0.0, -0.02, 0.1, 0.0, 0.2])
+    a = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    b = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    ha = a.solve(X0, v0, X_TARGET)
+    hb = b.solve(G @ X0, v0, G @ X_TARGET)
+    np.testing.assert_allclose(ha.twists, hb.twists, atol=1e-7)
+    np.testing.assert_allclose(ha.accelerations, hb.accelerations, atol=1e-7)
+    for Pa, Pb in zip(ha.poses, hb.poses):
+        np.testing.assert_allclose(G @ Pa, Pb, atol=1e-9)
+
+
+@pytest.mark.parametrize("interpolation", ["hold", "linear"])
+def test_horizon_sample_is_continuous_at_the_knots(interpolation):
+    config = MpcConfig(
+        acceleration_interpolation=interpolation, solver=SolverSettings(solver="daqp")
+    )
+    hz = AccelerationMPC(config).solve(np.eye(4), np.zeros(6), X_TARGET)
+    eps = 1e-9
+    for k in range(1, hz.steps):
+        t = hz.times[k]
+        X_minus, v_minus, _ = hz.sample(t - eps)
+        X_plus, v_plus, _ = hz.sample(t + eps)
+        np.testing.assert_allclose(X_minus.GetAsMatrix4(), hz.poses[k], atol=1e-7)
+        np.testing.assert_allclose(X_plus.GetAsMatrix4(), hz.poses[k], atol=1e-7)
+        np.testing.assert_allclose(v_minus, v_plus, atol=1e-7)
+    # before the start and after the end: the first and the last knot
+    X_end, v_end, _ = hz.sample(hz.duration + 1.0)
+    np.testing.assert_allclose(X_end.GetAsMatrix4(), hz.poses[-1], atol=1e-12)
+    np.testing.assert_allclose(v_end, hz.twists[-1], atol=1e-12)
+    X_start, _, _ = hz.sample(-1.0)
+    np.testing.assert_allclose(X_start.GetAsMatrix4(), hz.poses[0], atol=1e-12)
+
+
+def test_linear_acceleration_interpolation_is_4_58():
+    config = MpcConfig(acceleration_interpolation="linear", solver=SolverSettings(solver="daqp"))
+    hz = AccelerationMPC(config).solve(np.eye(4), np.zeros(6), X_TARGET)
+    t = 0.5 * (hz.times[1] + hz.times[2])
+    _, _, a = hz.sample(t)
+    np.testing.assert_allclose(a, 0.5 * (hz.accelerations[1] + hz.accelerations[2]), atol=1e-12)
+
+
+def test_target_near_pi_does_not_flip_between_ticks():
+    axis = np.array([0.0, 0.0, 1.0])
+    Xt = lie.se3_exp(np.concatenate(([0.1, 0.0, 0.0], (math.pi - 1e-4) * axis)))
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    X, v, a = np.eye(4), np.zeros(6), np.zeros(6)
+    signs = []
+    for _ in range(60):
+        hz = mpc.solve(X, v, Xt, a_prev=a, elapsed=0.01)
+        assert hz.ok
+        signs.append(np.sign(hz.twists[1][5]))
+        for i in range(10):
+            _, _, a = hz.sample(i * 1e-3)
+            X, v = step(X, v, a, 1e-3)
+        # a hair of rotation noise about another axis pushes the principal log across π
+        X = X @ lie.se3_exp(np.array([0, 0, 0, 1e-6 * (-1) ** len(signs), 0, 0]))
+    assert len(set(signs)) == 1
+    # and it actually rotates towards the target
+    assert np.linalg.norm(lie.lift(Xt, X)[3:]) < math.pi - 0.3
+
+
+def test_contradictory_constraints_fail_cleanly():
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    # twist_x >= 0.1 and twist_x <= -0.1 at every step
+    C = np.zeros((2, 6))
+    C[0, 0], C[1, 0] = -1.0, 1.0
+    bad = ConstraintSet(twist=Polyhedron(C, [-0.1, -0.1]))
+    hz = mpc.solve(np.eye(4), np.zeros(6), X_TARGET, constraints=bad)
+    assert not hz.ok
+    assert hz.status != "ok"
+
+
+def test_osqp_reports_infeasibility():
+    mpc = AccelerationMPC(MpcConfig())
+    C = np.zeros((2, 6))
+    C[0, 0], C[1, 0] = -1.0, 1.0
+    hz = mpc.solve(
+        np.eye(4),
+        np.zeros(6),
+        X_TARGET,
+        constraints=ConstraintSet(twist=Polyhedron(C, [-0.1, -0.1])),
+    )
+    assert not hz.ok
+
+
+# ------------------------------------------------------------------ other formulations
+
+
+def test_velocity_mpc_respects_bounds_and_converges():
+    config = MpcConfig(
+        horizon_steps=15,
+        step_duration=5e-3,
+        first_step_fraction=1.0,
+        v_max=[0.2] * 3 + [0.8] * 3,
+        a_max=[2.0] * 3 + [5.0] * 3,
+        j_max=None,
+        solver=SolverSettings(solver="daqp"),
+    )
+    mpc = VelocityMPC(config)
+    X, v = np.eye(4), np.zeros(6)
+    for _ in range(300):  # 50 Hz for 6 s
+        hz = mpc.solve(X, v, X_TARGET, elapsed=0.02)
+        assert hz.ok, hz.status
+        assert np.all(np.abs(hz.twists) <= config.v_max * (1 + 1e-6))
+        rates = np.diff(np.vstack((v, hz.twists[:-1])), axis=0) / config.step_durations[:, None]
+        assert np.all(np.abs(rates[1:]) <= config.a_max * (1 + 1e-6))
+        # apply the first twist for 20 ms at 1 ms resolution, like a kinematic robot
+        for _ in range(20):
+            _, v, _ = hz.sample(0.0)
+            X = X @ lie.se3_exp(1e-3 * v)
+    assert np.linalg.norm(X[:3, 3] - X_TARGET[:3, 3]) < 2e-3
+    assert np.linalg.norm(lie.lift(X_TARGET, X)[3:]) < 1e-2
+
+
+def test_position_mpc_stops_at_the_box_face_nearest_an_outside_target():
+    config = MpcConfig(
+        horizon_steps=100,
+        step_duration=0.04,
+        first_step_fraction=1.0,
+        v_max=1.0,
+        a_max=2.0,
+        j_max=None,
+        weights=MpcWeights(
+            pose=1.0,
+            twist=0.0,
+            terminal_pose=100.0,
+            terminal_twist=100 * 0.04,
+            input=5 * 0.04**2 / 2,
+        ),
+        solver=SolverSettings(solver="daqp"),
+    )
+    mpc = PositionMPC(config)
+    box = Polyhedron.box([-0.5, -0.5, -0.5], [0.5, 0.5, 0.5])
+    hz = mpc.solve(
+        np.zeros(3), np.zeros(3), [1.0, 0.3, 0.0], constraints=ConstraintSet(position=box)
+    )
+    assert hz.ok
+    assert np.all(np.abs(hz.positions) <= 0.5 + 1e-6)
+    np.testing.assert_allclose(hz.positions[-1], [0.5, 0.3, 0.0], atol=2e-3)
+    np.testing.assert_allclose(hz.velocities[-1], 0.0, atol=1e-3)
+    assert np.all(np.abs(hz.velocities) <= 1.0 + 1e-6)
+
+
+# ------------------------------------------------------------------ validation
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"horizon_steps": 0}, "horizon_steps"),
+        ({"horizon_steps": 2.5}, "horizon_steps"),
+        ({"step_duration": 0.0}, "step_duration"),
+        ({"step_duration": -0.1}, "step_duration"),
+        ({"step_duration": float("nan")}, "step_duration"),
+        ({"v_max": [0.2, 0.2, -0.2, 0.8, 0.8, 0.8]}, "v_max"),
+        ({"a_max": [1.0, 1.0, 1.0, np.inf, 1.0, 1.0]}, "a_max"),
+        ({"j_max": [1.0, 2.0]}, "j_max"),
+        ({"first_step_fraction": 0.0}, "first_step_fraction"),
+        ({"acceleration_interpolation": "cubic"}, "acceleration_interpolation"),
+    ],
+)
+def test_config_validation_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        MpcConfig(**kwargs)
+
+
+def test_solver_and_weight_validation():
+    with pytest.raises(ValueError, match="solver must be one of"):
+        SolverSettings(solver="gurobi")
+    with pytest.raises(ValueError, match="eps_abs"):
+        SolverSettings(eps_abs=-1.0)
+    with pytest.raises(ValueError, match="weights.pose"):
+        MpcWeights(pose=-1.0)
+    with pytest.raises(ValueError, match="weights.input"):
+        MpcWeights(input=0.0)
+
+
+def test_solve_rejects_bad_inputs():
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    with pytest.raises(ValueError, match="X_target"):
+        mpc.solve(np.eye(4), np.zeros(6), np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="v must be finite"):
+        mpc.solve(np.eye(4), [np.nan] * 6, X_TARGET)
+    with pytest.raises(ValueError, match="this MPC has no variable 'position'"):
+        mpc.solve(
+            np.eye(4),
+            np.zeros(6),
+            X_TARGET,
+            constraints=ConstraintSet(position=Polyhedron.box([-1] * 3, [1] * 3)),
+        )
+    with pytest.raises(ValueError, match="must be 6-D"):
+        mpc.solve(
+            np.eye(4),
+            np.zeros(6),
+            X_TARGET,
+            constraints=ConstraintSet(twist=Polyhedron.box([-1] * 3, [1] * 3)),
+        )
+
+
+def test_polyhedron_validation():
+    with pytest.raises(ValueError, match="C must be"):
+        Polyhedron(np.ones((3, 2)), np.ones(2))
+    with pytest.raises(ValueError, match="NaN"):
+        Polyhedron(np.ones((1, 2)), [np.nan])
+    with pytest.raises(ValueError, match="lower bound exceeds"):
+        Polyhedron.box([1.0], [0.0])
+    P = Polyhedron.box([-1, -1], [1, 1]).intersect(Polyhedron(np.array([[1.0, 1.0]]), [1.0]))
+    assert P.contains([0.4, 0.4]) and not P.contains([0.6, 0.6])
