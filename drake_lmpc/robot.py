@@ -54,10 +54,12 @@ from drake_lmpc.lie import drake_to_thesis
 __all__ = [
     "ARM_JOINT_NAMES",
     "EE_FRAME_NAME",
+    "DynamicsSnapshot",
     "FRANKA_LIMITS",
     "HOME_Q",
     "NQ",
     "FrankaLimits",
+    "PandaDynamics",
     "PandaKinematics",
     "PandaModel",
     "add_panda",
@@ -340,3 +342,107 @@ class PandaKinematics:
             self._context, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._world
         )
         return drake_to_thesis(J)
+
+
+# --------------------------------------------------------------------------- dynamics
+
+
+@dataclass(frozen=True, eq=False)
+class DynamicsSnapshot:
+    """Everything a task-space controller needs at one measured state (4.1–4.3).
+
+    ``M`` joint-space inertia; ``b = C(q, q̇)q̇ − τ_g(q) + D q̇`` the bias forces (with the
+    model's viscous joint damping D), so that
+    ``M q̈ = τ − b`` (4.1 with f = 0); ``tau_g`` the generalized gravity forces (holding
+    torque is ``−tau_g``); ``X`` (4×4) the EE pose; ``v`` its body twist ``[v; ω]``;
+    ``J`` the body Jacobian (``v = J q̇``); ``bias`` the body-twist acceleration bias,
+    ``v̇ = J q̈ + bias``.
+    """
+
+    q: np.ndarray
+    qd: np.ndarray
+    M: np.ndarray
+    b: np.ndarray
+    tau_g: np.ndarray
+    X: np.ndarray
+    v: np.ndarray
+    J: np.ndarray
+    bias: np.ndarray
+
+
+class PandaDynamics:
+    """M(q), bias forces, EE pose, body twist, body Jacobian and its bias, from one context.
+
+    The body-twist derivative the MPC plans (d/dt of ``X⁻¹Ẋ``) is not Drake's spatial
+    acceleration ``A_WE`` (which differentiates ``ω`` and ``ṗ`` in the world): expressed in
+    E, their linear parts differ by ``ω × v``, which :meth:`snapshot` removes from Drake's
+    bias ``J̇q̇``.
+    """
+
+    def __init__(self, plant: MultibodyPlant | None = None, model: PandaModel | None = None):
+        if plant is None:
+            plant, model = make_panda_plant(0.0)
+        elif model is None:
+            raise ValueError("PandaDynamics: pass the PandaModel with the plant")
+        if plant.num_positions() != NQ or plant.num_velocities() != NQ:
+            raise ValueError("PandaDynamics needs a plant holding only the Panda (7 dofs)")
+        self.plant = plant
+        self.model = model
+        self._context = plant.CreateDefaultContext()
+        self._world = plant.world_frame()
+        self._ee = model.ee_frame
+        self._zero = np.zeros(3)
+        self._q = np.full(NQ, np.nan)
+        # viscous joint damping of the model (URDF <dynamics damping>), part of the bias
+        self.damping = np.array(
+            [
+                plant.GetJointByName(n, model.model_instance).default_damping()
+                for n in model.joint_names
+            ]
+        )
+
+    def ee_pose_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """``(X_WE as 4×4, body Jacobian [v; ω])`` at ``q`` (kinematics only)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (NQ,):
+            raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
+        if not np.array_equal(q, self._q):
+            self.plant.SetPositions(self._context, q)
+            self._q = q.copy()
+            self._X = self._ee.CalcPoseInWorld(self._context).GetAsMatrix4()
+            self._J = drake_to_thesis(
+                self.plant.CalcJacobianSpatialVelocity(
+                    self._context,
+                    JacobianWrtVariable.kV,
+                    self._ee,
+                    self._zero,
+                    self._world,
+                    self._ee,
+                )
+            )
+        return self._X, self._J
+
+    def snapshot(self, q, qd) -> DynamicsSnapshot:
+        q = np.asarray(q, dtype=float)
+        qd = np.asarray(qd, dtype=float)
+        if q.shape != (NQ,) or qd.shape != (NQ,):
+            raise ValueError(f"q and qd must have shape ({NQ},), got {q.shape}, {qd.shape}")
+        plant, ctx = self.plant, self._context
+        plant.SetPositions(ctx, q)
+        plant.SetVelocities(ctx, qd)
+        M = plant.CalcMassMatrix(ctx)
+        tau_g = plant.CalcGravityGeneralizedForces(ctx)
+        b = plant.CalcBiasTerm(ctx) - tau_g + self.damping * qd
+        X = self._ee.CalcPoseInWorld(ctx).GetAsMatrix4()
+        J_drake = plant.CalcJacobianSpatialVelocity(
+            ctx, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
+        )
+        bias_drake = plant.CalcBiasSpatialAcceleration(
+            ctx, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
+        ).get_coeffs()
+        J = drake_to_thesis(J_drake)
+        v = J @ qd
+        bias = drake_to_thesis(bias_drake)
+        bias[:3] -= np.cross(v[3:], v[:3])  # classical → body-twist derivative
+        self._q, self._X, self._J = q.copy(), X, J  # the kinematics cache matches this q
+        return DynamicsSnapshot(q.copy(), qd.copy(), M, b, tau_g, X, v, J, bias)

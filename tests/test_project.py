@@ -28,8 +28,8 @@ def test_readme_main_job_command_names_an_output_folder():
 
 def test_every_subpackage_is_packaged():
     pyproject = (ROOT / "pyproject.toml").read_text()
-    listed = set(re.search(r"^packages = \[(.*?)\]", pyproject, flags=re.M).group(1).split(", "))
-    listed = {p.strip('"') for p in listed}
+    block = re.search(r"^packages = \[(.*?)\]", pyproject, flags=re.M | re.S).group(1)
+    listed = set(re.findall(r'"([\w.]+)"', block))
     on_disk = {
         "drake_lmpc." + ".".join(p.parent.relative_to(ROOT / "drake_lmpc").parts)
         for p in (ROOT / "drake_lmpc").rglob("__init__.py")

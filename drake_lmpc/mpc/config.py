@@ -113,7 +113,9 @@ class SolverSettings:
     eps_rel: float = 1e-5
     max_iter: int = 2000
     time_limit: float = 0.0  # seconds; 0 means no limit
-    polishing: bool = True
+    # Drake's bundled OSQP prints "Polishing not needed" whenever no constraint is active,
+    # whatever its verbosity; solutions are verified against their constraints instead.
+    polishing: bool = False
     # A returned solution whose constraint excess exceeds this (relative to max(1, |bound|))
     # is treated as a failure: the caller then keeps its last valid plan.
     feasibility_tol: float = 1e-6

@@ -1,0 +1,217 @@
+"""Thin Drake wrappers: the TSID torque controller and an end-effector state sensor.
+
+``TSIDController`` updates every control period: it reads the plant state and the MPC's
+desired pose/twist/acceleration, solves :class:`~drake_lmpc.control.tsid.TsidSolver`'s QP
+and holds the torque until the next period (a zero-order hold, as a 1 kHz robot interface
+does; the plant sees each torque one period after the state it was computed from). If the
+QP fails or an input is not finite it holds a safe torque (gravity compensation plus joint
+damping, within torque and torque-rate limits) and says so on ``status``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ..robot import NQ, PandaDynamics
+from .tsid import TsidConfig, TsidSolver
+
+__all__ = [
+    "DIFFIK_STATUS_FIELDS",
+    "DiffIKController",
+    "EndEffectorSensor",
+    "TSID_STATUS_FIELDS",
+    "TSIDController",
+]
+
+#: Entries of ``TSIDController``'s ``status`` port.
+TSID_STATUS_FIELDS = (
+    "qp_ok",  # 1 if the last update's QP gave the torque
+    "consecutive_failures",
+    "total_failures",
+    "solve_time",  # seconds in the QP backend(s) at the last update
+    "rejected_inputs",  # updates whose inputs were not finite
+)
+
+
+class TSIDController(LeafSystem):
+    """Joint torques tracking the MPC's plan (§4.2, Appendix D).
+
+    Inputs ``state`` (q, q̇: 14), ``desired_pose`` (RigidTransform), ``desired_twist`` (6),
+    ``desired_acceleration`` (6); outputs ``torque`` (7), ``status``
+    (:data:`TSID_STATUS_FIELDS`) and ``desired_spatial_acceleration`` (v̇* of D.16, 6).
+    """
+
+    def __init__(self, config: TsidConfig | None = None, dynamics: PandaDynamics | None = None):
+        super().__init__()
+        self.config = config if config is not None else TsidConfig()
+        self.solver = TsidSolver(self.config)
+        self.dynamics = dynamics if dynamics is not None else PandaDynamics()
+        self.DeclareVectorInputPort("state", 2 * NQ)
+        self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorInputPort("desired_twist", 6)
+        self.DeclareVectorInputPort("desired_acceleration", 6)
+        # [τ (7), status (5), v̇* (6)]; initialised to gravity compensation at the start
+        self._n_status = len(TSID_STATUS_FIELDS)
+        self._state = self.DeclareDiscreteState(NQ + self._n_status + 6)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, 0.0, self._update)
+        tickets = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort("torque", NQ, self._calc_torque, prerequisites_of_calc=tickets)
+        self.DeclareVectorOutputPort(
+            "status", self._n_status, self._calc_status, prerequisites_of_calc=tickets
+        )
+        self.DeclareVectorOutputPort(
+            "desired_spatial_acceleration", 6, self._calc_vdot, prerequisites_of_calc=tickets
+        )
+
+    def _initialize(self, context, discrete_state):
+        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        out = np.zeros(NQ + self._n_status + 6)
+        if np.isfinite(x).all():
+            s = self.dynamics.snapshot(x[:NQ], x[NQ:])
+            out[:NQ] = np.clip(-s.tau_g, -self.config.limits.tau_max, self.config.limits.tau_max)
+        discrete_state.set_value(self._state, out)
+
+    def _update(self, context, discrete_state):
+        prev = context.get_discrete_state(self._state).get_value()
+        out = prev.copy()
+        tau_prev = prev[:NQ]
+        status = out[NQ : NQ + self._n_status]
+        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        X_ref = self.get_input_port(1).Eval(context).GetAsMatrix4()
+        v_ref = np.asarray(self.get_input_port(2).Eval(context), dtype=float)
+        a_ref = np.asarray(self.get_input_port(3).Eval(context), dtype=float)
+        state_ok = np.isfinite(x).all()
+        refs_ok = np.isfinite(X_ref).all() and np.isfinite(v_ref).all() and np.isfinite(a_ref).all()
+        if not state_ok:
+            # nothing to compute a torque from: hold the last one (it is within limits)
+            status[0], status[1], status[4] = 0.0, status[1] + 1, status[4] + 1
+            discrete_state.set_value(self._state, out)
+            return
+        s = self.dynamics.snapshot(x[:NQ], x[NQ:])
+        if refs_ok:
+            r = self.solver.solve(s, X_ref, v_ref, a_ref, tau_prev)
+            tau, ok, solve_time, vdot = r.tau, r.ok, r.solve_time, r.vdot_star
+        else:
+            tau, ok, solve_time, vdot = (
+                self.solver.safe_torque(s, tau_prev),
+                False,
+                0.0,
+                np.zeros(6),
+            )
+            status[4] += 1
+        out[:NQ] = tau
+        status[0] = float(ok)
+        status[1] = 0.0 if ok else status[1] + 1
+        status[2] += 0.0 if ok else 1.0
+        status[3] = solve_time
+        out[NQ + self._n_status :] = vdot
+        discrete_state.set_value(self._state, out)
+
+    def _calc_torque(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:NQ])
+
+    def _calc_status(self, context, output: BasicVector):
+        v = context.get_discrete_state(self._state).get_value()
+        output.SetFromVector(v[NQ : NQ + self._n_status])
+
+    def _calc_vdot(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[-6:])
+
+
+class EndEffectorSensor(LeafSystem):
+    """Plant state (q, q̇) → end-effector pose ``X_WE`` and body twist ``[v; ω]`` in E."""
+
+    def __init__(self, dynamics: PandaDynamics | None = None):
+        super().__init__()
+        self.kin = dynamics if dynamics is not None else PandaDynamics()
+        self.DeclareVectorInputPort("state", 2 * NQ)
+        self.DeclareAbstractOutputPort(
+            "ee_pose", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose
+        )
+        self.DeclareVectorOutputPort("ee_twist", 6, self._calc_twist)
+
+    def _calc_pose(self, context, output):
+        x = self.get_input_port(0).Eval(context)
+        X, _ = self.kin.ee_pose_and_jacobian(x[:NQ])
+        output.set_value(RigidTransform(X))
+
+    def _calc_twist(self, context, output: BasicVector):
+        x = self.get_input_port(0).Eval(context)
+        _, J = self.kin.ee_pose_and_jacobian(x[:NQ])
+        output.SetFromVector(J @ x[NQ:])
+
+
+#: Entries of ``DiffIKController``'s ``status`` port.
+DIFFIK_STATUS_FIELDS = ("qp_ok", "consecutive_failures", "total_failures", "solve_time")
+
+
+class DiffIKController(LeafSystem):
+    """Joint velocity commands tracking the MPC's plan (Appendix C), integrated into a
+    desired joint state ``(q_des, q̇_cmd)`` for a joint-level tracking loop.
+
+    A velocity-controlled robot (the Panda's joint-velocity interface, as in ch. 3) takes
+    ``q̇_cmd`` directly; in simulation the torque-controlled plant follows ``desired_state``
+    through Drake's ``InverseDynamicsController`` (see ``diagram.build_velocity_cascade``).
+    Inputs ``state`` (14), ``desired_pose``, ``desired_twist`` (6); outputs
+    ``desired_state`` (14) and ``status`` (:data:`DIFFIK_STATUS_FIELDS`).
+    """
+
+    def __init__(self, config=None, dynamics: PandaDynamics | None = None):
+        from .diffik import DiffIkConfig, DiffIkSolver
+
+        super().__init__()
+        self.config = config if config is not None else DiffIkConfig()
+        self.solver = DiffIkSolver(self.config)
+        self.kin = dynamics if dynamics is not None else PandaDynamics()
+        self.DeclareVectorInputPort("state", 2 * NQ)
+        self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
+        self.DeclareVectorInputPort("desired_twist", 6)
+        n = len(DIFFIK_STATUS_FIELDS)
+        self._n = n
+        self._state = self.DeclareDiscreteState(2 * NQ + n)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, 0.0, self._update)
+        tickets = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort(
+            "desired_state", 2 * NQ, self._calc_desired, prerequisites_of_calc=tickets
+        )
+        self.DeclareVectorOutputPort("status", n, self._calc_status, prerequisites_of_calc=tickets)
+
+    def _initialize(self, context, discrete_state):
+        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        out = np.zeros(2 * NQ + self._n)
+        out[:NQ] = x[:NQ] if np.isfinite(x).all() else 0.0
+        discrete_state.set_value(self._state, out)
+
+    def _update(self, context, discrete_state):
+        out = context.get_discrete_state(self._state).get_value().copy()
+        q_des, qd_prev, status = out[:NQ], out[NQ : 2 * NQ], out[2 * NQ :]
+        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        X_ref = self.get_input_port(1).Eval(context).GetAsMatrix4()
+        v_ref = np.asarray(self.get_input_port(2).Eval(context), dtype=float)
+        if np.isfinite(x).all() and np.isfinite(X_ref).all() and np.isfinite(v_ref).all():
+            q = x[:NQ]
+            X, J = self.kin.ee_pose_and_jacobian(q)
+            r = self.solver.solve(q, X, J, X_ref, v_ref, qd_prev)
+            qd, ok, solve_time = r.qd, r.ok, r.solve_time
+        else:
+            lim = self.config.limits
+            step = lim.qdd_max * self.config.control_period
+            qd, ok, solve_time = qd_prev - np.clip(qd_prev, -step, step), False, 0.0
+        out[NQ : 2 * NQ] = qd
+        out[:NQ] = q_des + self.config.control_period * qd
+        status[0] = float(ok)
+        status[1] = 0.0 if ok else status[1] + 1
+        status[2] += 0.0 if ok else 1.0
+        status[3] = solve_time
+        discrete_state.set_value(self._state, out)
+
+    def _calc_desired(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[: 2 * NQ])
+
+    def _calc_status(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[2 * NQ :])

@@ -1,0 +1,47 @@
+"""An axis-aligned safety box on the end-effector position (5.42, 5.64–5.66).
+
+The MPC's pose variable is ξ = log(X0⁻¹X), lifted at the current pose X0 = (R0, p0); to
+first order the world position along the horizon is ``p ≈ p0 + R0 ρ`` (ρ the linear part of
+ξ). The box ``p_m ≤ p ≤ p_M`` becomes the displacement bound (5.64) rotated into the body
+frame (5.66):
+
+    R0 ρ ≤ p_M − p0,   −R0 ρ ≤ p0 − p_m
+
+which is re-computed from the measured pose every tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mpc.constraints import ConstraintSet, Polyhedron
+from .base import Measurement
+
+__all__ = ["SafetyBox"]
+
+
+@dataclass(frozen=True, eq=False)
+class SafetyBox:
+    lower: np.ndarray
+    upper: np.ndarray
+    name: str = "safety_box"
+
+    def __post_init__(self):
+        lo = np.array(self.lower, dtype=float).reshape(-1)
+        hi = np.array(self.upper, dtype=float).reshape(-1)
+        if lo.shape != (3,) or hi.shape != (3,):
+            raise ValueError(f"SafetyBox: lower and upper must be 3-vectors, got {lo}, {hi}")
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (lo >= hi).any():
+            raise ValueError(f"SafetyBox: need finite lower < upper, got {lo} and {hi}")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", hi)
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        R0, p0 = m.X[:3, :3], m.X[:3, 3]
+        C = np.zeros((6, 6))
+        C[:3, :3] = R0
+        C[3:, :3] = -R0
+        d = np.concatenate((self.upper - p0, p0 - self.lower))
+        return ConstraintSet(pose=Polyhedron(C, d))

@@ -1,0 +1,180 @@
+"""TSID and velocity IK as numpy/QP objects on the real Panda model."""
+
+import numpy as np
+import pytest
+
+from drake_lmpc import lie
+from drake_lmpc.control import (
+    DiffIkConfig,
+    DiffIkSolver,
+    TsidConfig,
+    TsidGains,
+    TsidSolver,
+    desired_acceleration,
+)
+from drake_lmpc.qp import SolverSettings
+from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics
+
+RNG = np.random.default_rng(7)
+
+
+@pytest.fixture(scope="module")
+def dyn():
+    return PandaDynamics()
+
+
+def random_state():
+    q = HOME_Q + RNG.uniform(-0.3, 0.3, 7)
+    qd = RNG.uniform(-0.5, 0.5, 7)
+    return q, qd
+
+
+def test_body_twist_and_its_derivative_match_finite_differences(dyn):
+    """v = J q̇ and v̇ = J q̈ + bias, with v̇ the derivative of the body twist X⁻¹Ẋ."""
+    q, qd = random_state()
+    qdd = RNG.normal(size=7)
+    s = dyn.snapshot(q, qd)
+    h = 1e-6
+    X_plus = dyn.snapshot(q + h * qd, qd).X
+    X_minus = dyn.snapshot(q - h * qd, qd).X
+    v_fd = lie.se3_log(np.linalg.inv(X_minus) @ X_plus) / (2 * h)
+    np.testing.assert_allclose(s.v, v_fd, atol=1e-7)
+
+    def v_at(t):
+        return dyn.snapshot(q + t * qd + 0.5 * t * t * qdd, qd + t * qdd).v
+
+    vdot_fd = (v_at(h) - v_at(-h)) / (2 * h)
+    np.testing.assert_allclose(s.J @ qdd + s.bias, vdot_fd, atol=1e-7)
+
+
+def test_dynamics_match_drake_forward_dynamics(dyn):
+    q, qd = random_state()
+    s = dyn.snapshot(q, qd)
+    tau = RNG.normal(size=7)
+    qdd = np.linalg.solve(s.M, tau - s.b)
+    # inverse dynamics through Drake's own function must give back tau
+    plant, ctx = dyn.plant, dyn.plant.CreateDefaultContext()
+    plant.SetPositions(ctx, q)
+    plant.SetVelocities(ctx, qd)
+    from pydrake.multibody.tree import MultibodyForces
+
+    forces = MultibodyForces(plant)
+    plant.CalcForceElementsContribution(ctx, forces)
+    tau_id = plant.CalcInverseDynamics(ctx, qdd, forces)
+    np.testing.assert_allclose(tau_id, tau, atol=1e-8)
+
+
+def test_desired_acceleration_is_the_pd_law():
+    X = lie.se3_exp(np.array([0.1, 0.2, 0.3, 0.1, -0.2, 0.3]))
+    X_ref = X @ lie.se3_exp(np.array([0.01, 0, 0, 0, 0, 0.02]))
+    v = np.array([0.1, 0, 0, 0, 0, 0.1])
+    v_ref = np.zeros(6)
+    a_ref = np.array([0, 0, 1.0, 0, 0, 0])
+    got = desired_acceleration(X, v, X_ref, v_ref, a_ref, 150.0, 24.5)
+    e = np.array([0.01, 0, 0, 0, 0, 0.02])
+    expected = 150.0 * e + 24.5 * (0 - v) + lie.Ad(lie.se3_exp(e)) @ a_ref
+    np.testing.assert_allclose(got, expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "daqp"])
+def test_tsid_tracks_an_achievable_acceleration_exactly(dyn, solver):
+    """Far from every limit the QP realises v̇* (the posture term lives in the null space).
+
+    Near the posture target, so that the posture task's own null-space acceleration
+    (K_q M⁻¹(q_reg − q), large on the light wrist joints) stays clear of the joint bounds.
+    """
+    q = 0.5 * (FRANKA_LIMITS.q_max + FRANKA_LIMITS.q_min) + RNG.uniform(-0.05, 0.05, 7)
+    s = dyn.snapshot(q, RNG.uniform(-0.05, 0.05, 7))
+    config = TsidConfig(solver=SolverSettings(solver=solver, eps_abs=1e-9, eps_rel=1e-9))
+    tsid = TsidSolver(config)
+    a_ref = np.array([0.2, -0.1, 0.05, 0.1, 0.2, -0.1])
+    # repeated solves at the same state walk the torque-rate limit to the optimum
+    tau_prev = -s.tau_g
+    for _ in range(300):
+        r = tsid.solve(s, s.X, s.v, a_ref, tau_prev)
+        assert r.ok, r.status
+        tau_prev = r.tau
+    qdd = np.linalg.solve(s.M, r.tau - s.b)
+    np.testing.assert_allclose(s.J @ qdd + s.bias, a_ref, atol=1e-5)
+
+
+def test_tsid_respects_torque_rate_and_joint_limits(dyn):
+    tsid = TsidSolver(TsidConfig(solver=SolverSettings(solver="daqp")))
+    lim = FRANKA_LIMITS
+    for _ in range(20):
+        q, qd = random_state()
+        s = dyn.snapshot(q, qd)
+        tau_prev = -s.tau_g + RNG.uniform(-2, 2, 7)
+        X_ref = s.X @ lie.se3_exp(RNG.normal(size=6) * 0.05)
+        r = tsid.solve(s, X_ref, RNG.normal(size=6), RNG.normal(size=6) * 5, tau_prev)
+        assert np.isfinite(r.tau).all()
+        assert np.all(np.abs(r.tau) <= lim.tau_max + 1e-9)
+        assert np.all(np.abs(r.tau - tau_prev) <= lim.taud_max * 1e-3 * (1 + 1e-6))
+
+
+def test_tsid_joint_limit_constraint_brakes_before_the_bound(dyn):
+    """Joint 4 at 2 rad/s towards its upper bound: q̈ is bounded so that the second-order
+    prediction over the look-ahead stays inside (4.18)."""
+    lim = FRANKA_LIMITS
+    q = HOME_Q.copy()
+    q[3] = lim.q_max[3] - 0.03
+    qd = np.zeros(7)
+    qd[3] = 2.0
+    s = dyn.snapshot(q, qd)
+    config = TsidConfig(solver=SolverSettings(solver="daqp"))
+    tsid = TsidSolver(config)
+    H, f, G, lo, hi = tsid.qp(s, np.zeros(6), -s.tau_g)
+    dq = config.joint_lookahead
+    bound = 2 * (lim.q_max[3] - q[3] - qd[3] * dq) / dq**2
+    assert bound < (lim.qd_max[3] - qd[3]) / dq  # the position bound is the binding one
+    Minv = np.linalg.inv(s.M)
+    assert hi[7 + 3] - (Minv @ s.b)[3] == pytest.approx(bound)
+    r = tsid.solve(s, s.X, s.v, np.zeros(6), -s.tau_g)
+    if r.ok:
+        assert (np.linalg.solve(s.M, r.tau - s.b))[3] <= bound + 1e-6
+
+
+def test_tsid_failure_gives_a_safe_torque(dyn):
+    """Inconsistent bounds (a torque-rate step that cannot stop a joint at its limit) →
+    gravity compensation plus damping, within the rate limit, reported as not ok."""
+    lim = FRANKA_LIMITS
+    q = HOME_Q.copy()
+    q[0] = lim.q_max[0] - 1e-3
+    qd = np.zeros(7)
+    qd[0] = 2.0
+    s = dyn.snapshot(q, qd)
+    tsid = TsidSolver(TsidConfig(solver=SolverSettings(solver="daqp")))
+    tau_prev = -s.tau_g
+    r = tsid.solve(s, s.X, s.v, np.zeros(6), tau_prev)
+    assert not r.ok
+    assert np.all(np.abs(r.tau - tau_prev) <= lim.taud_max * 1e-3 + 1e-12)
+    assert np.all(np.abs(r.tau) <= lim.tau_max)
+    # it brakes the moving joint
+    assert r.tau[0] < tau_prev[0]
+
+
+def test_tsid_config_validation():
+    with pytest.raises(ValueError, match="gains.kp"):
+        TsidGains(kp=-1.0)
+    with pytest.raises(ValueError, match="w_reg"):
+        TsidGains(w_reg=0.0)
+    with pytest.raises(ValueError, match="joint_lookahead"):
+        TsidConfig(joint_lookahead=1e-4)
+    with pytest.raises(ValueError, match="q_reg"):
+        TsidConfig(q_reg=[10.0] * 7)
+
+
+def test_diffik_tracks_a_twist_and_respects_limits(dyn):
+    ik = DiffIkSolver(DiffIkConfig(solver=SolverSettings(solver="daqp")))
+    q, _ = random_state()
+    X, J = dyn.ee_pose_and_jacobian(q)
+    v_ref = np.array([0.05, 0.0, -0.02, 0.0, 0.1, 0.0])
+    # previous command that realises v_ref, so the acceleration bound does not bind
+    qd_prev = np.linalg.lstsq(J, v_ref, rcond=None)[0]
+    r = ik.solve(q, X, J, X, v_ref, qd_prev)
+    assert r.ok
+    np.testing.assert_allclose(J @ r.qd, v_ref, atol=1e-4)
+    lim = FRANKA_LIMITS
+    big = ik.solve(q, X, J, X, np.full(6, 10.0), np.zeros(7))
+    assert np.all(np.abs(big.qd) <= lim.qd_max + 1e-9)
+    assert np.all(np.abs(big.qd) <= lim.qdd_max * 1e-3 + 1e-9)
