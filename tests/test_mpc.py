@@ -141,14 +141,21 @@ def test_per_step_polyhedra_and_jerk_polytope(solver):
 
 
 def test_backends_agree():
-    sols = []
+    """Every backend reaches the same optimal cost (the optimum itself is flat in the later
+    inputs, whose effect on the pose error is small, so compare objectives)."""
+    costs = []
     for solver in ["osqp", "daqp", "clarabel"]:
-        mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver=solver)))
+        mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver=solver, fallback=None)))
         hz = mpc.solve(np.eye(4), np.zeros(6), X_TARGET)
         assert hz.ok, (solver, hz.status)
-        sols.append(hz.accelerations)
-    for s in sols[1:]:
-        np.testing.assert_allclose(s, sols[0], atol=1e-4)
+        h = mpc.config.horizon_steps
+        x0 = np.zeros(12)
+        goal = np.tile(np.concatenate((mpc.lift_target(np.eye(4), X_TARGET), np.zeros(6))), h)
+        H, f = mpc._qp.cost(x0, goal, *mpc._stage_weights())
+        U = hz.accelerations[:h].reshape(-1)
+        costs.append(0.5 * U @ H @ U + f @ U)
+    for c in costs[1:]:
+        assert c == pytest.approx(costs[0], rel=1e-5, abs=1e-9)
 
 
 # ------------------------------------------------------------------ behaviour
