@@ -9,6 +9,10 @@ Commands:
 
 - ``study me2 --out DIR [--horizon-ms N] [--limits {collaborative,franka}]``: the
   chapter-2 ME2 propagation study (Table 2.1, Figs 2.10–2.11).
+- ``study time-optimality --out DIR [--distance M] [--duration-factor F] [--targets N]``:
+  the re-planning MPCs against ruckig, 1-DoF (Fig 3.7) and 6-DoF pose targets.
+- ``study position-mpc-polytopes --out DIR [--seed N]``: one position-MPC horizon under
+  zonotope and polyhedral constraints (Figs 5.5–5.7).
 """
 
 from __future__ import annotations
@@ -30,6 +34,23 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    return value
+
+
+def _output_dir(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Path:
+    out = Path(args.out).resolve()
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {args.out}: exists and is not a directory")
+    return out
 
 
 def _run_study_me2(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -56,6 +77,66 @@ def _run_study_me2(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
             f"time {100 * e['relative_time']['me2']:.0f} % of exact"
         )
     return 0
+
+
+def _run_study_time_optimality(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.studies.time_optimality import POSE_TARGETS, run_time_optimality
+
+    out = _output_dir(args, parser)
+    if args.duration_factor <= 1.0:
+        parser.error(f"--duration-factor must be > 1, got {args.duration_factor}")
+    if args.targets > len(POSE_TARGETS):
+        parser.error(f"--targets must be at most {len(POSE_TARGETS)}, got {args.targets}")
+    metrics = run_time_optimality(
+        out,
+        distance=args.distance,
+        targets=POSE_TARGETS[: args.targets],
+        duration_factor=args.duration_factor,
+    )
+    print(f"time-optimality study written to {out}:")
+    for name in ("metrics.json", "fig_3_7.png", "pose_targets.png"):
+        print(f"  {out / name}")
+
+    def ratio(r):
+        return "not settled" if r is None else f"{r:.3f}x ruckig"
+
+    a = metrics["fig_3_7"]
+    print(f"  Fig 3.7, {a['distance_m']:g} m along x, ruckig {a['ruckig']['duration_s']:.3f} s:")
+    for name, r in a["runs"].items():
+        print(
+            f"    {name}: {ratio(r['ratio_to_ruckig'])}, "
+            f"max violation {r['violation']['max_constrained']:.1e}"
+        )
+    for e in metrics["pose_targets"]["targets"]:
+        runs = ", ".join(
+            f"{name} {ratio(r['ratio_to_ruckig'])} (violation "
+            f"{r['violation']['max_constrained']:.1e})"
+            for name, r in e["runs"].items()
+        )
+        print(f"  {e['name']} ({e['displacement_m']:g} m, {e['rotation_rad']:g} rad): {runs}")
+    return 0
+
+
+def _run_study_position_polytopes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.studies.position_polytopes import run_position_polytopes
+
+    out = _output_dir(args, parser)
+    metrics = run_position_polytopes(out, seed=args.seed)
+    print(f"position-MPC polytope study written to {out}:")
+    print(f"  {out / 'metrics.json'}")
+    status = 0
+    for s in metrics["scenarios"]:
+        if s["status"] != "ok":
+            print(f"  Fig {s['figure']} ({s['name']}): solve failed: {s['status']}")
+            status = 1
+            continue
+        print(
+            f"  {out / ('fig_' + s['figure'].replace('.', '_') + '.png')}: {s['description']}; "
+            f"{1e3 * s['distance_to_nearest_point_m']:.2g} mm from the closest feasible point, "
+            f"acceleration saturated at {100 * s['acceleration_saturated_fraction']:.0f} % "
+            "of steps"
+        )
+    return status
 
 
 def _add_study(commands) -> None:
@@ -91,6 +172,60 @@ def _add_study(commands) -> None:
         "manufacturer's Table 5.3",
     )
     me2.set_defaults(handler=_run_study_me2)
+
+    topt = studies.add_parser(
+        "time-optimality",
+        help="re-planning MPCs against ruckig's time-optimal trajectories (Fig 3.7, 6-DoF)",
+        description=(
+            "Re-plan a 1-DoF motion along x with the velocity and acceleration MPCs (Fig "
+            "3.7) and 6-DoF pose targets with the acceleration MPC (default and thesis "
+            "configurations) under Table 4.2, against ruckig; write metrics.json, "
+            "fig_3_7.png and pose_targets.png."
+        ),
+    )
+    topt.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    topt.add_argument(
+        "--distance",
+        type=_positive_float,
+        default=0.3,
+        metavar="M",
+        help="length of the 1-DoF motion in m (default: 0.3)",
+    )
+    topt.add_argument(
+        "--duration-factor",
+        type=_positive_float,
+        default=3.0,
+        metavar="F",
+        help="run each simulation for F times ruckig's duration (default: 3)",
+    )
+    topt.add_argument(
+        "--targets",
+        type=_positive_int,
+        default=3,
+        metavar="N",
+        help="use the first N of the 6-DoF pose targets (default: all 3)",
+    )
+    topt.set_defaults(handler=_run_study_time_optimality)
+
+    poly = studies.add_parser(
+        "position-mpc-polytopes",
+        help="position MPC under zonotope and polyhedral constraints (Figs 5.5-5.7)",
+        description=(
+            "Solve one 4 s position-MPC horizon (h = 100, T = 40 ms) towards a target "
+            "outside the position box in three scenarios: zonotope constraints from rest, "
+            "with an initial velocity, and a polyhedral velocity set; write metrics.json "
+            "and fig_5_5.png, fig_5_6.png, fig_5_7.png."
+        ),
+    )
+    poly.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    poly.add_argument(
+        "--seed",
+        type=int,
+        default=3,
+        metavar="N",
+        help="seed of the random velocity polytope of Fig 5.7 (default: 3)",
+    )
+    poly.set_defaults(handler=_run_study_position_polytopes)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -22,6 +22,7 @@ import numpy as np
 from .. import lie
 from ..qp import SolverSettings, make_backend
 from ..robot import FRANKA_LIMITS, NQ, FrankaLimits
+from .nullspace import nullspace_projector
 
 __all__ = ["DiffIkConfig", "DiffIkResult", "DiffIkSolver"]
 
@@ -78,7 +79,7 @@ class DiffIkSolver:
         E = lie.se3_inverse(X) @ X_ref
         v_star = c.kp * lie.se3_log(E) + lie.Ad(E) @ v_ref  # (C.9)
         qd_reg = c.kq * (self._q_reg - q)
-        W = np.eye(NQ) - np.linalg.pinv(J) @ J if c.posture_in_nullspace else np.eye(NQ)
+        W = nullspace_projector(J) if c.posture_in_nullspace else np.eye(NQ)
         W = W.T @ W
         H = 2.0 * (J.T @ J + c.w_reg * W)
         f = -2.0 * (J.T @ v_star + c.w_reg * W @ qd_reg)

@@ -28,6 +28,7 @@ import numpy as np
 from .. import lie
 from ..qp import SolverSettings, make_backend
 from ..robot import FRANKA_LIMITS, NQ, DynamicsSnapshot, FrankaLimits
+from .nullspace import nullspace_projector
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
 
@@ -155,7 +156,7 @@ class TsidSolver:
         a0 = s.bias - A @ s.b
         tau_reg = g.kq * (c.q_reg - s.q) - g.kqd * s.qd
         if c.posture_in_nullspace:
-            N = np.eye(NQ) - np.linalg.pinv(s.J) @ s.J
+            N = nullspace_projector(s.J)
             NMinv = N @ Minv
             M2 = NMinv.T @ NMinv
         else:

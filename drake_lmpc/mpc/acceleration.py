@@ -79,10 +79,11 @@ class AccelerationMPC(CondensedMpc):
         no motion planned; callers keep their previous plan (see TangentSpaceMPC).
         """
         X0 = lie.as_pose(X, "X")
+        Xt = lie.as_pose(X_target, "X_target")
         v = finite_vector("v", v, 6)
         if a_prev is not None:
             a_prev = finite_vector("a_prev", a_prev, 6)
-        xi_t = self.lift_target(X0, X_target)
+        xi_t = lie.se3_log_near(lie._inv(X0) @ Xt, self._phi_hint)
         h = self.config.horizon_steps
         x0 = np.concatenate((np.zeros(6), v))
         X_goal = np.tile(np.concatenate((xi_t, np.zeros(6))), h)

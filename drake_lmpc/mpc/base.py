@@ -98,28 +98,20 @@ class CondensedMpc:
         qp.set_dynamics(A, B)
         P, R = self._stage_weights()
         H, f = qp.cost(x0, X_target, P, R)
-        sets = self._box_sets()
+        # the configuration's boxes first, as they are (their rows are cached), then the
+        # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
+        items = list(self._box_sets().items())
         if constraints is not None:
             self._validate(constraints)
-            sets = sets.intersect(constraints)
-        items = list(sets.items())
+            items += list(constraints.items())
         # the first rate step runs over the time since u_prev was applied, when known
-        G, lo, hi = qp.constraints(items, x0, u_prev, elapsed)
-        # unit-norm rows: solver tolerances then mean the same thing for every constraint,
-        # whatever the units of its variable (OSQP's residuals are absolute)
-        if G.shape[0]:
-            scale = np.linalg.norm(G, axis=1)
-            scale[scale == 0.0] = 1.0
-            Gs, his = G / scale[:, None], hi / scale
-        else:
-            Gs, his = G, hi
+        G, hi, scale = qp.constraints(items, x0, u_prev, elapsed)
+        lo = np.full(hi.shape, -np.inf)
         guess = self._warm_start(elapsed)
-        out = self._checked(
-            self._backend, self.config.solver.solver, H, f, Gs, lo, his, guess, G, hi
-        )
-        if not out.status == "ok" and self._fallback is not None:
+        out = self._checked(self._backend, self.config.solver.solver, H, f, G, lo, hi, guess, scale)
+        if out.status != "ok" and self._fallback is not None:
             second = self._checked(
-                self._fallback, self.config.solver.fallback, H, f, Gs, lo, his, guess, G, hi
+                self._fallback, self.config.solver.fallback, H, f, G, lo, hi, guess, scale
             )
             second.solve_time += out.solve_time
             if second.status == "ok" or out.U is None:
@@ -128,16 +120,21 @@ class CondensedMpc:
             self._U_prev = out.U.copy()
         return out
 
-    def _checked(self, backend, name, H, f, Gs, lo, his, guess, G, hi) -> SolveOutcome:
-        """Solve and verify: a solution outside its constraints is a failure."""
-        result = backend.solve(H, f, Gs, lo, his, guess)
+    def _checked(self, backend, name, H, f, G, lo, hi, guess, scale) -> SolveOutcome:
+        """Solve and verify: a solution outside its constraints is a failure. The excess is
+        measured in the constraint's own units, relative to max(1, |bound|)."""
+        result = backend.solve(H, f, G, lo, hi, guess)
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x
         if not np.isfinite(U).all():
             return SolveOutcome(None, "non_finite_solution", result.solve_time, np.inf, name)
-        excess = (G @ U - hi) / np.maximum(1.0, np.abs(hi)) if G.shape[0] else np.zeros(0)
-        violation = float(excess.max()) if excess.size else 0.0
+        if G.shape[0]:
+            bound = hi * scale
+            excess = (G @ U - hi) * scale / np.maximum(1.0, np.abs(bound))
+            violation = float(excess.max())
+        else:
+            violation = 0.0
         if violation > self.config.solver.feasibility_tol:
             return SolveOutcome(None, "constraint_violation", result.solve_time, violation, name)
         return SolveOutcome(U, "ok", result.solve_time, violation, name)

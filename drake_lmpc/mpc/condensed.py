@@ -82,6 +82,8 @@ class CondensedQp:
         self.A_hat = self.B_hat = None
         self._H_key = None
         self._H = None
+        self._map_cache: dict = {}
+        self._row_cache: dict = {}
 
     # ---------------------------------------------------------------- dynamics and cost
     def set_dynamics(self, A, B) -> None:
@@ -108,76 +110,112 @@ class CondensedQp:
         return (self.A_hat @ U + self.B_hat @ x0).reshape(self.h, self.nx)
 
     # ---------------------------------------------------------------- constraints
-    def rows(self, name: str, sets, x0, u_prev=None, first_rate_dt: float | None = None):
-        """``(G, hi)`` rows of ``G U <= hi`` for one polyhedron (all steps) or one per step.
-
-        The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
-        time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
-        """
+    def _maps(self, name: str, first: bool, dt0: float) -> np.ndarray:
+        """``M`` (n_steps, dim, h·nu): U → the constrained variable at each step (cached)."""
+        key = (name, first, dt0, self._AB_key if self.channels[name].kind == "state" else None)
+        M = self._map_cache.get(key)
+        if M is not None:
+            return M
         ch = self.channels[name]
         h, nu = self.h, self.nu
-        n_steps = {"state": h, "input": h, "rate": h - 1 + (u_prev is not None)}[ch.kind]
-        if n_steps <= 0:
-            return np.zeros((0, h * nu)), np.zeros(0)
-        per_step = isinstance(sets, tuple)
-        if per_step and len(sets) != n_steps:
-            raise ValueError(
-                f"constraint on {name!r}: expected {n_steps} per-step polyhedra, got {len(sets)}"
-            )
-        Gs, his = [], []
-        # M_k maps U to the constrained variable at step k; c_k is its constant part.
         if ch.kind == "state":
-            sel = ch.rows
-            M = self.A_hat.reshape(h, self.nx, h * nu)[:, sel, :]
-            c = (self.B_hat @ x0).reshape(h, self.nx)[:, sel]
+            M = self.A_hat.reshape(h, self.nx, h * nu)[:, ch.rows, :].copy()
         elif ch.kind == "input":
             M = np.zeros((h, nu, h * nu))
             for k in range(h):
                 M[k, :, k * nu : (k + 1) * nu] = np.eye(nu)
-            c = np.zeros((h, nu))
         else:
-            first = u_prev is not None
-            M = np.zeros((n_steps, nu, h * nu))
-            c = np.zeros((n_steps, nu))
+            M = np.zeros((h - 1 + first, nu, h * nu))
             eye = np.eye(nu)
             i = 0
             if first:
-                dt0 = self.durations[0] if first_rate_dt is None else first_rate_dt
                 M[0, :, :nu] = eye / dt0
-                c[0] = -np.asarray(u_prev, dtype=float) / dt0
                 i = 1
             for k in range(h - 1):
                 M[i + k, :, k * nu : (k + 1) * nu] = -eye / self._rate_dt[k]
                 M[i + k, :, (k + 1) * nu : (k + 2) * nu] = eye / self._rate_dt[k]
-        dim = M.shape[1]
-        if not per_step:
-            P: Polyhedron = sets
-            if P.dim != dim:
-                raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
-            G = np.matmul(P.C, M).reshape(-1, h * nu)
-            hi = (P.d[None, :] - c @ P.C.T).reshape(-1)
-            return G, hi
-        for k, P in enumerate(sets):
-            if P.dim != dim:
-                raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D, got {P.dim}-D")
-            Gs.append(P.C @ M[k])
-            his.append(P.d - P.C @ c[k])
-        return np.vstack(Gs), np.concatenate(his)
+        if len(self._map_cache) > 32:
+            self._map_cache.clear()
+        self._map_cache[key] = M
+        return M
+
+    def _offsets(self, name: str, x0, u_prev, dt0) -> np.ndarray:
+        """``c`` (n_steps, dim): the constrained variable's part that does not depend on U."""
+        ch = self.channels[name]
+        if ch.kind == "state":
+            return (self.B_hat @ x0).reshape(self.h, self.nx)[:, ch.rows]
+        n = self.h if ch.kind == "input" else self.h - 1 + (u_prev is not None)
+        c = np.zeros((n, self.nu))
+        if ch.kind == "rate" and u_prev is not None:
+            c[0] = -np.asarray(u_prev, dtype=float) / dt0
+        return c
+
+    def rows(self, name: str, sets, x0, u_prev=None, first_rate_dt: float | None = None):
+        """``(G, hi, scale)``: unit-norm rows ``G U <= hi`` (row norms ``scale``) for one
+        polyhedron at every step or one per step. Rows with ``d = +inf`` are dropped.
+
+        The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
+        time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
+        Unit-norm rows make solver tolerances mean the same for every constraint, whatever
+        its variable's units. A polyhedron used again (the configuration's boxes) reuses
+        its rows; only the right-hand side is recomputed.
+        """
+        ch = self.channels[name]
+        first = ch.kind == "rate" and u_prev is not None
+        dt0 = float(self.durations[0] if first_rate_dt is None else first_rate_dt)
+        M = self._maps(name, first, dt0 if first else 0.0)
+        n_steps, dim = M.shape[0], M.shape[1]
+        if n_steps == 0:
+            return np.zeros((0, self.h * self.nu)), np.zeros(0), np.zeros(0)
+        c = self._offsets(name, x0, u_prev, dt0)
+        if isinstance(sets, tuple):
+            if len(sets) != n_steps:
+                raise ValueError(
+                    f"constraint on {name!r}: expected {n_steps} per-step polyhedra, "
+                    f"got {len(sets)}"
+                )
+            Gs, ds = [], []
+            for k, P in enumerate(sets):
+                if P.dim != dim:
+                    raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D")
+                keep = np.isfinite(P.d)
+                Gs.append(P.C[keep] @ M[k])
+                ds.append(P.d[keep] - P.C[keep] @ c[k])
+            G, hi = np.vstack(Gs), np.concatenate(ds)
+            scale = np.linalg.norm(G, axis=1)
+            scale[scale == 0.0] = 1.0
+            return G / scale[:, None], hi / scale, scale
+        P: Polyhedron = sets
+        if P.dim != dim:
+            raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
+        key = (id(P), name, first, dt0 if first else 0.0, self._AB_key)
+        hit = self._row_cache.get(key)
+        if hit is None or hit[0] is not P:
+            keep = np.isfinite(P.d)
+            C = P.C[keep]
+            G = np.matmul(C, M).reshape(-1, self.h * self.nu)
+            scale = np.linalg.norm(G, axis=1)
+            scale[scale == 0.0] = 1.0
+            hit = (P, C, P.d[keep], G / scale[:, None], scale)
+            if len(self._row_cache) > 64:
+                self._row_cache.clear()
+            self._row_cache[key] = hit
+        _, C, d, G, scale = hit
+        hi = (d[None, :] - c @ C.T).reshape(-1) / scale
+        return G, hi, scale
 
     def constraints(self, items, x0, u_prev=None, first_rate_dt: float | None = None):
-        """Stack every ``(name, sets)`` into ``G, lo, hi`` (rows with hi = +inf dropped)."""
-        Gs, his = [], []
+        """Stack every ``(name, sets)`` into unit-norm rows ``G U <= hi`` and their norms."""
+        Gs, his, scales = [], [], []
         for name, sets in items:
             if name not in self.channels:
                 raise ValueError(
                     f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
                 )
-            G, hi = self.rows(name, sets, x0, u_prev, first_rate_dt)
-            keep = np.isfinite(hi)
-            Gs.append(G[keep])
-            his.append(hi[keep])
+            G, hi, scale = self.rows(name, sets, x0, u_prev, first_rate_dt)
+            Gs.append(G)
+            his.append(hi)
+            scales.append(scale)
         if not Gs:
             return np.zeros((0, self.h * self.nu)), np.zeros(0), np.zeros(0)
-        G = np.vstack(Gs)
-        hi = np.concatenate(his)
-        return G, np.full(hi.shape, -np.inf), hi
+        return np.vstack(Gs), np.concatenate(his), np.concatenate(scales)

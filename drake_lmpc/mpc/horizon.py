@@ -51,13 +51,18 @@ class Horizon:
         n = self.times.shape[0]
         if self.poses.shape != (n, 4, 4) or self.twists.shape != (n, 6):
             raise ValueError("Horizon: poses and twists must have one row per knot time")
-        # δ_k of (4.59), once per horizon so that sampling costs one exp
-        deltas = np.array(
-            [lie._se3_log(lie._inv(self.poses[k]) @ self.poses[k + 1]) for k in range(n - 1)]
-        )
-        object.__setattr__(self, "_deltas", deltas)
-        for a in (self.times, self.poses, self.twists, self.accelerations, self.jerks, deltas):
+        for a in (self.times, self.poses, self.twists, self.accelerations, self.jerks):
             a.setflags(write=False)
+        # δ_k of (4.59), computed when an interval is first sampled: a re-planning loop
+        # samples only the first interval of each horizon
+        object.__setattr__(self, "_deltas", [None] * (n - 1))
+
+    def _delta(self, k: int) -> np.ndarray:
+        d = self._deltas[k]
+        if d is None:
+            d = lie._se3_log(lie._inv(self.poses[k]) @ self.poses[k + 1])
+            self._deltas[k] = d
+        return d
 
     def __deepcopy__(self, memo):
         # immutable: Drake's abstract state copies values by deepcopy, so share instead
@@ -78,7 +83,21 @@ class Horizon:
     def sample_pose(self, t: float) -> np.ndarray:
         """``X(t) = X_k exp(α δ_k)`` with ``δ_k = log(X_k⁻¹ X_{k+1})`` (4.59), as 4×4."""
         k, alpha = _lerp_index(self.times, t)
-        return self.poses[k] @ lie._se3_exp(alpha * self._deltas[k])
+        return self.poses[k] @ lie._se3_exp(alpha * self._delta(k))
+
+    def sample_twist(self, t: float) -> np.ndarray:
+        """The twist of :meth:`sample` alone (4.58)."""
+        k, alpha = _lerp_index(self.times, t)
+        return self.twists[k] + alpha * (self.twists[k + 1] - self.twists[k])
+
+    def sample_acceleration(self, t: float) -> np.ndarray:
+        """The acceleration of :meth:`sample` alone."""
+        k, alpha = _lerp_index(self.times, t)
+        if self.acceleration_interpolation == "linear":
+            return self.accelerations[k] + alpha * (
+                self.accelerations[k + 1] - self.accelerations[k]
+            )
+        return self.accelerations[k + 1] if alpha >= 1.0 else self.accelerations[k]
 
     def sample(self, t: float) -> tuple[RigidTransform, np.ndarray, np.ndarray]:
         """``(X, v, v̇)`` at ``t`` seconds after the solve; before 0 the first knot, past the
@@ -88,14 +107,11 @@ class Horizon:
         interval (``"hold"``, the model the plan was optimised with, 4.45–4.46, under which
         the lerp of the twist is exact) or interpolated linearly (``"linear"``, 4.58).
         """
-        k, alpha = _lerp_index(self.times, t)
-        X = self.poses[k] @ lie._se3_exp(alpha * self._deltas[k])
-        v = self.twists[k] + alpha * (self.twists[k + 1] - self.twists[k])
-        if self.acceleration_interpolation == "linear":
-            a = self.accelerations[k] + alpha * (self.accelerations[k + 1] - self.accelerations[k])
-        else:
-            a = self.accelerations[k + 1] if alpha >= 1.0 else self.accelerations[k]
-        return RigidTransform(X), v, a
+        return (
+            RigidTransform(self.sample_pose(t)),
+            self.sample_twist(t),
+            self.sample_acceleration(t),
+        )
 
 
 @dataclass(frozen=True, eq=False)

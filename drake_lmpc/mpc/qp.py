@@ -83,7 +83,9 @@ class DrakeQp:
                 SolutionResult.kDualInfeasible: "dual_infeasible",
             }.get(status, str(status).split(".")[-1])
             return QpResult(None, False, name, dt)
-        return QpResult(np.asarray(result.GetSolution(self.u)), True, "ok", dt)
+        # the program holds only u, in order: the raw decision vector is u (and far cheaper
+        # to read than GetSolution on a variable array)
+        return QpResult(np.array(result.get_x_val()), True, "ok", dt)
 
 
 class DaqpQp:

@@ -178,7 +178,7 @@ class TangentSpaceMPC(LeafSystem):
         hz_old, age = self._followed(context)
         elapsed = age if age > 0 else None
         if self._uses_acceleration:
-            _, _, a_prev = hz_old.sample(age)
+            a_prev = hz_old.sample_acceleration(age)
             hz = self.mpc.solve(X, v, Xt, a_prev=a_prev, constraints=constraints, elapsed=elapsed)
         else:
             hz = self.mpc.solve(X, v, Xt, constraints=constraints, elapsed=elapsed)
@@ -205,11 +205,11 @@ class TangentSpaceMPC(LeafSystem):
 
     def _calc_twist(self, context, output: BasicVector):
         hz, age = self._followed(context)
-        output.SetFromVector(hz.sample(age)[1])
+        output.SetFromVector(hz.sample_twist(age))
 
     def _calc_acceleration(self, context, output: BasicVector):
         hz, age = self._followed(context)
-        output.SetFromVector(hz.sample(age)[2])
+        output.SetFromVector(hz.sample_acceleration(age))
 
     def _calc_status(self, context, output: BasicVector):
         s = context.get_discrete_state(self._status_index).get_value()

@@ -1,0 +1,748 @@
+"""Time-optimality of the re-planning MPCs against ruckig (thesis Fig 3.7, §3.4.2; §4.4).
+
+Part A — Fig 3.7. A 1-DoF Cartesian motion along x (0.3 m, rest to rest) re-planned
+by the full 6-DoF MPCs, beside ruckig's jerk-limited time-optimal trajectory under the
+same limits. The thesis's Fig 3.7 text gives the velocity MPC's grid (h = 15 steps of
+5 ms, 75 ms) and its 50 Hz re-planning, not the limits; we use the linear limits of
+Table 4.2 (0.2 m/s, 2 m/s², 1000 m/s³) for every planner. Three planners:
+
+- the velocity MPC (3.46–3.50), uniform grid (``first_step_fraction = 1``), twist and
+  twist-rate boxes (3.49), re-planned every 20 ms; its planned twist ``Horizon.sample``
+  (the knot twists interpolated linearly, 4.58) is applied at every 1 ms substep and the
+  pose integrated exactly, ``X ← X exp(Δt v)`` (3.41);
+- the acceleration MPC (4.45–4.57) with the library's default configuration (h = 5,
+  T = 0.15 s, shortened first interval, held accelerations), re-planned at 50 Hz too;
+- the same with :meth:`MpcConfig.thesis` (uniform grid, weights of 4.30 / Table 5.2,
+  accelerations interpolated by 4.58).
+
+The acceleration MPCs' planned acceleration is integrated exactly on SE(3) at every 1 ms
+substep, ``X ← X exp(Δt v + Δt²/2 a)``, ``v ← v + Δt a`` (the model 4.45–4.46 the plan
+was made with).
+
+Part B — the 6-DoF case (§4.4's free-floating end effector). Pose targets 0.3–0.5 m and
+0.6–1 rad away (:data:`POSE_TARGETS`) under all of Table 4.2, re-planned every 10 ms,
+against ruckig run on the six tangent coordinates ``ξ = log(X0⁻¹ Xt)`` (3.44) with the
+same per-component limits; ruckig synchronises the DoFs so that they all arrive at once.
+
+Metrics (each run):
+
+- ``settle_time_s``: the first time after which the end effector stays within
+  ``1 mm`` (and, in part B, ``0.01 rad``) of the target until the end of the run; ruckig's
+  trajectory is sampled on the same 1 ms grid and judged with the same tolerance.
+  ``ratio_to_ruckig`` is the quotient of the two settle times;
+  ``ratio_to_ruckig_duration`` divides by ruckig's full duration instead (slightly
+  kinder, since ruckig enters the tolerance before it ends).
+- ``violation``: the largest ``|y|/y_max − 1`` over components and time of the twist
+  (``velocity``), its derivative (``acceleration``) and jerk, for the executed motion on
+  the 1 ms grid (finite differences of the applied signal) and for every planned horizon
+  (knot values, the first rate step against the applied value); ≤ 0 means no violation.
+  ``max_constrained`` is the largest over what the planner bounds: the velocity MPC has no
+  jerk bound (the thesis says so of Fig 3.7), so its jerk is reported but not counted.
+
+The QPs are solved with DAQP (dense dual active set), the fastest backend here; Clarabel
+is its fallback (``fallback_solves`` counts its use, ``failures`` the solves that failed
+both, after which the previous plan is followed, as ``TangentSpaceMPC`` does).
+
+Executed-rate bound. The first rate row of each MPC bounds ``(u_0 − u_prev)/elapsed``.
+At re-planning the applied signal jumps from the last value of the old plan to ``u_0``
+between two 1 ms substeps, so we pass ``elapsed = Δt`` (1 ms): the jump is then bounded
+as the 1 kHz executed motion sees it. Passing the re-planning period instead lets the
+velocity MPC jump its twist by ``a_max · 20 ms`` in one substep (40 m/s² executed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import ruckig
+
+from drake_lmpc import lie
+from drake_lmpc.mpc import AccelerationMPC, MpcConfig, SolverSettings, VelocityMPC
+from drake_lmpc.mpc.config import TABLE_4_2_A_MAX, TABLE_4_2_J_MAX, TABLE_4_2_V_MAX
+
+__all__ = [
+    "DAQP",
+    "LIMITS",
+    "POSE_TARGETS",
+    "ClosedLoopRun",
+    "PoseTarget",
+    "acceleration_mpc_configs",
+    "config_dict",
+    "limit_excess",
+    "pose_errors",
+    "ruckig_reference",
+    "run_fig_3_7",
+    "run_pose_targets",
+    "run_time_optimality",
+    "sample_reference",
+    "settle_time",
+    "simulate_acceleration_mpc",
+    "simulate_velocity_mpc",
+    "target_pose",
+    "velocity_mpc_config",
+]
+
+DAQP = SolverSettings(solver="daqp")
+"""DAQP for speed; Clarabel (the library default fallback) if it fails."""
+
+LIMITS = {
+    "v_max": np.array(TABLE_4_2_V_MAX),
+    "a_max": np.array(TABLE_4_2_A_MAX),
+    "j_max": np.array(TABLE_4_2_J_MAX),
+}
+"""Table 4.2, ``[linear; angular]``: v 0.2 m/s / 0.8 rad/s, v̇ 2 m/s² / 5 rad/s²,
+v̈ 1000 m/s³ / 3000 rad/s³."""
+
+DT = 1e-3  # the 1 kHz Cartesian state update of §3.4.2
+LIN_TOL = 1e-3  # m
+ANG_TOL = 1e-2  # rad
+
+
+@dataclass(frozen=True)
+class PoseTarget:
+    """``X_t`` relative to the start pose X0 = I: ``p_t = displacement · direction``,
+    ``R_t = exp(rotation · axis)``, so ``‖p_t‖ = displacement`` and the rotation angle is
+    ``rotation``."""
+
+    name: str
+    displacement_m: float
+    rotation_rad: float
+    direction: tuple[float, float, float]
+    axis: tuple[float, float, float]
+
+
+POSE_TARGETS: tuple[PoseTarget, ...] = (
+    # the DESIGN.md prototype's target: a translation in the plane of the rotation
+    PoseTarget("target-1", 0.3, 0.6, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    PoseTarget("target-2", 0.4, 0.8, (1.0, -1.0, 0.5), (0.3, 1.0, -0.2)),
+    PoseTarget("target-3", 0.5, 1.0, (-0.4, 0.7, -0.6), (1.0, 0.5, 0.8)),
+)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v)
+
+
+def target_pose(spec: PoseTarget) -> np.ndarray:
+    """``X_t`` of ``spec`` (4×4) from X0 = I. The MPC lifts at the current pose (4.47), so
+    its behaviour does not depend on where the world frame is."""
+    X = np.eye(4)
+    X[:3, :3] = lie.so3_exp(spec.rotation_rad * _unit(spec.axis))
+    X[:3, 3] = spec.displacement_m * _unit(spec.direction)
+    return X
+
+
+# --------------------------------------------------------------------------- configs
+
+
+def velocity_mpc_config(solver: SolverSettings = DAQP) -> MpcConfig:
+    """Fig 3.7's velocity MPC: h = 15, T = 5 ms (75 ms), the thesis's uniform grid, twist
+    and twist-rate boxes of Table 4.2 (3.49), cost (3.47) with the default γ."""
+    return MpcConfig(
+        horizon_steps=15,
+        step_duration=5e-3,
+        first_step_fraction=1.0,
+        v_max=LIMITS["v_max"],
+        a_max=LIMITS["a_max"],
+        j_max=None,  # (3.49) has no jerk bound
+        solver=solver,
+    )
+
+
+def acceleration_mpc_configs(solver: SolverSettings = DAQP) -> dict[str, MpcConfig]:
+    """The acceleration MPC's library default (h = 5, T = 0.15 s) and the thesis's literal
+    preset (:meth:`MpcConfig.thesis`), both with Table 4.2's boxes."""
+    return {"default": MpcConfig(solver=solver), "thesis": MpcConfig.thesis(solver=solver)}
+
+
+def config_dict(config: MpcConfig) -> dict:
+    def vec(x):
+        return None if x is None else [float(v) for v in x]
+
+    return {
+        "horizon_steps": config.horizon_steps,
+        "step_duration_s": config.step_duration,
+        "first_step_fraction": config.first_step_fraction,
+        "horizon_duration_s": config.horizon_duration,
+        "acceleration_interpolation": config.acceleration_interpolation,
+        "v_max": vec(config.v_max),
+        "a_max": vec(config.a_max),
+        "j_max": vec(config.j_max),
+        "weights": config.weights.as_dict(),
+        "solver": config.solver.solver,
+        "fallback": config.solver.fallback,
+    }
+
+
+# --------------------------------------------------------------------------- ruckig
+
+
+def ruckig_reference(delta, v_max, a_max, j_max) -> ruckig.Trajectory:
+    """Ruckig's time-optimal rest-to-rest trajectory from 0 to ``delta`` (one DoF per
+    component), with the DoFs time-synchronised (ruckig's default)."""
+    delta = np.atleast_1d(np.asarray(delta, dtype=float))
+    n = delta.size
+    otg = ruckig.Ruckig(n)
+    inp = ruckig.InputParameter(n)
+    inp.current_position = [0.0] * n
+    inp.current_velocity = [0.0] * n
+    inp.current_acceleration = [0.0] * n
+    inp.target_position = delta.tolist()
+    inp.target_velocity = [0.0] * n
+    inp.target_acceleration = [0.0] * n
+    inp.max_velocity = [float(x) for x in np.broadcast_to(v_max, n)]
+    inp.max_acceleration = [float(x) for x in np.broadcast_to(a_max, n)]
+    inp.max_jerk = [float(x) for x in np.broadcast_to(j_max, n)]
+    traj = ruckig.Trajectory(n)
+    res = otg.calculate(inp, traj)
+    if res != ruckig.Result.Working:
+        raise RuntimeError(f"ruckig could not compute the reference: {res}")
+    return traj
+
+
+def sample_reference(traj: ruckig.Trajectory, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, velocity, acceleration at times ``t`` (held at rest past the end)."""
+    d = float(traj.duration)
+    out = [traj.at_time(min(float(tk), d)) for tk in np.asarray(t, dtype=float)]
+    p, v, a = (np.array([o[i] for o in out]) for i in range(3))
+    past = np.asarray(t) > d
+    v[past] = 0.0
+    a[past] = 0.0
+    return p, v, a
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopRun:
+    """A kinematic re-planning run on the ``dt`` grid ``t_i = i·dt``, i = 0…N.
+
+    ``poses`` (N+1, 4, 4) at t_i; ``twists`` (N+1, 6) the body twist at t_i (velocity
+    MPC: the twist applied over [t_i, t_i+dt), the last one repeated; acceleration MPC:
+    the state, linear in between); ``accelerations`` and ``jerks`` (N, 6) over
+    [t_i, t_i+dt) (velocity MPC: finite differences of the applied twist; acceleration
+    MPC: the applied acceleration and its finite difference), from rest.
+    ``planned``: the largest ``|y|/y_max − 1`` over every planned horizon per quantity.
+    """
+
+    t: np.ndarray
+    poses: np.ndarray
+    twists: np.ndarray
+    accelerations: np.ndarray
+    jerks: np.ndarray
+    planned: dict
+    solves: int
+    failures: int
+    fallback_solves: int
+    solve_times: np.ndarray  # QP time per solve (s)
+    call_times: np.ndarray  # wall time of each MPC.solve call (s)
+
+
+def limit_excess(values, bound) -> float:
+    """``max |y_i| / y_max,i − 1`` over rows and components (−1 for no rows; ≤ 0: none)."""
+    values = np.asarray(values, dtype=float).reshape(-1, len(bound))
+    if values.shape[0] == 0:
+        return -1.0
+    return float(np.max(np.abs(values) / np.asarray(bound, dtype=float)) - 1.0)
+
+
+def _update(planned: dict, name: str, values, bound) -> None:
+    if bound is not None:
+        planned[name] = max(planned.get(name, -1.0), limit_excess(values, bound))
+
+
+def simulate_velocity_mpc(
+    mpc: VelocityMPC,
+    X0,
+    X_target,
+    duration: float,
+    *,
+    replan_period: float = 0.02,
+    dt: float = DT,
+) -> ClosedLoopRun:
+    """Re-plan every ``replan_period`` (Fig 3.7: 50 Hz) and apply the planned twist.
+
+    At each substep the twist ``Horizon.sample(t − t_plan)`` is held over dt and the pose
+    integrated exactly, ``X ← X exp(dt v)`` (3.41). The MPC is given the twist applied last
+    and ``elapsed = dt`` (see the module docstring).
+    """
+    cfg = mpc.config
+    steps = _steps(duration, replan_period, dt)
+    per_plan = round(replan_period / dt)
+    X = np.array(X0, dtype=float)
+    v_applied = np.zeros(6)
+    poses, twists = [X.copy()], []
+    planned: dict = {}
+    solve_times, call_times = [], []
+    failures = fallbacks = 0
+    mpc.reset()
+    hz, t_plan = None, 0.0
+    for i in range(steps):
+        if i % per_plan == 0:
+            started = time.perf_counter()
+            new = mpc.solve(X, v_applied, X_target, elapsed=dt)
+            call_times.append(time.perf_counter() - started)
+            solve_times.append(new.solve_time)
+            if new.ok:
+                hz, t_plan = new, i * dt
+                fallbacks += new.solver != cfg.solver.solver
+                U = new.twists[:-1]
+                _update(planned, "velocity", U, cfg.v_max)
+                rates = np.vstack(
+                    ((U[0] - v_applied) / dt, np.diff(U, axis=0) / cfg.step_durations[:-1, None])
+                )
+                _update(planned, "acceleration", rates, cfg.a_max)
+            else:
+                failures += 1
+        v_applied = np.zeros(6) if hz is None else np.asarray(hz.sample(i * dt - t_plan)[1])
+        X = X @ lie._se3_exp(dt * v_applied)
+        poses.append(X.copy())
+        twists.append(v_applied.copy())
+    twists = np.array(twists)
+    acc = np.diff(np.vstack((np.zeros(6), twists)), axis=0) / dt
+    jerk = np.diff(np.vstack((np.zeros(6), acc)), axis=0) / dt
+    return ClosedLoopRun(
+        dt * np.arange(steps + 1),
+        np.array(poses),
+        np.vstack((twists, twists[-1:])),
+        acc,
+        jerk,
+        planned,
+        len(solve_times),
+        failures,
+        fallbacks,
+        np.array(solve_times),
+        np.array(call_times),
+    )
+
+
+def simulate_acceleration_mpc(
+    mpc: AccelerationMPC,
+    X0,
+    X_target,
+    duration: float,
+    *,
+    replan_period: float = 0.01,
+    dt: float = DT,
+) -> ClosedLoopRun:
+    """Re-plan every ``replan_period`` and integrate the planned acceleration exactly.
+
+    At each substep ``a = Horizon.sample(t − t_plan)`` (held or interpolated by 4.58, as
+    the configuration says) is held over dt: ``X ← X exp(dt v + dt²/2 a)``,
+    ``v ← v + dt a`` (4.45–4.46). The MPC gets the measured twist, the acceleration applied
+    last and ``elapsed = dt`` (see the module docstring).
+    """
+    cfg = mpc.config
+    steps = _steps(duration, replan_period, dt)
+    per_plan = round(replan_period / dt)
+    X = np.array(X0, dtype=float)
+    v = np.zeros(6)
+    a = np.zeros(6)
+    poses, twists, accs = [X.copy()], [v.copy()], []
+    planned: dict = {}
+    solve_times, call_times = [], []
+    failures = fallbacks = 0
+    mpc.reset()
+    hz, t_plan = None, 0.0
+    for i in range(steps):
+        if i % per_plan == 0:
+            started = time.perf_counter()
+            new = mpc.solve(X, v, X_target, a_prev=a, elapsed=dt)
+            call_times.append(time.perf_counter() - started)
+            solve_times.append(new.solve_time)
+            if new.ok:
+                hz, t_plan = new, i * dt
+                fallbacks += new.solver != cfg.solver.solver
+                U = new.accelerations[:-1]
+                _update(planned, "velocity", new.twists[1:], cfg.v_max)
+                _update(planned, "acceleration", U, cfg.a_max)
+                rates = np.vstack(((U[0] - a) / dt, new.jerks[:-1]))
+                _update(planned, "jerk", rates, cfg.j_max)
+            else:
+                failures += 1
+        a = np.zeros(6) if hz is None else np.asarray(hz.sample(i * dt - t_plan)[2])
+        X = X @ lie._se3_exp(dt * v + 0.5 * dt * dt * a)
+        v = v + dt * a
+        poses.append(X.copy())
+        twists.append(v.copy())
+        accs.append(a.copy())
+    accs = np.array(accs)
+    jerk = np.diff(np.vstack((np.zeros(6), accs)), axis=0) / dt
+    return ClosedLoopRun(
+        dt * np.arange(steps + 1),
+        np.array(poses),
+        np.array(twists),
+        accs,
+        jerk,
+        planned,
+        len(solve_times),
+        failures,
+        fallbacks,
+        np.array(solve_times),
+        np.array(call_times),
+    )
+
+
+def _steps(duration: float, replan_period: float, dt: float) -> int:
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be finite and > 0, got {duration!r}")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+    per_plan = replan_period / dt
+    if not (per_plan >= 1 and abs(per_plan - round(per_plan)) < 1e-9):
+        raise ValueError(f"replan_period ({replan_period}) must be a multiple of dt ({dt})")
+    return math.ceil(duration / dt - 1e-9)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def pose_errors(poses, X_target) -> tuple[np.ndarray, np.ndarray]:
+    """``‖p − p_t‖`` (m) and ``‖log(R_tᵀ R)‖`` (rad) of each pose."""
+    poses = np.asarray(poses, dtype=float)
+    Xt = np.asarray(X_target, dtype=float)
+    lin = np.linalg.norm(poses[:, :3, 3] - Xt[:3, 3], axis=1)
+    ang = np.array([np.linalg.norm(lie.so3_log(Xt[:3, :3].T @ X[:3, :3])) for X in poses])
+    return lin, ang
+
+
+def settle_time(t, lin, ang=None, lin_tol: float = LIN_TOL, ang_tol: float = ANG_TOL):
+    """``(reach, settle)``: the first time within tolerance (``None``: never), and the first
+    time after which it stays within tolerance to the end of ``t`` (``None`` if it is
+    outside at the end)."""
+    t = np.asarray(t, dtype=float)
+    out = np.asarray(lin) > lin_tol
+    if ang is not None:
+        out |= np.asarray(ang) > ang_tol
+    inside = np.flatnonzero(~out)
+    reach = float(t[inside[0]]) if inside.size else None
+    if out[-1]:
+        return reach, None
+    bad = np.flatnonzero(out)
+    return reach, float(t[0]) if bad.size == 0 else float(t[bad[-1] + 1])
+
+
+def _run_metrics(run: ClosedLoopRun, lin, ang, cfg: MpcConfig, ref_settle, ref_duration, kind):
+    reach, settle = settle_time(run.t, lin, ang)
+    executed = {
+        "velocity": limit_excess(run.twists, cfg.v_max),
+        "acceleration": limit_excess(run.accelerations, cfg.a_max),
+        "jerk": limit_excess(run.jerks, LIMITS["j_max"] if cfg.j_max is None else cfg.j_max),
+    }
+    constrained = ["velocity", "acceleration"] + ([] if kind == "velocity" else ["jerk"])
+    planned = {k: run.planned.get(k) for k in ("velocity", "acceleration", "jerk")}
+    worst = max(
+        max(executed[k] for k in constrained),
+        max(planned[k] for k in constrained if planned[k] is not None),
+    )
+    return {
+        "mpc": kind,
+        "config": config_dict(cfg),
+        "time_to_reach_s": reach,
+        "settle_time_s": settle,
+        "settled": settle is not None,
+        "ratio_to_ruckig": None if settle is None else settle / ref_settle,
+        "ratio_to_ruckig_duration": None if settle is None else settle / ref_duration,
+        # first entry into the tolerance: the settle time less any final overshoot
+        "reach_ratio_to_ruckig": None if reach is None else reach / ref_settle,
+        "final_error": {"linear_m": float(lin[-1]), "angular_rad": float(ang[-1])},
+        "run_duration_s": float(run.t[-1]),
+        "violation": {
+            "executed": executed,
+            "planned": planned,
+            "constrained": constrained,
+            "max_constrained": worst,
+        },
+        "peak_use": {
+            "velocity": (np.abs(run.twists).max(axis=0) / cfg.v_max).tolist(),
+            "acceleration": (np.abs(run.accelerations).max(axis=0) / cfg.a_max).tolist(),
+        },
+        "solves": run.solves,
+        "failures": run.failures,
+        "fallback_solves": int(run.fallback_solves),
+        "qp_time_ms": _ms_stats(run.solve_times),
+        "solve_call_ms": _ms_stats(run.call_times),
+    }
+
+
+def _ms_stats(x: np.ndarray) -> dict:
+    return {"median": float(1e3 * np.median(x)), "max": float(1e3 * np.max(x))}
+
+
+# --------------------------------------------------------------------------- part A
+
+
+def run_fig_3_7(
+    out_dir, *, distance: float = 0.3, duration_factor: float = 3.0, write: bool = True
+) -> dict:
+    """Part A (Fig 3.7): the 1-DoF motion along x; writes ``fig_3_7.png`` and returns the
+    metrics (``write=False`` skips the figure)."""
+    if not (math.isfinite(distance) and distance > 0):
+        raise ValueError(f"distance must be finite and > 0, got {distance!r}")
+    lin = slice(0, 1)
+    traj = ruckig_reference(
+        [distance], LIMITS["v_max"][lin], LIMITS["a_max"][lin], LIMITS["j_max"][lin]
+    )
+    T_ref = float(traj.duration)
+    duration = duration_factor * T_ref
+    t = DT * np.arange(math.ceil(duration / DT - 1e-9) + 1)
+    p_ref, v_ref, a_ref = sample_reference(traj, t)
+    _, ref_settle = settle_time(t, np.abs(p_ref[:, 0] - distance))
+
+    X0 = np.eye(4)
+    Xt = np.eye(4)
+    Xt[0, 3] = distance
+    runs, series = {}, {}
+    vcfg = velocity_mpc_config()
+    run = simulate_velocity_mpc(VelocityMPC(vcfg), X0, Xt, duration, replan_period=0.02)
+    runs["velocity_mpc"] = (run, vcfg, "velocity")
+    for name, cfg in acceleration_mpc_configs().items():
+        run = simulate_acceleration_mpc(AccelerationMPC(cfg), X0, Xt, duration, replan_period=0.02)
+        runs[f"acceleration_mpc_{name}"] = (run, cfg, "acceleration")
+
+    entries = {}
+    for name, (run, cfg, kind) in runs.items():
+        e_lin, e_ang = pose_errors(run.poses, Xt)
+        m = _run_metrics(run, e_lin, e_ang, cfg, ref_settle, T_ref, kind)
+        m["replan_period_s"] = 0.02
+        m["overshoot_m"] = float(max(0.0, run.poses[:, 0, 3].max() - distance))
+        m["off_axis_max_m"] = float(np.abs(run.poses[:, 1:3, 3]).max())
+        entries[name] = m
+        series[name] = run
+    metrics = {
+        "distance_m": distance,
+        "axis": "x (world = start frame)",
+        "limits": {"v_max_m_s": 0.2, "a_max_m_s2": 2.0, "j_max_m_s3": 1000.0},
+        "limits_source": "Table 4.2 linear (the Fig 3.7 text gives no limits)",
+        "tolerance_m": LIN_TOL,
+        "ruckig": {"duration_s": T_ref, "settle_time_s": ref_settle},
+        "runs": entries,
+    }
+    if write:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        _plot_fig_3_7(Path(out_dir) / "fig_3_7.png", t, (p_ref, v_ref, a_ref), series, distance)
+    return metrics
+
+
+# --------------------------------------------------------------------------- part B
+
+
+def run_pose_targets(
+    out_dir,
+    *,
+    targets: Sequence[PoseTarget] = POSE_TARGETS,
+    duration_factor: float = 3.0,
+    replan_period: float = 0.01,
+    write: bool = True,
+) -> dict:
+    """Part B: 6-DoF pose targets under Table 4.2, default and thesis configurations;
+    writes ``pose_targets.png`` and returns the metrics."""
+    if not targets:
+        raise ValueError("targets must hold at least one PoseTarget")
+    configs = acceleration_mpc_configs()
+    entries, series = [], []
+    for spec in targets:
+        Xt = target_pose(spec)
+        xi = lie.se3_log(Xt)
+        traj = ruckig_reference(xi, LIMITS["v_max"], LIMITS["a_max"], LIMITS["j_max"])
+        T_ref = float(traj.duration)
+        duration = duration_factor * T_ref
+        t = DT * np.arange(math.ceil(duration / DT - 1e-9) + 1)
+        xi_ref, xid_ref, _ = sample_reference(traj, t)
+        ref_poses = np.array([lie._se3_exp(x) for x in xi_ref])
+        r_lin, r_ang = pose_errors(ref_poses, Xt)
+        _, ref_settle = settle_time(t, r_lin, r_ang)
+        runs = {}
+        for name, cfg in configs.items():
+            run = simulate_acceleration_mpc(
+                AccelerationMPC(cfg), np.eye(4), Xt, duration, replan_period=replan_period
+            )
+            e_lin, e_ang = pose_errors(run.poses, Xt)
+            m = _run_metrics(run, e_lin, e_ang, cfg, ref_settle, T_ref, "acceleration")
+            m["error_at_ruckig_duration"] = {
+                "linear_m": float(np.interp(T_ref, run.t, e_lin)),
+                "angular_rad": float(np.interp(T_ref, run.t, e_ang)),
+            }
+            runs[name] = m
+            series.append((spec.name, name, run.t, e_lin, e_ang, run.twists))
+        series.append((spec.name, "ruckig", t, r_lin, r_ang, xid_ref))
+        entries.append(
+            {
+                "name": spec.name,
+                "displacement_m": spec.displacement_m,
+                "rotation_rad": spec.rotation_rad,
+                "direction": list(spec.direction),
+                "axis": list(spec.axis),
+                "xi": xi.tolist(),
+                "ruckig": {"duration_s": T_ref, "settle_time_s": ref_settle},
+                "runs": runs,
+            }
+        )
+    summary = {}
+    for name in configs:
+        ratios = [e["runs"][name]["ratio_to_ruckig"] for e in entries]
+        done = [r for r in ratios if r is not None]
+        summary[name] = {
+            "all_settled": len(done) == len(ratios),
+            "ratios": ratios,
+            "max_ratio": max(done) if len(done) == len(ratios) else None,
+            "mean_ratio": float(np.mean(done)) if done else None,
+            "max_violation": max(e["runs"][name]["violation"]["max_constrained"] for e in entries),
+            "failures": sum(e["runs"][name]["failures"] for e in entries),
+        }
+    metrics = {
+        "start_pose": "identity (free-floating end effector)",
+        "replan_period_s": replan_period,
+        "dt_s": DT,
+        "tolerance": {"linear_m": LIN_TOL, "angular_rad": ANG_TOL},
+        "limits": {k: v.tolist() for k, v in LIMITS.items()},
+        "reference": "ruckig on xi = log(X0^-1 Xt), per-component Table 4.2 limits, "
+        "time-synchronised DoFs",
+        "targets": entries,
+        "summary": summary,
+    }
+    if write:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        _plot_pose_targets(Path(out_dir) / "pose_targets.png", entries, series)
+    return metrics
+
+
+# --------------------------------------------------------------------------- study
+
+
+def run_time_optimality(
+    out_dir,
+    *,
+    distance: float = 0.3,
+    targets: Sequence[PoseTarget] = POSE_TARGETS,
+    duration_factor: float = 3.0,
+) -> dict:
+    """Run parts A and B and write ``metrics.json``, ``fig_3_7.png``, ``pose_targets.png``.
+
+    ``duration_factor``: each run lasts this many times ruckig's duration (a run that has
+    not settled by then reports ``settle_time_s = None``).
+    """
+    if not (math.isfinite(duration_factor) and duration_factor > 1.0):
+        raise ValueError(f"duration_factor must be finite and > 1, got {duration_factor!r}")
+    started = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {
+        "study": "time-optimality",
+        "thesis": "Fig 3.7 (section 3.4.2) and the chapter-4 pose MPC under Table 4.2",
+        "solver": "daqp (clarabel fallback)",
+        "fig_3_7": run_fig_3_7(out, distance=distance, duration_factor=duration_factor),
+        "pose_targets": run_pose_targets(out, targets=targets, duration_factor=duration_factor),
+    }
+    metrics["runtime_s"] = time.perf_counter() - started
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _figure(nrows, ncols, size):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)  # Agg, without touching pyplot's global backend
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
+
+
+_LABELS = {
+    "velocity_mpc": "velocity MPC (h=15, T=5 ms)",
+    "acceleration_mpc_default": "acceleration MPC, default (h=5, T=0.15 s)",
+    "acceleration_mpc_thesis": "acceleration MPC, thesis preset",
+    "default": "acceleration MPC, default",
+    "thesis": "acceleration MPC, thesis preset",
+    "ruckig": "ruckig (time-optimal)",
+}
+
+
+_COMPONENTS = ("v_x", "v_y", "v_z", "ω_x", "ω_y", "ω_z")
+
+
+def _plot_fig_3_7(path: Path, t, ref, series: dict, distance: float) -> None:
+    fig, axes = _figure(4, 1, (9, 11))
+    p_ref, v_ref, a_ref = ref
+    ax = axes[:, 0]
+    ax[0].plot(t, p_ref[:, 0], "k--", lw=1.5, label=_LABELS["ruckig"])
+    ax[1].plot(t, v_ref[:, 0], "k--", lw=1.5)
+    ax[2].plot(t, a_ref[:, 0], "k--", lw=1.5)
+    ax[3].semilogy(t, np.maximum(np.abs(p_ref[:, 0] - distance), 1e-7), "k--", lw=1.5)
+    for c, (name, run) in enumerate(series.items()):
+        style = {"color": f"C{c}", "lw": 1.1, "label": _LABELS[name]}
+        ax[0].plot(run.t, run.poses[:, 0, 3], **style)
+        ax[1].plot(run.t, run.twists[:, 0], **style)
+        ax[2].plot(run.t[:-1], run.accelerations[:, 0], **{**style, "lw": 0.8})
+        err = np.abs(run.poses[:, 0, 3] - distance)
+        ax[3].semilogy(run.t, np.maximum(err, 1e-7), **style)
+    for y, a in ((0.2, ax[1]), (2.0, ax[2])):
+        for s in (-1, 1):
+            a.axhline(s * y, color="0.5", lw=0.7, ls=":")
+    ax[3].axhline(LIN_TOL, color="0.5", lw=0.7, ls=":")
+    ax[2].set_ylim(-3.0, 3.0)
+    ax[3].set_ylim(1e-6, 1.0)
+    for a, label in zip(ax, ("x [m]", "v_x [m/s]", "v̇_x [m/s²]", "|x − x_t| [m]"), strict=True):
+        a.set_ylabel(label)
+        a.grid(alpha=0.3)
+    ax[-1].set_xlabel("time [s]")
+    ax[0].legend(fontsize=8, loc="lower right")
+    fig.suptitle(f"1-DoF motion of {distance:g} m along x re-planned at 50 Hz (Fig 3.7)")
+    fig.savefig(path, dpi=110)
+
+
+def _plot_pose_targets(path: Path, entries, series) -> None:
+    n = len(entries)
+    fig, axes = _figure(3, n, (5.5 * n, 10))
+    names = [e["name"] for e in entries]
+    colours = {"default": "C0", "thesis": "C1", "ruckig": "k"}
+    for target, kind, t, lin, ang, twist in series:
+        col = names.index(target)
+        style = {"color": colours[kind], "lw": 1.1, "label": _LABELS[kind]}
+        if kind == "ruckig":
+            style["ls"] = "--"
+        axes[0, col].semilogy(t, np.maximum(lin, 1e-7), **style)
+        axes[1, col].semilogy(t, np.maximum(ang, 1e-7), **style)
+        if kind != "thesis":  # the twist row compares the default MPC with ruckig's ξ̇
+            for i in range(6):
+                axes[2, col].plot(
+                    t,
+                    twist[:, i] / LIMITS["v_max"][i],
+                    color=f"C{i + 2}",
+                    lw=0.9,
+                    ls=style.get("ls", "-"),
+                    label=_COMPONENTS[i] if kind == "default" else None,
+                )
+    for col, e in enumerate(entries):
+        d = e["runs"]["default"]
+        ratio = d["ratio_to_ruckig"]
+        axes[0, col].set_title(
+            f"{e['name']}: {e['displacement_m']:g} m, {e['rotation_rad']:g} rad — default MPC "
+            + (f"{ratio:.2f}× ruckig" if ratio is not None else "not settled"),
+            fontsize=9,
+        )
+        axes[0, col].axhline(LIN_TOL, color="0.5", lw=0.7, ls=":")
+        axes[1, col].axhline(ANG_TOL, color="0.5", lw=0.7, ls=":")
+        axes[0, col].set_ylabel("linear error [m]")
+        axes[1, col].set_ylabel("angular error [rad]")
+        axes[2, col].set_ylabel("twist / v_max")
+        axes[2, col].set_title("solid: default MPC body twist, dashed: ruckig ξ̇", fontsize=8)
+        axes[2, col].set_xlabel("time [s]")
+        axes[2, col].set_ylim(-1.1, 1.1)
+        for row in range(3):
+            axes[row, col].grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[2, 0].legend(fontsize=7, ncol=2, loc="lower left")
+    fig.suptitle("6-DoF pose targets under Table 4.2, re-planned every 10 ms")
+    fig.savefig(path, dpi=100)
