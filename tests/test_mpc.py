@@ -291,9 +291,9 @@ def test_velocity_mpc_respects_bounds_and_converges():
         assert np.all(np.abs(hz.twists) <= config.v_max * (1 + 1e-6))
         rates = np.diff(np.vstack((v, hz.twists[:-1])), axis=0) / config.step_durations[:, None]
         assert np.all(np.abs(rates[1:]) <= config.a_max * (1 + 1e-6))
-        # apply the first twist for 20 ms at 1 ms resolution, like a kinematic robot
-        for _ in range(20):
-            _, v, _ = hz.sample(0.0)
+        # follow the planned twists for 20 ms at 1 ms resolution, like a kinematic robot
+        for i in range(20):
+            v = hz.sample_twist(i * 1e-3)
             X = X @ lie.se3_exp(1e-3 * v)
     assert np.linalg.norm(X[:3, 3] - X_TARGET[:3, 3]) < 2e-3
     assert np.linalg.norm(lie.lift(X_TARGET, X)[3:]) < 1e-2

@@ -87,7 +87,11 @@ class AccelerationMPC(CondensedMpc):
         h = self.config.horizon_steps
         x0 = np.concatenate((np.zeros(6), v))
         X_goal = np.tile(np.concatenate((xi_t, np.zeros(6))), h)
-        out = self._solve_qp(self._A, self._B, x0, X_goal, constraints, a_prev, elapsed)
+        # the first jerk step runs over the time since a_prev was applied: re-planned every
+        # control period, the executed acceleration then changes by at most j_max·elapsed
+        out = self._solve_qp(
+            self._A, self._B, x0, X_goal, constraints, a_prev, elapsed, first_rate_dt=elapsed
+        )
         times = self.config.knot_times
         if out.U is None:
             return _failed_horizon(X0, v, times, out.status, out.solve_time)

@@ -93,7 +93,11 @@ class CondensedMpc:
         return np.stack([np.interp(t, knots, U[:, i]) for i in range(nu)], axis=1).reshape(-1)
 
     # ------------------------------------------------------------- the solve
-    def _solve_qp(self, A, B, x0, X_target, constraints, u_prev, elapsed) -> SolveOutcome:
+    def _solve_qp(
+        self, A, B, x0, X_target, constraints, u_prev, elapsed, first_rate_dt=None
+    ) -> SolveOutcome:
+        """``first_rate_dt``: the duration of the first rate step (u_0 − u_prev)/dt; ``None``
+        for the first interval's duration."""
         qp = self._qp
         qp.set_dynamics(A, B)
         P, R = self._stage_weights()
@@ -104,8 +108,7 @@ class CondensedMpc:
         if constraints is not None:
             self._validate(constraints)
             items += list(constraints.items())
-        # the first rate step runs over the time since u_prev was applied, when known
-        G, hi, scale = qp.constraints(items, x0, u_prev, elapsed)
+        G, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
         lo = np.full(hi.shape, -np.inf)
         guess = self._warm_start(elapsed)
         out = self._checked(self._backend, self.config.solver.solver, H, f, G, lo, hi, guess, scale)
