@@ -55,6 +55,15 @@ def _chapter4_mpc() -> MpcConfig:
     return MpcConfig(solver=SolverSettings(solver="daqp"))
 
 
+def _chapter4_tsid() -> TsidConfig:
+    # Table 4.1 gains; DAQP (≈ 30 µs) rather than OSQP through MathematicalProgram
+    # (≈ 0.2 ms) so the 1 kHz loop has time for the MPC
+    return TsidConfig(
+        q_reg=HOME_Q,
+        solver=SolverSettings(solver="daqp", eps_abs=1e-7, eps_rel=1e-7, fallback="osqp"),
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class CascadeConfig:
     """The ch. 4 cascade: plant step, MPC (+ its update period), TSID, initial joints,
@@ -67,7 +76,7 @@ class CascadeConfig:
     time_step: float = 1e-3
     mpc: MpcConfig = field(default_factory=_chapter4_mpc)
     mpc_period: float = 1e-3
-    tsid: TsidConfig = field(default_factory=lambda: TsidConfig(q_reg=HOME_Q))
+    tsid: TsidConfig = field(default_factory=lambda: _chapter4_tsid())
     q0: object = tuple(HOME_Q)
     workspace_sources: tuple = ()
     max_humans: int = 1
@@ -161,9 +170,11 @@ def _plant_with_panda(builder, time_step, q0, meshcat):
     return plant, model
 
 
-def _common(builder, plant, model, mpc_system, sources, max_humans):
-    """Sensor, analyzer, wrench input and the exported ports shared by both cascades."""
-    dyn = PandaDynamics()
+def _common(builder, plant, model, mpc_system, sources, max_humans, dyn):
+    """Sensor, analyzer, wrench input and the exported ports shared by both cascades.
+
+    ``dyn`` (one controller-side model) is shared by every block that reads the plant
+    state, so one tick computes the kinematics once."""
     sensor = builder.AddNamedSystem("EndEffectorSensor", EndEffectorSensor(dyn))
     analyzer = builder.AddNamedSystem(
         "WorkspaceAnalyzer", WorkspaceAnalyzer(sources, max_humans=max_humans, dynamics=dyn)
@@ -204,8 +215,9 @@ def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
     mpc = builder.AddNamedSystem(
         "TangentSpaceMPC", TangentSpaceMPC(AccelerationMPC(c.mpc), period=c.mpc_period)
     )
-    tsid = builder.AddNamedSystem("TSIDController", TSIDController(c.tsid))
-    _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans)
+    dyn = PandaDynamics()
+    tsid = builder.AddNamedSystem("TSIDController", TSIDController(c.tsid, dynamics=dyn))
+    _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
     state = plant.get_state_output_port(model.model_instance)
     builder.Connect(state, tsid.GetInputPort("state"))
     for name in ("desired_pose", "desired_twist", "desired_acceleration"):
@@ -226,8 +238,9 @@ def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=
     mpc = builder.AddNamedSystem(
         "TangentSpaceMPC", TangentSpaceMPC(VelocityMPC(c.mpc), period=c.mpc_period)
     )
-    ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik))
-    _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans)
+    dyn = PandaDynamics()
+    ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik, dynamics=dyn))
+    _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
     # the joint loop's model: a continuous copy of the Panda
     ctrl_plant, _ = make_panda_plant(0.0)
     kp = np.full(NQ, c.joint_kp)

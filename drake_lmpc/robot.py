@@ -393,6 +393,8 @@ class PandaDynamics:
         self._ee = model.ee_frame
         self._zero = np.zeros(3)
         self._q = np.full(NQ, np.nan)
+        self._qd = None
+        self._snap = None
         # viscous joint damping of the model (URDF <dynamics damping>), part of the bias
         self.damping = np.array(
             [
@@ -401,14 +403,14 @@ class PandaDynamics:
             ]
         )
 
-    def ee_pose_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """``(X_WE as 4×4, body Jacobian [v; ω])`` at ``q`` (kinematics only)."""
-        q = np.asarray(q, dtype=float)
-        if q.shape != (NQ,):
-            raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
+    def _kinematics(self, q: np.ndarray) -> None:
+        """Positions into the context and the EE pose/Jacobian, unless ``q`` is unchanged
+        (several blocks of one tick ask about the same state)."""
         if not np.array_equal(q, self._q):
             self.plant.SetPositions(self._context, q)
             self._q = q.copy()
+            self._qd = None
+            self._snap = None
             self._X = self._ee.CalcPoseInWorld(self._context).GetAsMatrix4()
             self._J = drake_to_thesis(
                 self.plant.CalcJacobianSpatialVelocity(
@@ -420,29 +422,36 @@ class PandaDynamics:
                     self._ee,
                 )
             )
+
+    def ee_pose_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """``(X_WE as 4×4, body Jacobian [v; ω])`` at ``q`` (kinematics only)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (NQ,):
+            raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
+        self._kinematics(q)
         return self._X, self._J
 
     def snapshot(self, q, qd) -> DynamicsSnapshot:
+        """The :class:`DynamicsSnapshot` at ``(q, q̇)`` (the last one again if unchanged)."""
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
         if q.shape != (NQ,) or qd.shape != (NQ,):
             raise ValueError(f"q and qd must have shape ({NQ},), got {q.shape}, {qd.shape}")
+        self._kinematics(q)
+        if self._snap is not None and np.array_equal(qd, self._qd):
+            return self._snap
         plant, ctx = self.plant, self._context
-        plant.SetPositions(ctx, q)
         plant.SetVelocities(ctx, qd)
         M = plant.CalcMassMatrix(ctx)
         tau_g = plant.CalcGravityGeneralizedForces(ctx)
         b = plant.CalcBiasTerm(ctx) - tau_g + self.damping * qd
-        X = self._ee.CalcPoseInWorld(ctx).GetAsMatrix4()
-        J_drake = plant.CalcJacobianSpatialVelocity(
-            ctx, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
-        )
         bias_drake = plant.CalcBiasSpatialAcceleration(
             ctx, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
         ).get_coeffs()
-        J = drake_to_thesis(J_drake)
+        J = self._J
         v = J @ qd
         bias = drake_to_thesis(bias_drake)
         bias[:3] -= np.cross(v[3:], v[:3])  # classical → body-twist derivative
-        self._q, self._X, self._J = q.copy(), X, J  # the kinematics cache matches this q
-        return DynamicsSnapshot(q.copy(), qd.copy(), M, b, tau_g, X, v, J, bias)
+        self._qd = qd.copy()
+        self._snap = DynamicsSnapshot(q.copy(), qd.copy(), M, b, tau_g, self._X, v, J, bias)
+        return self._snap

@@ -84,6 +84,8 @@ class CondensedQp:
         self._H = None
         self._map_cache: dict = {}
         self._row_cache: dict = {}
+        self._stack_refs = None
+        self._stack = None
 
     # ---------------------------------------------------------------- dynamics and cost
     def set_dynamics(self, A, B) -> None:
@@ -218,4 +220,11 @@ class CondensedQp:
             scales.append(scale)
         if not Gs:
             return np.zeros((0, self.h * self.nu)), np.zeros(0), np.zeros(0)
-        return np.vstack(Gs), np.concatenate(his), np.concatenate(scales)
+        # the very same row blocks as last time (cached boxes, no new polyhedra): reuse the
+        # stack; the blocks are held by _stack_refs, so identity cannot be a reused address
+        refs = self._stack_refs
+        same = refs is not None and len(refs) == len(Gs)
+        if not (same and all(a is b for a, b in zip(refs, Gs, strict=True))):
+            self._stack = (np.vstack(Gs), np.concatenate(scales))
+            self._stack_refs = Gs
+        return self._stack[0], np.concatenate(his), self._stack[1]

@@ -191,21 +191,25 @@ class MpcConfig:
             )
         if not isinstance(self.weights, MpcWeights):
             raise ValueError(f"weights must be MpcWeights, got {type(self.weights).__name__}")
+        tau = np.full(self.horizon_steps, self.step_duration)
+        tau[0] *= self.first_step_fraction
+        knots = np.concatenate(([0.0], np.cumsum(tau)))
+        tau.setflags(write=False)
+        knots.setflags(write=False)
+        object.__setattr__(self, "_grid", (tau, knots))
         if not isinstance(self.solver, SolverSettings):
             raise ValueError(f"solver must be SolverSettings, got {type(self.solver).__name__}")
 
     @property
     def step_durations(self) -> np.ndarray:
         """τ_k of every horizon interval: ``step_duration``, the first one scaled by
-        ``first_step_fraction``."""
-        tau = np.full(self.horizon_steps, self.step_duration)
-        tau[0] *= self.first_step_fraction
-        return tau
+        ``first_step_fraction`` (read-only)."""
+        return self._grid[0]
 
     @property
     def knot_times(self) -> np.ndarray:
-        """t_0 = 0, t_1, …, t_h: seconds after the solve."""
-        return np.concatenate(([0.0], np.cumsum(self.step_durations)))
+        """t_0 = 0, t_1, …, t_h: seconds after the solve (read-only)."""
+        return self._grid[1]
 
     @property
     def horizon_duration(self) -> float:
