@@ -141,7 +141,7 @@ def test_per_step_polyhedra_and_jerk_polytope(solver):
 
 
 def test_backends_agree():
-    """Every backend reaches the same optimal cost (the optimum itself is flat in the later
+    """The backends reach the same optimal cost (the optimum itself is flat in the later
     inputs, whose effect on the pose error is small, so compare objectives)."""
     costs = []
     for solver in ["osqp", "daqp", "clarabel"]:
@@ -154,8 +154,11 @@ def test_backends_agree():
         H, f = mpc._qp.cost(x0, goal, *mpc._stage_weights())
         U = hz.accelerations[:h].reshape(-1)
         costs.append(0.5 * U @ H @ U + f @ U)
-    for c in costs[1:]:
-        assert c == pytest.approx(costs[0], rel=1e-5, abs=1e-9)
+    osqp, daqp, clarabel = costs
+    assert clarabel == pytest.approx(daqp, rel=1e-6, abs=1e-9)
+    # OSQP solves the problem tightened by its constraint margin: close, never better
+    assert osqp == pytest.approx(daqp, rel=1e-4)
+    assert osqp >= daqp - 1e-9
 
 
 # ------------------------------------------------------------------ behaviour

@@ -111,10 +111,11 @@ class CondensedMpc:
         G, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
         lo = np.full(hi.shape, -np.inf)
         guess = self._warm_start(elapsed)
-        out = self._checked(self._backend, self.config.solver.solver, H, f, G, lo, hi, guess, scale)
+        settings = self.config.solver
+        out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale)
         if out.status != "ok" and self._fallback is not None:
             second = self._checked(
-                self._fallback, self.config.solver.fallback, H, f, G, lo, hi, guess, scale
+                self._fallback, settings.fallback_settings, H, f, G, lo, hi, guess, scale
             )
             second.solve_time += out.solve_time
             if second.status == "ok" or out.U is None:
@@ -123,10 +124,13 @@ class CondensedMpc:
             self._U_prev = out.U.copy()
         return out
 
-    def _checked(self, backend, name, H, f, G, lo, hi, guess, scale) -> SolveOutcome:
-        """Solve and verify: a solution outside its constraints is a failure. The excess is
-        measured in the constraint's own units, relative to max(1, |bound|)."""
-        result = backend.solve(H, f, G, lo, hi, guess)
+    def _checked(self, backend, settings, H, f, G, lo, hi, guess, scale) -> SolveOutcome:
+        """Solve (tightened by the solver's margin) and verify against the true
+        constraints: a solution outside them is a failure. The excess is measured in the
+        constraint's own units, relative to max(1, |bound|)."""
+        name = settings.solver
+        margin = settings.margin
+        result = backend.solve(H, f, G, lo, hi - margin if margin else hi, guess)
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x

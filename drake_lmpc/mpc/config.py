@@ -120,6 +120,11 @@ class SolverSettings:
     # is treated as a failure: the caller then keeps its last valid plan.
     feasibility_tol: float = 1e-6
     fallback: str | None = "clarabel"
+    # First-order solvers (OSQP, SCS) stop within ~eps of the constraints, on either side;
+    # they solve a problem tightened by this margin (in unit-row units, i.e. a distance
+    # in the space of the inputs) so their answers land inside the true constraints.
+    # None: 10·max(eps_abs, eps_rel) for them and 0 for the exact solvers.
+    constraint_margin: float | None = None
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -136,6 +141,17 @@ class SolverSettings:
             raise ValueError(f"solver.max_iter must be an integer >= 1, got {self.max_iter}")
         if not (math.isfinite(self.time_limit) and self.time_limit >= 0):
             raise ValueError(f"solver.time_limit must be finite and >= 0, got {self.time_limit}")
+        m = self.constraint_margin
+        if m is not None and not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
+            raise ValueError(f"solver.constraint_margin must be None or finite >= 0, got {m!r}")
+
+    @property
+    def margin(self) -> float:
+        if self.constraint_margin is not None:
+            return self.constraint_margin
+        if self.solver in ("osqp", "osqp-persistent", "scs"):
+            return 10.0 * max(self.eps_abs, self.eps_rel)
+        return 0.0
 
     @property
     def fallback_settings(self) -> SolverSettings | None:

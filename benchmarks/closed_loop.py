@@ -1,0 +1,179 @@
+"""Real-time factor of the ch. 4 cascade and where each tick's time goes.
+
+    python benchmarks/closed_loop.py [--duration S] [--backends daqp,osqp,...] [--json FILE]
+
+For each MPC backend (and for the MPC re-planned at 100 Hz instead of 1 kHz) the cascade
+of ``drake_lmpc.diagram.build_cascade`` runs headless from home towards a target 0.3 m and
+0.5 rad away; plant, MPC and TSID at 1 kHz. The blocks' Python callbacks are timed by
+wrapping their methods (before the diagram is built, since Drake binds them then). The
+plant's own step is measured in a plant-only diagram driven by a constant torque; what is
+left of the wall time is the systems framework (events, port evaluation, Python↔C++).
+The target of the closed-loop issue: real-time factor >= 1.0 with the MPC at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from contextlib import contextmanager
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_lmpc.control import systems as control_systems
+from drake_lmpc.diagram import CascadeConfig, ExternalWrenchApplier, build_cascade
+from drake_lmpc.mpc import SolverSettings, TangentSpaceMPC
+from drake_lmpc.robot import HOME_Q, PandaDynamics, PandaKinematics, add_panda
+from drake_lmpc.workspace import WorkspaceAnalyzer
+
+BLOCKS = {
+    "mpc": [(TangentSpaceMPC, "_update")],
+    "tsid": [(control_systems.TSIDController, "_update")],
+    "analyzer": [(WorkspaceAnalyzer, "_calc_constraints")],
+    "sensor": [
+        (control_systems.EndEffectorSensor, "_calc_pose"),
+        (control_systems.EndEffectorSensor, "_calc_twist"),
+    ],
+    "wrench": [(ExternalWrenchApplier, "_calc")],
+}
+
+
+@contextmanager
+def timed_blocks():
+    """Wrap each block's callbacks; yields {block: [seconds per call]}."""
+    calls = {name: [] for name in BLOCKS}
+    originals = []
+    for name, methods in BLOCKS.items():
+        for cls, attr in methods:
+            fn = getattr(cls, attr)
+            originals.append((cls, attr, fn))
+
+            def wrapped(self, *args, _fn=fn, _bucket=calls[name]):
+                t0 = time.perf_counter()
+                try:
+                    return _fn(self, *args)
+                finally:
+                    _bucket.append(time.perf_counter() - t0)
+
+            setattr(cls, attr, wrapped)
+    try:
+        yield calls
+    finally:
+        for cls, attr, fn in originals:
+            setattr(cls, attr, fn)
+
+
+def target_pose() -> RigidTransform:
+    X0 = PandaKinematics().ee_pose(HOME_Q)
+    return X0.multiply(RigidTransform(RollPitchYaw(0.3, -0.2, 0.3), [0.15, 0.2, -0.15]))
+
+
+def run_cascade(solver: str, mpc_period: float, duration: float) -> dict:
+    config = CascadeConfig(mpc_period=mpc_period)
+    config = CascadeConfig(
+        mpc=config.mpc.replace(solver=SolverSettings(solver=solver, fallback=None)),
+        mpc_period=mpc_period,
+    )
+    with timed_blocks() as calls:
+        diagram = build_cascade(config)
+        sim = Simulator(diagram)
+        ctx = sim.get_mutable_context()
+        diagram.GetInputPort("target_pose").FixValue(ctx, target_pose())
+        diagram.GetInputPort("external_wrench").FixValue(ctx, np.zeros(6))
+        diagram.GetInputPort("human_positions").FixValue(ctx, np.full(3, 1e3))
+        sim.Initialize()
+        for bucket in calls.values():
+            bucket.clear()
+        t0 = time.perf_counter()
+        sim.AdvanceTo(duration)
+        wall = time.perf_counter() - t0
+        status = diagram.GetOutputPort("mpc_status").Eval(ctx)
+    ticks = duration / 1e-3
+    per_tick = {name: sum(v) / ticks for name, v in calls.items()}
+    medians = {name: (statistics.median(v) if v else 0.0) for name, v in calls.items()}
+    return {
+        "solver": solver,
+        "mpc_rate_hz": round(1.0 / mpc_period),
+        "duration_s": duration,
+        "wall_s": wall,
+        "realtime_factor": duration / wall,
+        "tick_ms": 1e3 * wall / ticks,
+        "per_tick_ms": {k: 1e3 * v for k, v in per_tick.items()},
+        "median_call_ms": {k: 1e3 * v for k, v in medians.items()},
+        "mpc_failures": float(status[3]),
+    }
+
+
+def plant_step_ms(duration: float) -> float:
+    """The discrete plant alone (same model, 1 ms step), driven by a gravity torque."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 1e-3)
+    model = add_panda(plant)
+    plant.Finalize()
+    plant.SetDefaultPositions(model.model_instance, HOME_Q)
+    tau = -PandaDynamics().snapshot(HOME_Q, np.zeros(7)).tau_g
+    src = builder.AddSystem(ConstantVectorSource(tau))
+    builder.Connect(src.get_output_port(), plant.get_actuation_input_port())
+    sim = Simulator(builder.Build())
+    sim.Initialize()
+    t0 = time.perf_counter()
+    sim.AdvanceTo(duration)
+    return 1e3 * (time.perf_counter() - t0) / (duration / 1e-3)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
+    ap.add_argument(
+        "--backends", default="daqp,osqp,osqp-persistent,clarabel", help="MPC QP backends"
+    )
+    ap.add_argument("--json", help="also write the results to this file")
+    args = ap.parse_args(argv)
+    if not args.duration > 0:
+        ap.error(f"--duration must be > 0, got {args.duration}")
+    backends = [b.strip() for b in args.backends.split(",") if b.strip()]
+
+    plant_ms = plant_step_ms(args.duration)
+    runs = [run_cascade(b, 1e-3, args.duration) for b in backends]
+    runs.append(run_cascade(backends[0], 1e-2, args.duration))
+    for r in runs:
+        r["per_tick_ms"]["plant"] = plant_ms
+        blocks = sum(r["per_tick_ms"].values())
+        r["per_tick_ms"]["framework"] = max(r["tick_ms"] - blocks, 0.0)
+
+    cols = ["mpc", "tsid", "analyzer", "sensor", "wrench", "plant", "framework"]
+    print(
+        f"ch. 4 cascade, {args.duration:g} s simulated, plant/TSID at 1 kHz "
+        f"(python {sys.version.split()[0]})"
+    )
+    print("time per 1 ms tick, milliseconds (block totals / ticks):")
+    header = f"{'MPC backend':<16}{'MPC Hz':>7}{'RTF':>7}{'tick':>8}" + "".join(
+        f"{c:>10}" for c in cols
+    )
+    print(header)
+    for r in runs:
+        row = f"{r['solver']:<16}{r['mpc_rate_hz']:>7}{r['realtime_factor']:>7.2f}"
+        row += f"{r['tick_ms']:>8.3f}" + "".join(f"{r['per_tick_ms'][c]:>10.3f}" for c in cols)
+        if r["mpc_failures"]:
+            row += f"  ({r['mpc_failures']:.0f} MPC failures)"
+        print(row)
+    best = max(r["realtime_factor"] for r in runs if r["mpc_rate_hz"] == 1000)
+    print(
+        f"target real-time factor >= 1.0 with the MPC at 1 kHz: best {best:.2f} -> "
+        f"{'met' if best >= 1.0 else 'not met'}"
+    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"plant_step_ms": plant_ms, "runs": runs}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
