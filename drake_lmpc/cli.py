@@ -13,6 +13,9 @@ Commands:
   the re-planning MPCs against ruckig, 1-DoF (Fig 3.7) and 6-DoF pose targets.
 - ``study position-mpc-polytopes --out DIR [--seed N]``: one position-MPC horizon under
   zonotope and polyhedral constraints (Figs 5.5–5.7).
+- ``run moving-target --out DIR [--duration S] [--seed N] [--hold {force,grip}]``: the
+  chapter-4 closed-loop experiment (§4.4, Fig 4.5) on the simulated Panda, headless, with
+  a progress bar on stderr.
 """
 
 from __future__ import annotations
@@ -228,6 +231,97 @@ def _add_study(commands) -> None:
     poly.set_defaults(handler=_run_study_position_polytopes)
 
 
+def _run_moving_target(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.scenarios.moving_target import (
+        MovingTargetScenario,
+        run_moving_target,
+        text_progress,
+    )
+
+    out = _output_dir(args, parser)
+    full = MovingTargetScenario().duration_s
+    duration = args.duration
+    if duration is not None and duration > full:
+        print(
+            f"--duration {duration:g} s is longer than the experiment; running its {full:g} s",
+            file=sys.stderr,
+        )
+        duration = None
+    total = full if duration is None else duration
+    metrics = run_moving_target(
+        out,
+        duration=duration,
+        seed=args.seed,
+        progress=text_progress(total, sys.stderr),
+        scenario=MovingTargetScenario(hold_model=args.hold),
+    )
+    print(
+        f"moving-target experiment ({metrics['duration_s']:g} s simulated, seed "
+        f"{metrics['seed']}, hold model {args.hold}, realtime factor "
+        f"{metrics['realtime_factor']:.2f}, {metrics['runtime_s']:.0f} s wall) written to {out}:"
+    )
+    for name in ("metrics.json", "fig_4_5.png", "fig_4_5_static.png"):
+        print(f"  {out / name}")
+    for p in metrics["phases"]:
+        tr = p.get("tracking_error_mm_outside_hold", p["tracking_error_mm"])
+        where = " outside the hold" if "tracking_error_mm_outside_hold" in p else ""
+        print(
+            f"  {p['name']} ({p['start_s']:g}-{p['end_s']:g} s): tracking error{where} max "
+            f"{tr['max']:.3g} mm / mean {tr['mean']:.3g} mm, final target error "
+            f"{p['final_target_error_mm']:.3g} mm / {p['final_target_error_rad']:.3g} rad, "
+            f"planned-limit excess {p['planned_limit_violation']:.1e}, torque ratio "
+            f"{p['max_torque_ratio']:.2f}, MPC failures {p['mpc_failures']}"
+        )
+    aims = metrics["aims"]
+    missed = [k for k, v in aims.items() if k != "all_met" and not v["met"]]
+    print("  aims: " + ("all met" if not missed else "missed: " + ", ".join(missed)))
+    return 0
+
+
+def _add_run(commands) -> None:
+    run = commands.add_parser(
+        "run",
+        help="run a closed-loop experiment of the thesis in simulation",
+        description="Simulate a closed-loop experiment of the thesis (headless) and write "
+        "its results.",
+    )
+    experiments = run.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
+    moving = experiments.add_parser(
+        "moving-target",
+        help="reach a static, a slowly moving and an operator-held brick (section 4.4, Fig 4.5)",
+        description=(
+            "The chapter-4 experiment: the cascade (MPC h = 5, T = 150 ms, Table 4.2; TSID, "
+            "Table 4.1) drives the simulated Panda from home to a static brick, a slowly "
+            "moving brick, and a brick moved by an operator who holds the robot for 2 s; "
+            "write metrics.json, fig_4_5.png and fig_4_5_static.png."
+        ),
+    )
+    moving.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    moving.add_argument(
+        "--duration",
+        type=_positive_float,
+        default=None,
+        metavar="S",
+        help="simulate only the first S seconds, cutting the phases in order (default: all 24 s)",
+    )
+    moving.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="N",
+        help="seed of the operator's random path (default: 0)",
+    )
+    moving.add_argument(
+        "--hold",
+        choices=("force", "grip"),
+        default="force",
+        help="how the operator holds the robot for 2 s: a prescribed 15 N force, ramped "
+        "(default), or a hand gripping the end effector where it is (spring-damper, at most "
+        "20 N)",
+    )
+    moving.set_defaults(handler=_run_moving_target)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``drake-lmpc`` argument parser with every command registered."""
     parser = argparse.ArgumentParser(
@@ -236,6 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_study(commands)
+    _add_run(commands)
     return parser
 
 

@@ -1,0 +1,894 @@
+"""The chapter-4 experiment: online re-planning at the control rate (thesis §4.4, Figs 4.4–4.6).
+
+The Panda starts at home (``HOME_Q``) and is asked to reach the grasp pose of a brick
+whose pose it learns only as it is "sensed" (the target input, every 1 ms), in three
+phases of increasing difficulty (Fig 4.4):
+
+1. ``static``: a brick at rest on an uneven support, so its grasp pose has a non-trivial
+   orientation (0.29 m and 0.58 rad from the home TCP pose). For the first
+   ``switch_s`` seconds the target is the home pose; it then switches to the brick: the
+   discontinuous target of Fig 4.5(a).
+2. ``slow``: the brick is placed at a new starting pose (a second task switch, the robot
+   being still at the first brick) and, one second later, while the robot is on its way,
+   it is slid slowly along a smooth bowed curve (≤ 5 cm/s, ≤ 5 deg/s; quintic time
+   scaling, so it starts and stops at rest) and left at rest for the last second.
+3. ``operator_hold``: an operator picks the brick up and moves it along a smooth random
+   path (seeded sum of sinusoids, peak 0.1 m/s and 0.3 rad/s, at most 0.15 m and 0.4 rad
+   from where it was picked up; speeded up from and slowed down to rest), and holds the
+   robot for 2 s (:data:`MovingTargetScenario.hold_model`):
+
+   - ``"force"`` (default): a prescribed wrench, 15 N horizontally towards the operator,
+     ramped on and off with raised cosines over 0.3 s so that it has no step;
+   - ``"grip"``: the operator's hand grabs the end effector where it is and holds it
+     there, a spring–damper (1 kN/m, 5 N·m/rad) saturated at 20 N and 2 N·m, with the same
+     ramps.
+
+The controller is the chapter-4 cascade as configured by default
+(:func:`drake_lmpc.diagram.build_cascade`): MPC re-planned every 1 ms with h = 5,
+T = 150 ms (a shortened first interval), Table 4.2 limits, DAQP; TSID with the gains of
+Table 4.1. ``metrics.json`` records these values.
+
+Metrics per phase (``metrics["phases"]``):
+
+- ``tracking_error_*``: the end effector against the MPC's plan, ``X`` vs ``X_des``
+  (Fig 4.5(b)); ``target_error``: against the target (Fig 4.5(a)); for the hold phase
+  also outside the hold window (``*_outside_hold``), which the aims exclude;
+- ``planned_limit_violation``: the largest ``|y|/y_max − 1`` over the horizons computed in
+  the phase, of the planned twists (knots 1..h; knot 0 is the measured twist), the planned
+  accelerations (4.41) and jerks (4.42); ≤ 0 means none (solutions within
+  :data:`VIOLATION_TOL` of a bound are accepted by the MPC and count as none);
+- ``executed_jerk_step_excess``: the same for the planned acceleration as the TSID receives
+  it, differenced at 1 kHz. Each horizon bounds its first jerk step
+  ``(v̇_0 − v̇_prev)/elapsed`` over the time since the horizon it replaces was computed, so
+  after failed solves (elapsed > 1 ms) the reference may jump by more than ``j_max·Δt``
+  in one control period; otherwise it is the first-step bound itself;
+- ``max_torque_ratio``: the largest ``|τ_i|/τ_max,i`` (Table 5.4);
+- ``mpc_failures``: failed MPC solves in the phase, after which the cascade follows the
+  last successful horizon (§4.5);
+- ``settled_at_s``: when the end effector last came within 2 mm and 0.01 rad of the target
+  to stay there until the end of the phase.
+
+Figures: ``fig_4_5.png`` (the whole run) and ``fig_4_5_static.png`` (the static phase,
+Fig 4.5 proper): (a) target error, (b) tracking error, (c) planned and actual twist,
+(d) planned acceleration, (e) planned jerk, linear components left and angular right,
+bounds shaded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from drake_lmpc import lie
+
+__all__ = [
+    "HOLD_MODELS",
+    "PHASE_NAMES",
+    "BrickTrajectory",
+    "MovingTargetScenario",
+    "OperatorGrip",
+    "OperatorPush",
+    "Phase",
+    "THESIS_HARDWARE",
+    "hold_envelope",
+    "hold_window_for",
+    "phase_metrics",
+    "phases_for",
+    "run_moving_target",
+    "text_progress",
+]
+
+PHASE_NAMES = ("static", "slow", "operator_hold")
+HOLD_MODELS = ("force", "grip")
+
+THESIS_HARDWARE = {
+    "tracking_error_mm": {"max": 19.7, "mean": 4.0},
+    "tracking_error_rad": {"max": 5.18e-2, "mean": 2.5e-3},
+    "final_target_error_mm": 2.1,
+    "final_target_error_rad": 10.4e-2,
+    "source": "§4.4.2, Fig 4.5(b), static phase, on the Panda (hardware)",
+}
+"""What the thesis measured on the robot (static phase)."""
+
+# aims in simulation (the brief of this experiment), and the tolerance below which a
+# planned excess counts as none: the MPC accepts solutions within this of its bounds
+AIMS = {
+    "tracking_error_mm_outside_hold_max": 5.0,
+    "tracking_error_mm_outside_hold_mean": 1.0,
+    "planned_limit_violation": 0.0,
+    "max_torque_ratio": 1.0,
+    "static_final_target_error_mm": 2.0,
+    "static_final_target_error_rad": 0.01,
+}
+VIOLATION_TOL = 1e-6
+
+
+# --------------------------------------------------------------------------- phases
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One phase of the experiment, ``[start_s, end_s)`` in simulated seconds."""
+
+    name: str
+    start_s: float
+    end_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+@dataclass(frozen=True)
+class MovingTargetScenario:
+    """Durations, brick poses and motions, and the operator's hold (see the module doc).
+
+    Positions are in the world (the Panda base frame, on the table top at z = 0), in m.
+    Rotations are world rotation vectors applied to the home TCP orientation
+    (``R = exp(φ) R_home``), so ``‖φ‖`` is the angle from the home orientation. Offsets
+    named ``*_at_s`` are seconds into their phase.
+    """
+
+    static_s: float = 6.0
+    slow_s: float = 8.0
+    operator_s: float = 10.0
+    switch_s: float = 0.5
+    # phase 1: a brick on an uneven support, the gripper closing across its 6 cm edge
+    static_position: tuple = (0.45, 0.17, 0.30)
+    static_rotation: tuple = (0.15, 0.25, 0.50)
+    # phase 2: new starting pose, then p(σ) = p0 + σΔ + sin(πσ) b, R(σ) = exp(σψ) R0
+    slow_position: tuple = (0.47, -0.06, 0.26)
+    slow_rotation: tuple = (-0.20, 0.10, -0.10)
+    slow_displacement: tuple = (-0.03, 0.08, 0.03)
+    slow_bow: tuple = (0.02, 0.02, 0.0)
+    slow_turn: tuple = (0.05, -0.05, 0.25)
+    slow_move_at_s: tuple = (1.0, 7.0)
+    # phase 3: the operator's path
+    operator_speed: float = 0.10  # m/s, peak of ‖ṗ‖
+    operator_turn_rate: float = 0.30  # rad/s, peak of ‖ω‖
+    operator_reach: float = 0.15  # m, largest ‖p − p_pick‖
+    operator_turn: float = 0.40  # rad, largest angle from the picked-up orientation
+    operator_frequencies: tuple = (0.6, 1.8)  # rad/s, range of the sinusoids
+    operator_harmonics: int = 3  # sinusoids per coordinate
+    operator_ramp_s: float = 1.0  # speeding up from and slowing down to rest
+    operator_rest_s: float = 1.0  # the brick is at rest for this long at the end
+    # the operator holds the robot
+    hold_model: str = "force"
+    hold_at_s: float = 4.0
+    hold_s: float = 2.0
+    hold_ramp_s: float = 0.3
+    hold_force: tuple = (15.0, 0.0, 0.0)  # N, world: towards an operator in front (+x)
+    grip_stiffness: float = 1000.0  # N/m
+    grip_damping: float = 40.0  # N·s/m
+    grip_rot_stiffness: float = 5.0  # N·m/rad
+    grip_rot_damping: float = 0.2  # N·m·s/rad
+    grip_max_force: float = 20.0  # N
+    grip_max_torque: float = 2.0  # N·m
+
+    def __post_init__(self):
+        for name in ("static_s", "slow_s", "operator_s", "hold_s", "hold_ramp_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if not 0 <= self.switch_s < self.static_s:
+            raise ValueError(f"switch_s must be in [0, static_s), got {self.switch_s!r}")
+        if self.hold_model not in HOLD_MODELS:
+            raise ValueError(f"hold_model must be one of {HOLD_MODELS}, got {self.hold_model!r}")
+        if not (0 <= self.hold_at_s and self.hold_at_s + self.hold_s <= self.operator_s):
+            raise ValueError("the hold window must lie within the operator_hold phase")
+        if 2 * self.hold_ramp_s > self.hold_s:
+            raise ValueError("hold_ramp_s must be at most half of hold_s")
+        a, b = self.slow_move_at_s
+        if not 0 <= a < b <= self.slow_s:
+            raise ValueError(f"slow_move_at_s must be 0 <= a < b <= slow_s, got {(a, b)}")
+        if 2 * self.operator_ramp_s + self.operator_rest_s > self.operator_s:
+            raise ValueError("operator ramps and rest must fit in operator_s")
+
+    @property
+    def phases(self) -> tuple[Phase, ...]:
+        ends = np.cumsum([self.static_s, self.slow_s, self.operator_s])
+        starts = np.concatenate(([0.0], ends[:-1]))
+        return tuple(
+            Phase(n, float(s), float(e)) for n, s, e in zip(PHASE_NAMES, starts, ends, strict=True)
+        )
+
+    @property
+    def duration_s(self) -> float:
+        return self.static_s + self.slow_s + self.operator_s
+
+    @property
+    def hold_window(self) -> tuple[float, float]:
+        """Absolute ``(start, end)`` of the hold (ramps included)."""
+        t0 = self.static_s + self.slow_s + self.hold_at_s
+        return (t0, t0 + self.hold_s)
+
+
+def phases_for(
+    duration: float | None = None, scenario: MovingTargetScenario | None = None
+) -> tuple[Phase, ...]:
+    """The phases of a run of ``duration`` seconds: phases in order, a phase that would
+    start at or after ``duration`` dropped and the last one kept truncated at it.
+    ``None`` (or a duration past the end) keeps the whole experiment."""
+    s = scenario if scenario is not None else MovingTargetScenario()
+    full = s.phases
+    if duration is None:
+        return full
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
+    kept = [p for p in full if p.start_s < duration]
+    last = kept[-1]
+    kept[-1] = replace(last, end_s=min(last.end_s, float(duration)))
+    return tuple(kept)
+
+
+def hold_window_for(
+    phases: Sequence[Phase], scenario: MovingTargetScenario
+) -> tuple[float, float] | None:
+    """The part of the hold window inside the run (``None`` if the run ends before it)."""
+    a, b = scenario.hold_window
+    end = phases[-1].end_s
+    return None if a >= end else (a, min(b, end))
+
+
+def hold_envelope(t: float, window: tuple[float, float], ramp: float) -> float:
+    """0 outside ``window``, 1 inside, with raised-cosine ramps of ``ramp`` seconds at
+    both ends (continuous with a continuous derivative: no step for the controller)."""
+    a, b = window
+    if t <= a or t >= b:
+        return 0.0
+    u = min((t - a) / ramp, (b - t) / ramp, 1.0)
+    return 0.5 - 0.5 * math.cos(math.pi * u)
+
+
+# --------------------------------------------------------------------------- the brick
+
+
+def _pose(p, R) -> np.ndarray:
+    X = np.eye(4)
+    X[:3, :3] = R
+    X[:3, 3] = p
+    return X
+
+
+def _smootherstep(u: float) -> float:
+    """σ = 6u⁵ − 15u⁴ + 10u³ on [0, 1]: rest to rest with zero acceleration at both ends,
+    so the target's twist and its rate are continuous."""
+    u = min(max(u, 0.0), 1.0)
+    return u**3 * (10 - 15 * u + 6 * u * u)
+
+
+def _ramp_integral(u: float) -> float:
+    """∫₀ᵘ s(x) dx of the smoothstep s = 3x² − 2x³, clamped to [0, 1]."""
+    u = min(max(u, 0.0), 1.0)
+    return u**3 - 0.5 * u**4
+
+
+class BrickTrajectory:
+    """The target pose ``X_t(t)`` (the brick's grasp pose) over the three phases.
+
+    ``pose(t)`` is a 4×4 array and ``__call__(t)`` a ``RigidTransform`` (the cascade's
+    ``target_pose`` input). The path does not depend on how long the run is, so a
+    shortened run is a prefix of the full one. ``jump_times``: where the target is
+    discontinuous (the task switches).
+    """
+
+    def __init__(self, X_home, scenario: MovingTargetScenario | None = None, seed: int = 0):
+        from pydrake.math import RigidTransform
+
+        self._rigid = RigidTransform
+        s = scenario if scenario is not None else MovingTargetScenario()
+        self.scenario = s
+        self.seed = int(seed)
+        self.X_home = lie.as_pose(X_home, "X_home").copy()
+        R_home = self.X_home[:3, :3]
+        p1, p2, p3 = s.phases
+        self.phases = (p1, p2, p3)
+        self.jump_times = (s.switch_s, p2.start_s)
+        self.X_static = _pose(s.static_position, lie.so3_exp(s.static_rotation) @ R_home)
+        self.X_slow_start = _pose(s.slow_position, lie.so3_exp(s.slow_rotation) @ R_home)
+        self._slow_d = np.array(s.slow_displacement, dtype=float)
+        self._slow_b = np.array(s.slow_bow, dtype=float)
+        self._slow_psi = np.array(s.slow_turn, dtype=float)
+        self.X_slow_end = self._slow_pose(1.0)
+        self._op = _OperatorPath(s, self.seed)
+
+    # ------------------------------------------------------------------ pieces
+    def _slow_pose(self, sigma: float) -> np.ndarray:
+        X0 = self.X_slow_start
+        p = X0[:3, 3] + sigma * self._slow_d + math.sin(math.pi * sigma) * self._slow_b
+        return _pose(p, lie._so3_exp(sigma * self._slow_psi) @ X0[:3, :3])
+
+    def pose(self, t: float) -> np.ndarray:
+        s = self.scenario
+        p1, p2, p3 = self.phases
+        if t < s.switch_s:
+            return self.X_home
+        if t < p2.start_s:
+            return self.X_static
+        if t < p3.start_s:
+            a, b = s.slow_move_at_s
+            return self._slow_pose(_smootherstep((t - p2.start_s - a) / (b - a)))
+        dp, phi = self._op.offset(t - p3.start_s)
+        X0 = self.X_slow_end
+        return _pose(X0[:3, 3] + dp, lie._so3_exp(phi) @ X0[:3, :3])
+
+    def __call__(self, t: float):
+        return self._rigid(self.pose(t))
+
+    def speeds(self, t0: float, t1: float, dt: float = 0.01) -> tuple[float, float]:
+        """Peak linear (m/s) and angular (rad/s) speed of the target over ``[t0, t1]``,
+        by central differences, away from the task switches."""
+        h = 1e-4
+        lin = ang = 0.0
+        for t in np.arange(t0 + h, t1 - h + 1e-12, dt):
+            if any(abs(t - tj) <= h for tj in self.jump_times):
+                continue
+            A, B = self.pose(t - h), self.pose(t + h)
+            lin = max(lin, float(np.linalg.norm(B[:3, 3] - A[:3, 3])) / (2 * h))
+            ang = max(ang, float(np.linalg.norm(lie.so3_log(A[:3, :3].T @ B[:3, :3]))) / (2 * h))
+        return lin, ang
+
+
+class _OperatorPath:
+    """A seeded smooth random displacement ``(Δp(u), φ(u))`` over the operator phase.
+
+    ``f(τ) = Σ_k A_k (sin(ω_k τ + θ_k) − sin θ_k)`` per coordinate (zero at τ = 0), played
+    at a warped time τ(u) whose rate rises from 0 to 1 over ``operator_ramp_s``, stays 1,
+    and falls back to 0 ``operator_rest_s`` before the end: the brick leaves and returns to
+    rest smoothly. Amplitudes are scaled so that the peak speeds and the reach are those
+    of the scenario (whichever binds).
+    """
+
+    def __init__(self, s: MovingTargetScenario, seed: int):
+        rng = np.random.default_rng(seed)
+        n = s.operator_harmonics
+        lo, hi = s.operator_frequencies
+        self._omega = rng.uniform(lo, hi, size=(6, n))
+        self._theta = rng.uniform(0.0, 2 * math.pi, size=(6, n))
+        self._amp = rng.uniform(0.5, 1.0, size=(6, n)) / self._omega
+        self._R = s.operator_ramp_s
+        self._end = s.operator_s - s.operator_rest_s  # u at which the brick is at rest
+        self.tau_end = self._tau(self._end)
+        grid = np.linspace(0.0, self.tau_end, 2001)
+        # linear part: ‖ṗ‖ ≤ ‖f'(τ)‖ since τ̇ ≤ 1
+        f, df = self._f(grid)
+        scale = min(
+            s.operator_speed / np.linalg.norm(df[:3], axis=0).max(),
+            s.operator_reach / np.linalg.norm(f[:3], axis=0).max(),
+        )
+        self._amp[:3] *= scale
+        # angular part: ω = J_l(φ) φ̇ for R = exp(φ) R0 (world); J_l depends on φ, so
+        # rescale until both bounds hold
+        for _ in range(5):
+            f, df = self._f(grid)
+            rate = max(
+                float(np.linalg.norm(lie.so3_left_jacobian(f[3:, i]) @ df[3:, i]))
+                for i in range(grid.size)
+            )
+            turn = np.linalg.norm(f[3:], axis=0).max()
+            k = min(s.operator_turn_rate / rate, s.operator_turn / turn)
+            if k >= 1.0 - 1e-9:
+                break
+            self._amp[3:] *= k * (1.0 - 1e-6)
+
+    def _f(self, tau) -> tuple[np.ndarray, np.ndarray]:
+        tau = np.asarray(tau, dtype=float)
+        arg = self._omega[..., None] * tau + self._theta[..., None]
+        a = self._amp[..., None]
+        f = (a * (np.sin(arg) - np.sin(self._theta)[..., None])).sum(axis=1)
+        df = (a * self._omega[..., None] * np.cos(arg)).sum(axis=1)
+        return f, df
+
+    def _tau(self, u: float) -> float:
+        R, E = self._R, self._end
+        if u <= R:
+            return R * _ramp_integral(u / R)
+        full = R * _ramp_integral(1.0)
+        if u <= E - R:
+            return full + (u - R)
+        return full + (E - 2 * R) + R * (_ramp_integral(1.0) - _ramp_integral((E - u) / R))
+
+    def offset(self, u: float) -> tuple[np.ndarray, np.ndarray]:
+        tau = self._tau(min(max(u, 0.0), self._end))
+        arg = self._omega * tau + self._theta
+        f = (self._amp * (np.sin(arg) - np.sin(self._theta))).sum(axis=1)
+        return f[:3], f[3:]
+
+
+# --------------------------------------------------------------------------- the operator
+
+
+class OperatorPush:
+    """The ``"force"`` hold: a prescribed world force ``hold_force`` at the end effector,
+    scaled by :func:`hold_envelope`; ``[f; τ]`` for the ``external_wrench`` input."""
+
+    def __init__(self, scenario: MovingTargetScenario):
+        self._f = np.array(scenario.hold_force, dtype=float)
+        self._window = scenario.hold_window
+        self._ramp = scenario.hold_ramp_s
+        self.peak_force = 0.0
+        self.peak_torque = 0.0
+
+    def __call__(self, t: float) -> np.ndarray:
+        e = hold_envelope(t, self._window, self._ramp)
+        w = np.zeros(6)
+        if e > 0.0:
+            w[:3] = e * self._f
+            self.peak_force = max(self.peak_force, float(np.linalg.norm(w[:3])))
+        return w
+
+
+class OperatorGrip:
+    """The ``"grip"`` hold: the operator's hand grabs the end effector where it is when
+    the hold begins and holds it there, ``f = −K (p − p_g) − D ṗ`` and
+    ``τ = −K_r R_g log(R_gᵀ R) − D_r ω`` (world), each saturated at the operator's
+    strength and scaled by :func:`hold_envelope`.
+
+    It reads the end-effector pose and twist from ``diagram``'s outputs in ``context`` (the
+    simulator's), so it acts on the state sampled every input period."""
+
+    def __init__(self, scenario: MovingTargetScenario, diagram, context):
+        s = scenario
+        self._s = s
+        self._window = s.hold_window
+        self._pose_port = diagram.GetOutputPort("ee_pose")
+        self._twist_port = diagram.GetOutputPort("ee_twist")
+        self._context = context
+        self._grab: np.ndarray | None = None
+        self.peak_force = 0.0
+        self.peak_torque = 0.0
+
+    def __call__(self, t: float) -> np.ndarray:
+        s = self._s
+        e = hold_envelope(t, self._window, s.hold_ramp_s)
+        if e <= 0.0:
+            self._grab = None
+            return np.zeros(6)
+        X = self._pose_port.Eval(self._context).GetAsMatrix4()
+        v = np.asarray(self._twist_port.Eval(self._context), dtype=float)
+        if self._grab is None:
+            self._grab = X.copy()
+        R, Rg = X[:3, :3], self._grab[:3, :3]
+        f = -s.grip_stiffness * (X[:3, 3] - self._grab[:3, 3]) - s.grip_damping * (R @ v[:3])
+        tau = -s.grip_rot_stiffness * (Rg @ lie._so3_log(Rg.T @ R)) - s.grip_rot_damping * (
+            R @ v[3:]
+        )
+        f = e * _saturate(f, s.grip_max_force)
+        tau = e * _saturate(tau, s.grip_max_torque)
+        self.peak_force = max(self.peak_force, float(np.linalg.norm(f)))
+        self.peak_torque = max(self.peak_torque, float(np.linalg.norm(tau)))
+        return np.concatenate((f, tau))
+
+
+def _saturate(x: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(x))
+    return x if n <= limit else x * (limit / n)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def _stats(x: np.ndarray, scale: float = 1.0) -> dict:
+    if x.size == 0:
+        return {"max": None, "mean": None}
+    return {"max": float(scale * x.max()), "mean": float(scale * x.mean())}
+
+
+def _excess(values: np.ndarray, bound) -> float:
+    """``max |y|/y_max − 1`` over everything in ``values`` (last axis: components)."""
+    if bound is None or values.size == 0:
+        return -1.0
+    return float(np.max(np.abs(values) / np.asarray(bound, dtype=float)) - 1.0)
+
+
+def _horizon_arrays(log) -> dict:
+    ok = [(t, hz) for t, hz in log.horizons if hz.ok]
+    if not ok:
+        empty = np.zeros((0, 1, 6))
+        return {"t": np.zeros(0), "twists": empty, "acc": empty, "jerks": empty}
+    return {
+        "t": np.array([t for t, _ in ok]),
+        "twists": np.array([hz.twists for _, hz in ok]),
+        "acc": np.array([hz.accelerations for _, hz in ok]),
+        "jerks": np.array([hz.jerks for _, hz in ok]),
+    }
+
+
+def phase_metrics(
+    log, phases: Sequence[Phase], mpc_config, hold_window=None, tau_max=None
+) -> list[dict]:
+    """Per-phase metrics of a :class:`~drake_lmpc.runs.RunLog` (see the module docstring).
+
+    ``hold_window`` ``(a, b)`` adds ``*_outside_hold`` entries to the phase that contains
+    it; ``tau_max`` defaults to the Franka's (Table 5.4).
+    """
+    from drake_lmpc.mpc import STATUS_FIELDS
+    from drake_lmpc.robot import FRANKA_LIMITS
+
+    lim = FRANKA_LIMITS
+    tau_max = lim.tau_max if tau_max is None else np.asarray(tau_max)
+    c = mpc_config
+    t = log.t
+    tl, ta = log.tracking_error()
+    el, ea = log.target_error()
+    hz = _horizon_arrays(log)
+    fails = log.mpc_status[:, STATUS_FIELDS.index("total_failures")]
+    # the executed first jerk steps: a_des changes once per re-planning, between records
+    jerk_steps = np.diff(log.a_des, axis=0) / np.diff(t)[:, None]
+    out = []
+    for i, ph in enumerate(phases):
+        last = i == len(phases) - 1
+        m = (t >= ph.start_s) & ((t <= ph.end_s) if last else (t < ph.end_s))
+        idx = np.flatnonzero(m)
+        if idx.size == 0:
+            raise ValueError(f"phase {ph.name!r} holds no recorded sample")
+        hm = (hz["t"] >= ph.start_s) & ((hz["t"] <= ph.end_s) if last else (hz["t"] < ph.end_s))
+        jm = m[1:]
+        violation = {
+            "velocity": _excess(hz["twists"][hm][:, 1:], c.v_max),
+            "acceleration": _excess(hz["acc"][hm][:, :-1], c.a_max),
+            "jerk": _excess(hz["jerks"][hm][:, :-1], c.j_max),
+        }
+        before = fails[idx[0] - 1] if idx[0] > 0 else 0.0
+        e = {
+            "name": ph.name,
+            "start_s": ph.start_s,
+            "end_s": ph.end_s,
+            "tracking_error_mm": _stats(tl[m], 1e3),
+            "tracking_error_rad": _stats(ta[m]),
+            "target_error_mm": _stats(el[m], 1e3),
+            "target_error_rad": _stats(ea[m]),
+            "final_target_error_mm": float(1e3 * el[idx[-1]]),
+            "final_target_error_rad": float(ea[idx[-1]]),
+            "settled_at_s": _settled_at(t[m], el[m], ea[m]),
+            "planned_limit_violation": max(violation.values()),
+            "planned_limit_violation_by_kind": violation,
+            "executed_jerk_step_excess": _excess(jerk_steps[jm], c.j_max),
+            "horizons": int(hm.sum()),
+            "max_torque_ratio": float(np.max(np.abs(log.tau[m]) / tau_max)),
+            "max_actual_twist_ratio": float(np.max(np.abs(log.v[m]) / np.asarray(c.v_max))),
+            "min_joint_limit_margin_rad": float(
+                np.min(np.minimum(log.q[m] - lim.q_min, lim.q_max - log.q[m]))
+            ),
+            "max_joint_velocity_ratio": float(np.max(np.abs(log.qd[m]) / lim.qd_max)),
+            "mpc_failures": int(fails[idx[-1]] - before),
+        }
+        if hold_window is not None and ph.start_s <= hold_window[0] < ph.end_s:
+            a, b = hold_window
+            outside = m & ~((t >= a) & (t <= b))
+            inside = m & (t >= a) & (t <= b)
+            e["hold_window_s"] = [float(a), float(b)]
+            e["tracking_error_mm_outside_hold"] = _stats(tl[outside], 1e3)
+            e["tracking_error_rad_outside_hold"] = _stats(ta[outside])
+            e["tracking_error_mm_during_hold"] = _stats(tl[inside], 1e3)
+            e["tracking_error_rad_during_hold"] = _stats(ta[inside])
+            e["executed_jerk_step_excess_outside_hold"] = _excess(jerk_steps[outside[1:]], c.j_max)
+            ii = np.flatnonzero(inside)
+            if ii.size:
+                p0 = log.X[ii[0], :3, 3]
+                e["hold_displacement_mm"] = float(
+                    1e3 * np.linalg.norm(log.X[ii, :3, 3] - p0, axis=1).max()
+                )
+                e["mpc_failures_during_hold"] = int(
+                    fails[ii[-1]] - (fails[ii[0] - 1] if ii[0] > 0 else 0.0)
+                )
+                e["max_actual_twist_ratio_during_hold"] = float(
+                    np.max(np.abs(log.v[ii]) / np.asarray(c.v_max))
+                )
+        out.append(e)
+    return out
+
+
+def _settled_at(t, lin, ang, lin_tol: float = 2e-3, ang_tol: float = 0.01) -> float | None:
+    """The time after which the target error stays within ``lin_tol`` (m) and ``ang_tol``
+    (rad) to the end of ``t`` (None if it is outside at the end)."""
+    out = (lin > lin_tol) | (ang > ang_tol)
+    if out[-1]:
+        return None
+    bad = np.flatnonzero(out)
+    return float(t[0] if bad.size == 0 else t[bad[-1] + 1])
+
+
+def _outside_hold(log, hold_window) -> np.ndarray:
+    if hold_window is None:
+        return np.ones(log.t.shape, dtype=bool)
+    a, b = hold_window
+    return ~((log.t >= a) & (log.t <= b))
+
+
+def _config_dict(config) -> dict:
+    c, g = config.mpc, config.tsid.gains
+
+    def vec(x):
+        return None if x is None else [float(v) for v in np.atleast_1d(x)]
+
+    return {
+        "time_step_s": config.time_step,
+        "mpc_period_s": config.mpc_period,
+        "q0": vec(config.q0),
+        "mpc": {
+            "horizon_steps": c.horizon_steps,
+            "step_duration_s": c.step_duration,
+            "first_step_fraction": c.first_step_fraction,
+            "horizon_duration_s": c.horizon_duration,
+            "acceleration_interpolation": c.acceleration_interpolation,
+            "v_max": vec(c.v_max),
+            "a_max": vec(c.a_max),
+            "j_max": vec(c.j_max),
+            "weights": c.weights.as_dict(),
+            "solver": c.solver.solver,
+            "fallback": c.solver.fallback,
+            "limits_source": "Table 4.2",
+        },
+        "tsid": {
+            "kp": vec(g.kp),
+            "kd": vec(g.kd),
+            "kq": vec(g.kq),
+            "kqd": vec(g.kqd),
+            "w_reg": g.w_reg,
+            "gains_source": "Table 4.1",
+            "q_reg": vec(config.tsid.q_reg),
+            "posture_in_nullspace": config.tsid.posture_in_nullspace,
+            "joint_lookahead_s": config.tsid.joint_lookahead,
+            "tau_max": vec(config.tsid.limits.tau_max),
+        },
+    }
+
+
+def _aims(phases: list[dict], outside: dict) -> dict:
+    """Each aim of :data:`AIMS` with the measured value and whether it is met."""
+    values = {
+        "tracking_error_mm_outside_hold_max": outside["max"],
+        "tracking_error_mm_outside_hold_mean": outside["mean"],
+        "planned_limit_violation": max(p["planned_limit_violation"] for p in phases),
+        "max_torque_ratio": max(p["max_torque_ratio"] for p in phases),
+    }
+    static = next((p for p in phases if p["name"] == "static"), None)
+    if static is not None:
+        values["static_final_target_error_mm"] = static["final_target_error_mm"]
+        values["static_final_target_error_rad"] = static["final_target_error_rad"]
+    # a planned excess within the MPC's acceptance tolerance is no violation
+    slack = {"planned_limit_violation": VIOLATION_TOL}
+    out = {
+        k: {"value": v, "aim": AIMS[k], "met": bool(v <= AIMS[k] + slack.get(k, 0.0))}
+        for k, v in values.items()
+    }
+    out["all_met"] = all(e["met"] for e in out.values())
+    return out
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def text_progress(total: float, stream=None, width: int = 30) -> Callable[[float], None]:
+    """A ``simulate(progress=...)`` callback drawing a text bar on ``stream`` (stderr):
+    redrawn in place on a terminal at most 5 times a second, one line per 10 % otherwise."""
+    stream = sys.stderr if stream is None else stream
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    started = time.perf_counter()
+    state = {"shown": -1.0, "decile": -1}
+
+    def show(t: float) -> None:
+        now = time.perf_counter()
+        frac = min(max(t / total, 0.0), 1.0) if total > 0 else 1.0
+        done = frac >= 1.0
+        if tty:
+            if not done and now - state["shown"] < 0.2:
+                return
+        elif int(10 * frac) == state["decile"] and not done:
+            return
+        state["shown"], state["decile"] = now, int(10 * frac)
+        n = int(round(width * frac))
+        bar = "#" * n + "." * (width - n)
+        line = f"[{bar}] {t:6.2f}/{total:.2f} s simulated, {now - started:6.1f} s wall"
+        if tty:
+            stream.write("\r" + line + ("\n" if done else ""))
+        elif state.get("last_line") != line:
+            stream.write(line + "\n")
+            state["last_line"] = line
+        stream.flush()
+
+    return show
+
+
+def run_moving_target(
+    out_dir,
+    *,
+    duration: float | None = None,
+    seed: int = 0,
+    config=None,
+    progress: Callable[[float], None] | None = None,
+    scenario: MovingTargetScenario | None = None,
+) -> dict:
+    """Simulate the §4.4 experiment and write ``metrics.json``, ``fig_4_5.png`` and
+    ``fig_4_5_static.png`` to ``out_dir``; return the metrics.
+
+    ``duration`` shortens the run (:func:`phases_for`); ``seed`` draws the operator's
+    path; ``config`` is a :class:`~drake_lmpc.diagram.CascadeConfig` (default: the
+    chapter-4 cascade); ``progress`` is called with the simulated time (see
+    :func:`text_progress`).
+    """
+    from pydrake.systems.analysis import Simulator
+
+    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.robot import HOME_Q, PandaKinematics
+    from drake_lmpc.runs import simulate
+
+    started = time.perf_counter()
+    s = scenario if scenario is not None else MovingTargetScenario()
+    cfg = config if config is not None else CascadeConfig()
+    phases = phases_for(duration, s)
+    total = phases[-1].end_s
+    window = hold_window_for(phases, s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    # the target before the switch, and the orientation the brick's are placed from
+    X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
+    brick = BrickTrajectory(X_home, s, seed)
+    diagram = build_cascade(cfg)
+    sim = Simulator(diagram)
+    if s.hold_model == "grip":
+        operator = OperatorGrip(s, diagram, sim.get_mutable_context())
+    else:
+        operator = OperatorPush(s)
+    log = simulate(diagram, total, brick, wrench=operator, simulator=sim, progress=progress)
+
+    per_phase = phase_metrics(log, phases, cfg.mpc, window, cfg.tsid.limits.tau_max)
+    for ph, e in zip(phases, per_phase, strict=True):
+        lin, ang = brick.speeds(ph.start_s, ph.end_s)
+        e["target_peak_speed_m_s"] = lin
+        e["target_peak_rate_rad_s"] = ang
+    tl, ta = log.tracking_error()
+    outside = _outside_hold(log, window)
+    outside_mm = _stats(tl[outside], 1e3)
+    metrics = {
+        "experiment": "moving-target",
+        "thesis": "section 4.4, Figs 4.4-4.6 (Fig 4.5: the static phase)",
+        "duration_s": float(total),
+        "realtime_factor": float(log.realtime_factor),
+        "simulation_wall_time_s": float(log.wall_time),
+        "seed": int(seed),
+        "phases": per_phase,
+        "hold": {
+            "model": s.hold_model,
+            "window_s": None if window is None else [float(window[0]), float(window[1])],
+            "peak_force_N": operator.peak_force,
+            "peak_torque_Nm": operator.peak_torque,
+        },
+        "tracking_error_mm_outside_hold": outside_mm,
+        "tracking_error_rad_outside_hold": _stats(ta[outside]),
+        "mpc_failures": int(sum(p["mpc_failures"] for p in per_phase)),
+        "violation_tolerance": VIOLATION_TOL,
+        "aims": _aims(per_phase, outside_mm),
+        "thesis_hardware": THESIS_HARDWARE,
+        "config": _config_dict(cfg),
+        "scenario": asdict(s),
+        "poses": {
+            "home": X_home.tolist(),
+            "static_brick": brick.X_static.tolist(),
+            "slow_start": brick.X_slow_start.tolist(),
+            "slow_end": brick.X_slow_end.tolist(),
+        },
+    }
+    _plot(out / "fig_4_5.png", log, phases, window, cfg.mpc, None, seed)
+    _plot(out / "fig_4_5_static.png", log, phases[:1], None, cfg.mpc, phases[0], seed)
+    metrics["runtime_s"] = time.perf_counter() - started
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+# --------------------------------------------------------------------------- figures
+
+_XYZ = ("tab:red", "tab:green", "tab:blue")  # x, y, z as in Fig 4.5
+
+
+def _figure(nrows, ncols, size):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)  # Agg, without touching pyplot's global backend
+    return fig, fig.subplots(nrows, ncols, squeeze=False, sharex=True)
+
+
+def _target_error_components(log) -> tuple[np.ndarray, np.ndarray]:
+    """``p_t − p`` (world, m) and ``log(Rᵀ R_t)`` (body, rad) at each step."""
+    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
+    ang = np.array(
+        [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
+    )
+    return lin, ang
+
+
+def _plot(path: Path, log, phases, window, c, only: Phase | None, seed: int) -> None:
+    t = log.t
+    m = np.ones(t.shape, dtype=bool) if only is None else (t >= only.start_s) & (t < only.end_s)
+    if only is not None and m.sum() < 2:
+        m = np.ones(t.shape, dtype=bool)
+    ts = t[m]
+    hz = _horizon_arrays(log)
+    hm = (
+        np.ones(hz["t"].shape, dtype=bool)
+        if only is None
+        else (hz["t"] >= only.start_s) & (hz["t"] < only.end_s)
+    )
+    lin_e, ang_e = _target_error_components(log)
+    tl, ta = log.tracking_error()
+    el, ea = log.target_error()
+    jerk_steps = np.diff(log.a_des, axis=0) / np.diff(t)[:, None]
+
+    fig, ax = _figure(5, 2, (13, 15))
+    rows = [
+        ("(a) target error", "mm", "rad"),
+        ("(b) tracking error (vs MPC plan)", "mm", "rad"),
+        ("(c) twist: actual (solid), planned v_mpc (dotted)", "m/s", "rad/s"),
+        ("(d) planned acceleration", "m/s²", "rad/s²"),
+        ("(e) planned jerk: executed steps (thin), horizons' first (bold)", "m/s³", "rad/s³"),
+    ]
+    for k in range(3):
+        ax[0, 0].plot(ts, 1e3 * lin_e[m, k], color=_XYZ[k], lw=1.0, label="xyz"[k])
+        ax[0, 1].plot(ts, ang_e[m, k], color=_XYZ[k], lw=1.0, label="xyz"[k])
+    ax[0, 0].plot(ts, 1e3 * el[m], color="k", lw=0.8, label="norm")
+    ax[0, 1].plot(ts, ea[m], color="k", lw=0.8, label="norm")
+    ax[1, 0].semilogy(ts, np.maximum(1e3 * tl[m], 1e-6), color="k", lw=0.8)
+    ax[1, 1].semilogy(ts, np.maximum(ta[m], 1e-9), color="k", lw=0.8)
+    for col, sl in ((0, slice(0, 3)), (1, slice(3, 6))):
+        for k in range(3):
+            j = sl.start + k
+            ax[2, col].plot(ts, log.v[m, j], color=_XYZ[k], lw=1.0, label=f"v {'xyz'[k]}")
+            ax[2, col].plot(ts, log.v_des[m, j], color=_XYZ[k], lw=1.0, ls=":")
+            ax[3, col].plot(ts, log.a_des[m, j], color=_XYZ[k], lw=0.8)
+            # executed first jerk steps (v̇_0 − v̇_prev)/Δt, which the bound (4.42) limits at
+            # each re-plan, thin; each horizon's first planned jerk (v̇_1 − v̇_0)/τ_0, bold
+            ax[4, col].plot(t[1:][m[1:]], jerk_steps[m[1:], j], color=_XYZ[k], lw=0.4, alpha=0.5)
+            if hz["t"].size:
+                ax[4, col].plot(hz["t"][hm], hz["jerks"][hm][:, 0, j], color=_XYZ[k], lw=1.0)
+        for row, bound in ((2, c.v_max), (3, c.a_max), (4, c.j_max)):
+            if bound is None:
+                continue
+            b = float(np.asarray(bound)[sl.start])
+            ax[row, col].axhspan(-b, b, color="0.85", alpha=0.5, lw=0)
+            for sgn in (-1, 1):
+                ax[row, col].axhline(sgn * b, color="0.4", lw=0.7, ls="--")
+    for r, (title, ul, ua) in enumerate(rows):
+        ax[r, 0].set_ylabel(f"linear [{ul}]")
+        ax[r, 1].set_ylabel(f"angular [{ua}]")
+        ax[r, 0].set_title(title, fontsize=10, loc="left")
+        for col in (0, 1):
+            a = ax[r, col]
+            a.grid(alpha=0.3)
+            for ph in phases[1:]:
+                a.axvline(ph.start_s, color="0.3", lw=0.8)
+            if window is not None:
+                a.axvspan(window[0], window[1], color="tab:orange", alpha=0.15, lw=0)
+    for col in (0, 1):
+        for ph in phases:
+            ax[0, col].text(
+                0.5 * (ph.start_s + ph.end_s),
+                0.98,
+                ph.name,
+                transform=ax[0, col].get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize=8,
+                color="0.3",
+            )
+    ax[0, 0].legend(fontsize=7, ncol=4, loc="lower right")
+    ax[2, 0].legend(fontsize=7, ncol=3, loc="lower right")
+    for col in (0, 1):
+        ax[-1, col].set_xlabel("time [s]")
+    what = "static phase (Fig 4.5)" if only is not None else f"three phases, seed {seed}"
+    fig.suptitle(
+        f"Moving-target experiment (§4.4), {what}: h = {c.horizon_steps}, "
+        f"T = {1e3 * c.step_duration:g} ms, Table 4.2 bounds shaded"
+        + ("; hold window in orange" if window is not None else "")
+    )
+    fig.savefig(path, dpi=90)
