@@ -236,7 +236,10 @@ def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=
     builder = DiagramBuilder()
     plant, model = _plant_with_panda(builder, c.time_step, c.q0, meshcat)
     mpc = builder.AddNamedSystem(
-        "TangentSpaceMPC", TangentSpaceMPC(VelocityMPC(c.mpc), period=c.mpc_period)
+        "TangentSpaceMPC",
+        TangentSpaceMPC(
+            VelocityMPC(c.mpc), period=c.mpc_period, execution_period=c.ik.control_period
+        ),
     )
     dyn = PandaDynamics()
     ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik, dynamics=dyn))

@@ -396,3 +396,51 @@ def test_polyhedron_validation():
         Polyhedron.box([1.0], [0.0])
     P = Polyhedron.box([-1, -1], [1, 1]).intersect(Polyhedron(np.array([[1.0, 1.0]]), [1.0]))
     assert P.contains([0.4, 0.4]) and not P.contains([0.6, 0.6])
+
+
+@pytest.mark.parametrize("solver", BACKENDS)
+def test_twist_set_the_measured_twist_breaks_becomes_a_full_deceleration_return(solver):
+    """A 0.2 m/s twist set (say, lowered for a human) with the robot at 0.35 m/s: the plan
+    stays feasible, decelerates at the bounds and is back inside as soon as they allow."""
+    config = MpcConfig(v_max=[1.0] * 3 + [2.0] * 3, solver=SolverSettings(solver=solver))
+    mpc = AccelerationMPC(config)
+    bound = np.array([0.2] * 3 + [0.8] * 3)
+    sets = ConstraintSet(twist=Polyhedron.symmetric_box(bound))
+    v0 = np.array([0.35, 0.0, 0.0, 0.0, 0.0, 0.0])
+    hz = mpc.solve(np.eye(4), v0, X_TARGET, a_prev=np.zeros(6), constraints=sets, elapsed=1e-3)
+    assert hz.ok, hz.status
+    assert np.all(np.abs(hz.accelerations) <= config.a_max * (1 + 1e-6))
+    # over the first 50 ms the acceleration may only reach j_max·1 ms = 1 m/s², then 2 m/s²
+    tau0 = hz.times[1]
+    r0 = np.minimum(config.j_max * 1e-3, config.a_max)
+    for k in range(1, hz.steps + 1):
+        drop = r0 * tau0 + config.a_max * (hz.times[k] - tau0)
+        allowed = np.maximum(bound, np.abs(v0) - drop)
+        assert np.all(np.abs(hz.twists[k]) <= allowed * (1 + 1e-6))
+    assert hz.twists[1][0] == pytest.approx(0.35 - 1.0 * tau0, rel=1e-6)
+    # 0.15 m/s over the bound: back inside by the second knot (200 ms)
+    assert np.all(np.abs(hz.twists[2:]) <= bound * (1 + 1e-6))
+
+
+def test_a_twist_beyond_the_configured_box_fails_so_the_last_plan_is_kept():
+    """The configuration's own box is not relaxed: a measured twist beyond the robot's
+    Cartesian limits means an external force acts, and the caller keeps its plan."""
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    hz = mpc.solve(np.eye(4), [0.35, 0, 0, 0, 0, 0], X_TARGET, a_prev=np.zeros(6), elapsed=1e-3)
+    assert not hz.ok
+
+
+def test_velocity_mpc_twist_above_its_set_recovers():
+    config = MpcConfig(
+        horizon_steps=15,
+        step_duration=5e-3,
+        first_step_fraction=1.0,
+        v_max=1.0,
+        j_max=None,
+        solver=SolverSettings(solver="daqp"),
+    )
+    sets = ConstraintSet(twist=Polyhedron.symmetric_box([0.2] * 3 + [0.8] * 3))
+    hz = VelocityMPC(config).solve(np.eye(4), [0.3, 0, 0, 0, 0, 0], X_TARGET, constraints=sets)
+    assert hz.ok, hz.status
+    assert abs(hz.twists[0][0] - 0.3) <= config.a_max[0] * 5e-3 + 1e-9
+    assert np.all(np.abs(hz.twists[-1]) <= 0.8 + 1e-9)

@@ -14,13 +14,15 @@ come from the configuration; polyhedra on ``pose``, ``twist``, ``acceleration`` 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .. import lie
 from .base import CondensedMpc, finite_vector, symmetric_box
 from .condensed import Channel
 from .config import MpcConfig
-from .constraints import ConstraintSet
+from .constraints import ConstraintSet, Polyhedron, recoverable
 from .horizon import Horizon
 
 __all__ = ["AccelerationMPC"]
@@ -55,6 +57,39 @@ class AccelerationMPC(CondensedMpc):
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
 
+    def _recoverable_twist(self, v, a_prev, rate_dt, constraints):
+        """A twist set from ``constraints`` that the measured twist breaks (a velocity bound
+        lowered for a human) becomes a bounded-deceleration return.
+
+        The configuration's own twist box is not relaxed: a measured twist beyond the
+        robot's Cartesian limits means an external force is acting, the solve fails, and
+        the system keeps tracking its last valid plan (§4.5), whose TSID servo resists the
+        push instead of re-planning from a runaway state.
+
+        By knot k a twist component can have dropped by ``r₀τ₀ + a_max(t_k − τ₀)``: over the
+        first interval the held acceleration is within ``j_max·rate_dt`` of ``a_prev``
+        (worst case pointing outwards, so ``r₀ = j_max·rate_dt − |a_prev|``, possibly < 0),
+        afterwards it may take any value in its box.
+        """
+        c = self.config
+        if constraints is not None:
+            self._validate(constraints)
+        if c.a_max is None or constraints is None or not isinstance(constraints.twist, Polyhedron):
+            return constraints
+        tau = c.step_durations
+        r0 = (
+            np.full(6, np.inf)
+            if c.j_max is None or a_prev is None
+            else (c.j_max * (rate_dt if rate_dt is not None else tau[0]) - np.abs(a_prev))
+        )
+        r0 = np.clip(r0, -c.a_max, c.a_max)
+        t = c.knot_times[1:]
+        decrease = r0 * tau[0] + c.a_max * (t - tau[0])[:, None]
+        tw = recoverable(constraints.twist, v, decrease)
+        if tw is not constraints.twist:
+            constraints = dataclasses.replace(constraints, twist=tw)
+        return constraints
+
     def lift_target(self, X, X_target) -> np.ndarray:
         """ψ(X_t) = log(X⁻¹ X_t), on the rotation branch of the previous solve near |φ| = π."""
         return lie.se3_log_near(
@@ -70,13 +105,18 @@ class AccelerationMPC(CondensedMpc):
         a_prev=None,
         constraints: ConstraintSet | None = None,
         elapsed: float | None = None,
+        rate_dt: float | None = None,
     ) -> Horizon:
         """Plan from pose ``X`` with body twist ``v`` towards ``X_target``.
 
         ``a_prev``: the acceleration applied last (bounds the first jerk step);
         ``elapsed``: seconds since the previous solve, to shift its solution as the warm
-        start (default: one step). A failed solve returns a Horizon with ``status`` set and
-        no motion planned; callers keep their previous plan (see TangentSpaceMPC).
+        start (default: one step); ``rate_dt``: seconds since ``a_prev`` was applied, the
+        duration of the first jerk step (default: ``elapsed``). A twist bound the measured
+        twist already breaks is relaxed to a full-deceleration return
+        (:func:`~drake_lmpc.mpc.constraints.recoverable`). A failed solve returns a Horizon
+        with ``status`` set and no motion planned; callers keep their previous plan (see
+        TangentSpaceMPC).
         """
         X0 = lie.as_pose(X, "X")
         Xt = lie.as_pose(X_target, "X_target")
@@ -87,10 +127,19 @@ class AccelerationMPC(CondensedMpc):
         h = self.config.horizon_steps
         x0 = np.concatenate((np.zeros(6), v))
         X_goal = np.tile(np.concatenate((xi_t, np.zeros(6))), h)
+        rate_dt = elapsed if rate_dt is None else rate_dt
+        constraints = self._recoverable_twist(v, a_prev, rate_dt, constraints)
         # the first jerk step runs over the time since a_prev was applied: re-planned every
-        # control period, the executed acceleration then changes by at most j_max·elapsed
+        # control period, the executed acceleration then changes by at most j_max·rate_dt
         out = self._solve_qp(
-            self._A, self._B, x0, X_goal, constraints, a_prev, elapsed, first_rate_dt=elapsed
+            self._A,
+            self._B,
+            x0,
+            X_goal,
+            constraints,
+            a_prev,
+            elapsed,
+            first_rate_dt=rate_dt,
         )
         times = self.config.knot_times
         if out.U is None:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["ConstraintSet", "Polyhedron"]
+__all__ = ["ConstraintSet", "Polyhedron", "recoverable"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,3 +143,27 @@ class ConstraintSet:
                     for k in range(n)
                 )
         return ConstraintSet(**merged)
+
+
+def recoverable(P: Polyhedron, y0: np.ndarray, decrease: np.ndarray):
+    """``P`` relaxed so that a state outside it can be brought back at a bounded rate.
+
+    A bound on a state (the twist) that the measured state already breaks (a push, a
+    velocity bound lowered for a human) makes the plan infeasible at the first knot. Each
+    broken facet ``c·y ≤ d`` is relaxed at knot k to ``c·y ≤ max(d, c·y0 − |c|·Δ_k)``, where
+    ``Δ_k`` (one row per knot, per component) is how much each component can have been
+    reduced by then (the acceleration bounds integrated over time): the plan must return
+    as fast as the bounds allow and may not wander further out. Returns ``P`` itself when
+    ``y0`` satisfies it, else one polyhedron per knot.
+    """
+    value = P.C @ y0
+    broken = value > P.d
+    if not broken.any():
+        return P
+    reach = np.abs(P.C) @ np.asarray(decrease, dtype=float).T  # (facets, knots)
+    sets = []
+    for k in range(reach.shape[1]):
+        d = P.d.copy()
+        d[broken] = np.maximum(P.d[broken], value[broken] - reach[broken, k])
+        sets.append(Polyhedron(P.C, d))
+    return tuple(sets)

@@ -3,8 +3,9 @@
 ``DrakeQp`` is the default: one ``MathematicalProgram`` built once, its cost and linear
 constraint updated in place every solve (``UpdateCoefficients``), solved by a Drake solver
 (OSQP by default). ``DaqpQp`` hands the same matrices to DAQP, a dual active-set solver of
-the qpOASES family. ``OsqpPersistentQp`` keeps one ``osqp`` workspace and only refreshes
-its numbers when the sparsity pattern (here: the dense shape) is unchanged.
+the qpOASES family, warm-started from the previous active set. ``OsqpPersistentQp`` keeps
+one ``osqp`` workspace over the matrices' nonzero pattern and only refreshes its numbers
+while that pattern holds.
 """
 
 from __future__ import annotations
@@ -89,7 +90,15 @@ class DrakeQp:
 
 
 class DaqpQp:
-    """DAQP on the dense matrices (no model kept: DAQP's set-up cost is negligible)."""
+    """DAQP on the dense matrices, warm-started from the previous solve's active set.
+
+    No DAQP model is kept (every solve sets DAQP up again from the dense matrices), but
+    the multipliers of the last solution are: when the caller passes a warm start (``guess``)
+    and the constraint count is unchanged, they seed DAQP's working set (``dual_start``).
+    Rows of the condensed QP keep their meaning from tick to tick, so the active set moves
+    little and DAQP needs a few iterations instead of one per active constraint. A failed
+    warm-started solve is retried cold; ``guess=None`` (e.g. after ``reset()``) solves cold.
+    """
 
     _EXIT = {
         1: "ok",
@@ -106,44 +115,64 @@ class DaqpQp:
         import daqp  # noqa: F401  - fail at construction, not at the first tick
 
         self._settings = settings
+        self._lam: np.ndarray | None = None
+        self._dual_start = True  # False once this daqp turns out not to take dual_start
 
-    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+    def _solve(self, args, m, lam):
         import daqp
 
+        sense = np.zeros(m, dtype=np.intc)
+        if lam is not None and self._dual_start:
+            try:
+                return daqp.solve(*args, sense, dual_start=lam)
+            except (TypeError, ValueError, KeyError):
+                self._dual_start = False  # an older daqp: solve cold from now on
+        return daqp.solve(*args, sense)
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
         t0 = time.perf_counter()
         m = G.shape[0]
-        x, _, exitflag, _ = daqp.solve(
+        args = (
             np.ascontiguousarray(H, dtype=np.float64),
             np.ascontiguousarray(f, dtype=np.float64),
             np.ascontiguousarray(G, dtype=np.float64),
             np.clip(hi, -_INF, _INF).astype(np.float64),
             np.clip(lo, -_INF, _INF).astype(np.float64),
-            np.zeros(m, dtype=np.intc),
         )
+        lam = self._lam if guess is not None and self._lam is not None else None
+        if lam is not None and lam.shape != (m,):
+            lam = None
+        x, _, exitflag, info = self._solve(args, m, lam)
+        if exitflag < 0 and lam is not None:  # never worse than a cold start
+            x, _, exitflag, info = self._solve(args, m, None)
         dt = time.perf_counter() - t0
         status = self._EXIT.get(int(exitflag), f"exitflag_{exitflag}")
         if status != "ok":
+            self._lam = None
             return QpResult(None, False, status, dt)
+        lam = info.get("lam") if isinstance(info, dict) else None
+        self._lam = None if lam is None else np.array(lam, dtype=np.float64).reshape(-1)
         return QpResult(np.asarray(x, dtype=float), True, "ok", dt)
 
 
-def _dense_csc(M: np.ndarray, upper: bool = False):
-    """A CSC matrix that stores every entry (zeros included) so its pattern never changes."""
+def _pattern_csc(M: np.ndarray, mask: np.ndarray):
+    """``M`` as a CSC matrix storing exactly the entries of ``mask`` (zeros included), and
+    the ``(rows, cols)`` of those entries in CSC order, to refresh its values in place."""
     import scipy.sparse as sp
 
-    rows, cols = M.shape
-    if upper:
-        r, c = np.triu_indices(rows)
-        order = np.lexsort((r, c))
-        r, c = r[order], c[order]
-    else:
-        c, r = np.meshgrid(np.arange(cols), np.arange(rows), indexing="ij")
-        r, c = r.ravel(), c.ravel()
+    c, r = np.nonzero(mask.T)  # column-major: the CSC order of the stored values
     return sp.csc_matrix((M[r, c], (r, c)), shape=M.shape), (r, c)
 
 
 class OsqpPersistentQp:
-    """One ``osqp`` workspace: numbers refreshed in place while the shape is unchanged."""
+    """One ``osqp`` workspace: numbers refreshed in place while the pattern is unchanged.
+
+    P (upper triangle of H) and A (G) store their structural nonzeros only: the condensed
+    matrices are mostly zeros (block-triangular prediction, per-axis decoupling), and every
+    stored entry costs in the KKT factorisation. The pattern only grows: a new nonzero
+    outside it (or a new shape) sets the workspace up again on the union. Matrix values are
+    sent, and the KKT matrix refactorised, only when they changed.
+    """
 
     def __init__(self, n: int, settings: SolverSettings):
         import osqp  # noqa: F401
@@ -151,13 +180,22 @@ class OsqpPersistentQp:
         self._settings = settings
         self._solver = None
         self._shape = None
+        self._p_mask = self._a_mask = None
 
     def _setup(self, H, f, G, lo, hi):
         import osqp
 
         s = self._settings
-        P, self._p_idx = _dense_csc(H, upper=True)
-        A, self._a_idx = _dense_csc(G)
+        n = H.shape[0]
+        p_mask = np.triu(H != 0.0) | np.eye(n, dtype=bool)
+        a_mask = G != 0.0
+        if self._p_mask is not None and self._p_mask.shape == p_mask.shape:
+            p_mask |= self._p_mask
+        if self._a_mask is not None and self._a_mask.shape == a_mask.shape:
+            a_mask |= self._a_mask
+        self._p_mask, self._a_mask = p_mask, a_mask
+        P, self._p_idx = _pattern_csc(H, p_mask)
+        A, self._a_idx = _pattern_csc(G, a_mask)
         self._solver = osqp.OSQP()
         self._solver.setup(
             P,
@@ -174,6 +212,7 @@ class OsqpPersistentQp:
             **({"time_limit": s.time_limit} if s.time_limit > 0 else {}),
         )
         self._shape = G.shape
+        self._H, self._G = H.copy(), G.copy()
 
     def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
         t0 = time.perf_counter()
@@ -181,19 +220,23 @@ class OsqpPersistentQp:
         hi = np.clip(hi, -_INF, _INF)
         if self._solver is None or G.shape != self._shape:
             self._setup(H, f, G, lo, hi)
-            self._H, self._G = H.copy(), G.copy()
         else:
             # new matrix values force a KKT refactorisation: only send them when they changed
             mats = {}
-            if not np.array_equal(H, self._H):
-                pr, pc = self._p_idx
-                mats["Px"] = H[pr, pc]
-                self._H = H.copy()
-            if not np.array_equal(G, self._G):
-                ar, ac = self._a_idx
-                mats["Ax"] = G[ar, ac]
-                self._G = G.copy()
-            self._solver.update(q=f, l=lo, u=hi, **mats)
+            H_new = not np.array_equal(H, self._H)
+            G_new = not np.array_equal(G, self._G)
+            if (H_new and np.triu(H)[~self._p_mask].any()) or (G_new and G[~self._a_mask].any()):
+                self._setup(H, f, G, lo, hi)  # a nonzero outside the pattern
+            else:
+                if H_new:
+                    pr, pc = self._p_idx
+                    mats["Px"] = H[pr, pc]
+                    self._H = H.copy()
+                if G_new:
+                    ar, ac = self._a_idx
+                    mats["Ax"] = G[ar, ac]
+                    self._G = G.copy()
+                self._solver.update(q=f, l=lo, u=hi, **mats)
         if guess is not None:
             self._solver.warm_start(x=guess)
         res = self._solver.solve()

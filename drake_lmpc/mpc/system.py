@@ -79,11 +79,20 @@ class TangentSpaceMPC(LeafSystem):
         ``desired_acceleration`` (6), ``status`` (see :data:`STATUS_FIELDS`).
 
     ``mpc`` is an :class:`AccelerationMPC` (ch. 4–5) or a :class:`VelocityMPC` (ch. 3).
+    ``execution_period`` (default ``period``) is the control period of the block that
+    executes the plan: a new plan's first input may differ from the one being executed by
+    at most the rate bound times this period (jerk for the acceleration MPC, twist rate for
+    the velocity MPC), so the executed motion never jumps past its bounds.
     The MPC object keeps the warm start between solves; it belongs to this system, so
     one instance serves one simulation at a time.
     """
 
-    def __init__(self, mpc: AccelerationMPC | VelocityMPC, period: float = 1e-3):
+    def __init__(
+        self,
+        mpc: AccelerationMPC | VelocityMPC,
+        period: float = 1e-3,
+        execution_period: float | None = None,
+    ):
         super().__init__()
         if not isinstance(mpc, (AccelerationMPC, VelocityMPC)):
             raise TypeError(f"mpc must be an AccelerationMPC or VelocityMPC, got {type(mpc)}")
@@ -91,6 +100,11 @@ class TangentSpaceMPC(LeafSystem):
             raise ValueError(f"period must be finite and > 0 seconds, got {period!r}")
         self.mpc = mpc
         self.period = float(period)
+        # the control period over which a new plan's first input replaces the old one
+        ep = self.period if execution_period is None else execution_period
+        if not (isinstance(ep, (int, float)) and math.isfinite(ep) and ep > 0):
+            raise ValueError(f"execution_period must be finite and > 0 seconds, got {ep!r}")
+        self.execution_period = float(ep)
         self._uses_acceleration = isinstance(mpc, AccelerationMPC)
         self._interp = mpc.config.acceleration_interpolation
 
@@ -179,9 +193,20 @@ class TangentSpaceMPC(LeafSystem):
         elapsed = age if age > 0 else None
         if self._uses_acceleration:
             a_prev = hz_old.sample_acceleration(age)
-            hz = self.mpc.solve(X, v, Xt, a_prev=a_prev, constraints=constraints, elapsed=elapsed)
+            # a_prev was applied one period ago, even after a streak of failed solves
+            hz = self.mpc.solve(
+                X,
+                v,
+                Xt,
+                a_prev=a_prev,
+                constraints=constraints,
+                elapsed=elapsed,
+                rate_dt=self.execution_period,
+            )
         else:
-            hz = self.mpc.solve(X, v, Xt, constraints=constraints, elapsed=elapsed)
+            hz = self.mpc.solve(
+                X, v, Xt, constraints=constraints, elapsed=elapsed, rate_dt=self.execution_period
+            )
         status[_SOLVE_TIME] = hz.solve_time
         if hz.ok:
             status[_OK] = 1.0

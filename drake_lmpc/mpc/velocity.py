@@ -12,13 +12,15 @@ against the measured twist) come from ``v_max`` and ``a_max``; ``j_max`` is not 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .. import lie
 from .base import CondensedMpc, finite_vector, symmetric_box
 from .condensed import Channel
 from .config import MpcConfig
-from .constraints import ConstraintSet
+from .constraints import ConstraintSet, Polyhedron, recoverable
 from .horizon import Horizon
 
 __all__ = ["VelocityMPC"]
@@ -53,18 +55,49 @@ class VelocityMPC(CondensedMpc):
         return P, np.tile(w.input, h)
 
     def solve(
-        self, X, v, X_target, constraints: ConstraintSet | None = None, elapsed: float | None = None
+        self,
+        X,
+        v,
+        X_target,
+        constraints: ConstraintSet | None = None,
+        elapsed: float | None = None,
+        rate_dt: float | None = None,
     ) -> Horizon:
-        """Plan from ``X`` (current body twist ``v``) towards ``X_target``."""
+        """Plan from ``X`` (current body twist ``v``) towards ``X_target``.
+
+        ``elapsed`` shifts the previous solution as the warm start; ``rate_dt`` is the
+        duration of the first twist-rate step ``(u_0 − v)/rate_dt`` (default: the step
+        duration, as in 3.49). A caller that executes the new twist within one control
+        period of the old one passes that period, so the executed twist never jumps faster
+        than ``a_max``.
+        """
         X = lie.as_pose(X, "X")
         Xt = lie.as_pose(X_target, "X_target")
         v = finite_vector("v", v, 6)
         h = self.config.horizon_steps
         tau = self.config.step_durations
         xi0 = lie.se3_log_near(lie.se3_inverse(Xt) @ X, self._phi_hint)
+        # a twist set of the constraint set that the measured twist breaks (a bound lowered
+        # for a human): return at the rate bound
+        c = self.config
+        if constraints is not None:
+            self._validate(constraints)
+            if c.a_max is not None and isinstance(constraints.twist, Polyhedron):
+                dt0 = c.step_durations[0] if rate_dt is None else rate_dt
+                steps = dt0 + c.knot_times[:-1, None]  # u_k: within a_max·(dt0 + t_k) of v
+                tw = recoverable(constraints.twist, v, c.a_max * steps)
+                if tw is not constraints.twist:
+                    constraints = dataclasses.replace(constraints, twist=tw)
         dlog = lie.right_jacobian_inv(xi0)
         out = self._solve_qp(
-            [np.eye(6)] * h, [dlog * t for t in tau], xi0, np.zeros(6 * h), constraints, v, elapsed
+            [np.eye(6)] * h,
+            [dlog * t for t in tau],
+            xi0,
+            np.zeros(6 * h),
+            constraints,
+            v,
+            elapsed,
+            first_rate_dt=rate_dt,
         )
         times = self.config.knot_times
         if out.U is None:

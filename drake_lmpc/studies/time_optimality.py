@@ -43,11 +43,12 @@ The QPs are solved with DAQP (dense dual active set), the fastest backend here; 
 is its fallback (``fallback_solves`` counts its use, ``failures`` the solves that failed
 both, after which the previous plan is followed, as ``TangentSpaceMPC`` does).
 
-Executed-rate bound. The first rate row of each MPC bounds ``(u_0 − u_prev)/elapsed``.
+Executed-rate bound. The first rate row of each MPC bounds ``(u_0 − u_prev)/rate_dt``.
 At re-planning the applied signal jumps from the last value of the old plan to ``u_0``
-between two 1 ms substeps, so we pass ``elapsed = Δt`` (1 ms): the jump is then bounded
-as the 1 kHz executed motion sees it. Passing the re-planning period instead lets the
-velocity MPC jump its twist by ``a_max · 20 ms`` in one substep (40 m/s² executed).
+between two 1 ms substeps, so we pass ``rate_dt = Δt`` (1 ms): the jump is then bounded
+as the 1 kHz executed motion sees it (``elapsed``, the re-planning period, only shifts
+the warm start). Bounding the jump over the re-planning period instead lets the velocity
+MPC jump its twist by ``a_max · 20 ms`` in one substep (40 m/s² executed).
 """
 
 from __future__ import annotations
@@ -288,7 +289,7 @@ def simulate_velocity_mpc(
     for i in range(steps):
         if i % per_plan == 0:
             started = time.perf_counter()
-            new = mpc.solve(X, v_applied, X_target, elapsed=dt)
+            new = mpc.solve(X, v_applied, X_target, elapsed=replan_period, rate_dt=dt)
             call_times.append(time.perf_counter() - started)
             solve_times.append(new.solve_time)
             if new.ok:
@@ -355,7 +356,7 @@ def simulate_acceleration_mpc(
     for i in range(steps):
         if i % per_plan == 0:
             started = time.perf_counter()
-            new = mpc.solve(X, v, X_target, a_prev=a, elapsed=dt)
+            new = mpc.solve(X, v, X_target, a_prev=a, elapsed=replan_period, rate_dt=dt)
             call_times.append(time.perf_counter() - started)
             solve_times.append(new.solve_time)
             if new.ok:

@@ -1,0 +1,404 @@
+"""Exact half-space representation of a zonotope: the capacity polytopes of §5.2 (5.1–5.26).
+
+Every task-space feasible set of chapter 5 is the affine image of a box (5.1),
+
+    Z = {A x + b : lo <= x <= hi},    A ∈ R^{m×n},
+
+e.g. the twist polytope P_{v|Q̇}(q) = {J(q) q̇ : q̇ ∈ Q̇} (5.15) with m = 6, n = 7, the
+translational velocity polytope (5.8) with A = J_l (m = 3), the acceleration and jerk sets
+(5.16–5.17) with the bias as b, and the linearised reachable set (5.21, 5.26) with
+A = J_l or dlog·J, b = p_k or ξ_k and the box Δq ∈ [q_m − q_k, q_M − q_k] (5.20). The
+MPC consumes such a set as linear inequalities C y <= d (5.2); :func:`zonotope_hrep`
+computes them exactly.
+
+**Generators.** With the box centre x̄ = (lo + hi)/2 and half-widths r = (hi − lo)/2,
+
+    Z = c + Σ_i [−1, 1] g_i,    c = A x̄ + b,    g_i = r_i A_{:,i},
+
+a zonotope: a Minkowski sum of segments. Zero generators (zero-width intervals, zero
+columns) add nothing and are dropped.
+
+**Facets of a full-dimensional zonotope** (rank G = m). Every facet of Z is a translate of
+the zonotope of the generators lying in one hyperplane through the origin, and every
+hyperplane spanned by m − 1 linearly independent generators is the direction of a pair
+of opposite facets. Its normal u is the generalised cross product of those generators
+S = {g_1 … g_{m−1}}, the vector of signed maximal minors of the m × (m−1) matrix
+M = [g_1 … g_{m−1}]:
+
+    u_j = (−1)^j det M_{(j)}    (M_{(j)}: M without row j),
+
+since u·g = det[g M] vanishes for every g in S. The support function of Z,
+
+    h_Z(u) = max_{y ∈ Z} u·y = u·c + Σ_i |u·g_i|,
+
+gives the pair of facets
+
+    u·y <= u·c + Σ_i |u·g_i|,    −u·y <= −u·c + Σ_i |u·g_i|.
+
+With n generators in general position this yields 2·C(n, m−1) facets: 42 for a 6 × 7
+Jacobian, 2·C(7, 2) = 42 for a 3 × 7 one. Subsets of rank < m − 1 span no hyperplane and
+are skipped; subsets spanning the same hyperplane (parallel generators, or more than
+m − 1 generators in one hyperplane) give the same normal and are kept once. (The Panda's
+J_l at the TCP has both: joint 7 turns about an axis through the TCP, a zero column, and
+the axes of joints 1–3 meet at the shoulder, three coplanar columns: 26 facets, not 42.)
+Each row is the supporting half-space of Z along its computed normal, so rounding in the
+normal can only make a row redundant, never cut Z.
+
+**The same normals from the null space.** When G has fewer null directions than a
+subset has generators (n − r < r − 1, as for 6 × 7), the normal of the subset S is
+computed from the complementary rows E of an orthonormal basis Z of ker G instead:
+G^T u vanishes on S and is orthogonal to ker G, so on E it is the generalised cross
+product of the rows Z_E, and u ∝ (G⁺)^T x (see :func:`_dual_normals`). For 6 × 7 this is
+the closed form x_E = (z_j, −z_i), E = {i, j}, with the null vector z of G.
+
+**Flat zonotopes** (singular configurations, rank G = r < m). Z lies in the affine
+subspace c + span G. With an orthonormal basis B ∈ R^{m×r} of span G and N ∈ R^{m×(m−r)}
+of its orthogonal complement (both from the SVD of G),
+
+    Z = {y : N^T y = N^T c,  y − c ∈ B Z_r},    Z_r = Σ_i [−1, 1] B^T g_i ⊂ R^r,
+
+so the H-representation is the equality N^T y = N^T c as the inequality pair
+N^T y <= N^T c, −N^T y <= −N^T c, plus the facets of the r-dimensional zonotope Z_r,
+computed in the r coordinates and mapped back as u = B u_r (normals inside the span, with
+the same offsets h_Z(u)). r = 1 is a segment (u_r = 1), r = 0 a point (only equalities).
+
+**Tolerances.** ``tol`` is relative to the size of the generators: a generator shorter
+than tol·max_i‖g_i‖ is zero, a singular value of G below tol·σ_max(G) is zero (so a set
+thinner than that is flat), an (r−1)-subset of unit generators whose volume is below tol
+is degenerate, and two unit normals closer than tol are the same. Flattening moves Z
+onto its span by at most Σ_i ‖N^T g_i‖ <= √(n(m−r))·σ_{r+1}(G) (plus the dropped short
+generators), that is ≲ √(n(m−r))·tol·σ_max(G).
+
+**Conditioning.** A set that is thin but not flat (σ_min(G)/σ_max(G) = ρ above tol, near
+a singular configuration) has facets at angles ~ρ to each other, and its H-representation
+is exact but ill-conditioned: a point violating the rows by ε may lie ~ε/ρ outside Z. A
+QP solved to an absolute feasibility tolerance ε therefore needs ρ ≫ ε; choose tol above
+the solver's ε (relative to the set's size) to flatten such sets instead. (Measured:
+ρ = 3e-9, HiGHS violating by 1.6e-8 reached a support value 2.7× the true one.)
+
+Row order of the result: C = [F; −F; N^T; −N^T] with F the k unit facet normals; so d[:k]
+and d[k:2k] are the facet offsets and the last 2(m − r) rows are the equality pairs.
+All rows of C have unit norm, so the slack d − C y is a Euclidean distance.
+"""
+
+from __future__ import annotations
+
+import itertools
+from functools import cache
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["zonotope_generators", "zonotope_hrep", "zonotope_support", "zonotope_vertices"]
+
+_METHODS = ("auto", "cofactor", "svd")
+
+_ALTERNATING = np.array([1.0, -1.0])
+_ALTERNATING.setflags(write=False)
+
+# zonotope_vertices enumerates 2^n corners and tests each against every facet.
+_MAX_VERTEX_GENERATORS = 12
+
+
+# --------------------------------------------------------------------------- input
+
+
+def _as_array(value, name: str, *ndims: int) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric array: {exc}") from None
+    if a.ndim not in ndims:
+        raise ValueError(f"{name} must be {' or '.join(map(str, ndims))}-D, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} has non-finite entries")
+    return a
+
+
+def _bounds(value, name: str, n: int) -> np.ndarray:
+    a = _as_array(value, name, 0, 1)
+    if a.ndim == 0:
+        # A scalar bound applies to every coordinate (lo = −1, hi = 1).
+        return np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},) to match A's {n} columns, got {a.shape}")
+    return a
+
+
+def zonotope_generators(A, lo, hi, b=None) -> tuple[np.ndarray, np.ndarray]:
+    """Centre ``c`` (m,) and generators ``G`` (m, n) with Z = c + G [−1, 1]^n.
+
+    ``c = A (lo + hi)/2 + b`` and ``G = A diag((hi − lo)/2)``; scalar ``lo``/``hi`` apply
+    to every column. Raises ``ValueError`` naming the argument for a wrong shape, a
+    non-finite entry or ``lo > hi``.
+    """
+    A = _as_array(A, "A", 2)
+    m, n = A.shape
+    if m == 0 or n == 0:
+        raise ValueError(f"A must have at least one row and one column, got shape {A.shape}")
+    lo = _bounds(lo, "lo", n)
+    hi = _bounds(hi, "hi", n)
+    if (lo > hi).any():
+        i = int(np.flatnonzero(lo > hi)[0])
+        raise ValueError(f"lo must not exceed hi: lo[{i}] = {lo[i]} > hi[{i}] = {hi[i]}")
+    c = A @ (0.5 * (lo + hi))
+    if b is not None:
+        b = _as_array(b, "b", 1)
+        if b.shape != (m,):
+            raise ValueError(f"b must have shape ({m},) to match A's {m} rows, got {b.shape}")
+        c = c + b
+    return c, A * (0.5 * (hi - lo))
+
+
+def _check_tol(tol) -> float:
+    try:
+        tol = float(tol)
+    except (TypeError, ValueError):
+        raise ValueError(f"tol must be a number in [0, 1), got {tol!r}") from None
+    if not (0.0 <= tol < 1.0):
+        raise ValueError(f"tol must be in [0, 1), got {tol}")
+    return tol
+
+
+# --------------------------------------------------------------------------- facet normals
+
+
+@cache
+def _subsets(k: int, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """All p-subsets of range(k) as a (C(k, p), p) index array, and their complements
+    (C(k, p), k − p); computed once per (k, p)."""
+    rows = list(itertools.combinations(range(k), p))
+    sub = np.array(rows, dtype=np.intp).reshape(len(rows), p)
+    mask = np.ones((len(rows), k), dtype=bool)
+    mask[np.arange(len(rows))[:, None], sub] = False
+    rest = np.nonzero(mask)[1].reshape(len(rows), k - p)
+    sub.setflags(write=False)
+    rest.setflags(write=False)
+    return sub, rest
+
+
+@cache
+def _minor_columns(q: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each j < q, the columns of a (q−1) × q matrix left after deleting column j,
+    and the cofactor signs (−1)^j."""
+    keep = np.array([[i for i in range(q) if i != j] for j in range(q)], dtype=np.intp)
+    signs = np.where(np.arange(q) % 2 == 0, 1.0, -1.0)
+    keep.setflags(write=False)
+    signs.setflags(write=False)
+    return keep, signs
+
+
+def _cofactors(X: np.ndarray) -> np.ndarray:
+    """Generalised cross products of a stack X (K, p, p+1): u_j = (−1)^j det X_{:, (j)},
+    the vector orthogonal to the p rows of each X with ‖u‖ = their p-volume."""
+    K, p, _ = X.shape
+    if p == 0:
+        return np.ones((K, 1))
+    if p == 1:
+        return X[:, 0, ::-1] * _ALTERNATING
+    if p == 2:
+        # The ordinary cross product, spelled out: np.cross costs more than this.
+        a, b = X[:, 0], X[:, 1]
+        return np.stack(
+            (
+                a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+                a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+            ),
+            axis=1,
+        )
+    keep, signs = _minor_columns(p + 1)
+    # minors[s, j] = X[s] without column j, a p × p matrix; all dets in one batched call.
+    return np.linalg.det(X[:, :, keep].transpose(0, 2, 1, 3)) * signs
+
+
+def _primal_normals(H: np.ndarray, tol: float, svd: bool) -> np.ndarray:
+    """Unit normals of the hyperplanes spanned by (r−1)-subsets of the unit columns of H (r, k),
+    leaving out the degenerate subsets (unit-generator volume <= tol); duplicates remain."""
+    r, k = H.shape
+    rows = H.T[_subsets(k, r - 1)[0]]  # (K, r−1, r): each subset's generators as rows
+    if svd:
+        # The right singular vector of the zero singular value is the normal; the product
+        # of the r−1 singular values is the subset's volume.
+        _, s, Vt = np.linalg.svd(rows, full_matrices=True)
+        return Vt[s.prod(axis=1) > tol, -1, :]
+    U = _cofactors(rows)
+    volume = np.sqrt(np.einsum("ij,ij->i", U, U))
+    ok = volume > tol
+    return U[ok] / volume[ok, None]
+
+
+def _dual_normals(
+    G: np.ndarray, norms: np.ndarray, Q: np.ndarray, s: np.ndarray, Vt: np.ndarray, r: int, tol
+) -> np.ndarray:
+    """The same normals as :func:`_primal_normals`, from the null space of G instead.
+
+    With the SVD G = Q_r diag(s) V_r^T (G is m × k of rank r) and Z (k × (k−r)) an
+    orthonormal basis of ker G, the normal ν of the hyperplane spanned by the subset S
+    satisfies G^T ν ∝ x, where x vanishes on S and lies in the row space (Z^T x = 0): on
+    the complement E of S, x_E is the generalised cross product of the rows Z_E, a stack
+    of (k−r+1) × (k−r) matrices, and ν ∝ (G⁺)^T x. For a 6 × 7 Jacobian that is a
+    closed form in the single null vector z, x_E = (z_j, −z_i) for E = {i, j}, instead
+    of 21 × 6 determinants of 5 × 5 minors.
+
+    Jacobi's complementary-minor identity for the orthogonal [V_r Z] gives
+    ‖(G⁺)^T x‖ = vol(G_S) / Π s, hence the unit-generator volume of S used to skip
+    degenerate subsets.
+    """
+    k = G.shape[1]
+    sub, rest = _subsets(k, r - 1)
+    Z = Vt[r:].T  # (k, k − r)
+    x = _cofactors(Z[rest].transpose(0, 2, 1))  # (K, k − r + 1): x on the complement E
+    Wt = (Vt[:r].T / s[:r]) @ Q[:, :r].T  # (k, m) = G⁺, so rows of Wt[E] are columns of G⁺ᵀ
+    U = np.einsum("ke,kem->km", x, Wt[rest])
+    length = np.sqrt(np.einsum("ij,ij->i", U, U))
+    volume = length * s[:r].prod() / norms[sub].prod(axis=1)
+    ok = volume > tol
+    if ok.all():
+        return U / length[:, None]
+    return U[ok] / length[ok, None]
+
+
+def _unique_up_to_sign(U: np.ndarray, tol: float) -> np.ndarray:
+    """Keep the first of every group of unit rows that agree up to sign within ``tol``."""
+    K = U.shape[0]
+    if K < 2:
+        return U
+    # |cos| screens the candidate pairs cheaply; the distance ‖u_i ∓ u_j‖ then decides,
+    # because 1 − |cos| ≈ θ²/2 cannot resolve angles below ~1e-8 in double precision.
+    screen = 1.0 - 1e-6
+    duplicate = np.zeros(K, dtype=bool)
+    block = 512  # bounds the memory of the K × K screen for large generator counts
+    for start in range(0, K, block):
+        cos = U[start : start + block] @ U.T
+        close = np.abs(cos) > screen
+        if np.count_nonzero(close) == close.shape[0]:
+            continue  # only the diagonal: the common case, no parallel normals
+        i, j = np.nonzero(close)
+        later = j > i + start  # pairs i < j: the first of a group is kept
+        i, j = i[later], j[later]
+        sign = np.sign(cos[i, j])[:, None]
+        dist = np.linalg.norm(U[i + start] - sign * U[j], axis=1)
+        duplicate[j[dist <= tol]] = True
+    return U[~duplicate]
+
+
+class _Reduced(NamedTuple):
+    c: np.ndarray  # (m,) centre
+    G: np.ndarray  # (m, n) all generators (zero ones included)
+    Gk: np.ndarray  # (m, k) the nonzero generators
+    B: np.ndarray  # (m, r) orthonormal basis of span G
+    N: np.ndarray  # (m, m − r) orthonormal basis of its complement
+    F: np.ndarray  # (f, m) unit facet normals, one per ± pair
+
+
+def _reduce(A, lo, hi, b, tol: float, method: str) -> _Reduced:
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    tol = _check_tol(tol)
+    c, G = zonotope_generators(A, lo, hi, b)
+    m = G.shape[0]
+    norms = np.sqrt(np.einsum("ij,ij->j", G, G))
+    big = norms.max()
+    nonzero = norms > tol * big
+    if big == 0.0:
+        return _Reduced(c, G, G[:, :0], np.zeros((m, 0)), np.eye(m), np.zeros((0, m)))
+    Gk = G
+    if not nonzero.all():
+        Gk, norms = G[:, nonzero], norms[nonzero]
+    k = Gk.shape[1]
+    Q, s, Vt = np.linalg.svd(Gk, full_matrices=True)
+    r = int(np.count_nonzero(s > tol * s[0]))
+    B = Q[:, :r]
+    if r == 1:
+        F = B.T  # a segment: its direction is the only normal within the span
+    elif method == "auto" and k - r < r - 1:
+        F = _dual_normals(Gk, norms, Q, s, Vt, r, tol)
+    elif r == m:
+        F = _primal_normals(Gk / norms, tol, method == "svd")
+    else:
+        H = B.T @ Gk  # the generators in the r coordinates of their span
+        hn = np.sqrt(np.einsum("ij,ij->j", H, H))
+        # A generator almost orthogonal to the span is noise once projected: drop it.
+        keep = hn > tol * hn.max()
+        F = _primal_normals(H[:, keep] / hn[keep], tol, method == "svd") @ B.T
+    return _Reduced(c, G, Gk, B, Q[:, r:], _unique_up_to_sign(F, tol))
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def zonotope_hrep(A, lo, hi, b=None, *, tol: float = 1e-9, method: str = "auto"):
+    """``(C, d)`` with {y : C y <= d} = {A x + b : lo <= x <= hi} (5.1 → 5.2), exactly.
+
+    ``A`` is (m, n), ``lo``/``hi`` are (n,) (or scalars) with ``lo <= hi`` (zero-width
+    intervals allowed), ``b`` is (m,) or None. Returns float arrays ``C`` (k, m) with unit
+    rows and ``d`` (k,), ordered [facets; −facets; equalities; −equalities] (see the module
+    docstring): 42 rows for a generic 6 × 7 Jacobian; for a set of dimension r < m, the
+    last 2(m − r) rows are the pairs ±N^T y <= ±N^T c that pin y to its affine span.
+
+    ``tol`` is the relative tolerance of the rank decisions. ``method`` only changes how
+    the normal of each (r−1)-subset of generators is computed, not the set:
+
+    - ``"auto"`` (default): generalised cross products of the subsets' generators
+      ((r−1) × (r−1) minors), or, when the null space of the generators is smaller
+      (n − r < r − 1, e.g. 6 × 7), of the complementary rows of its basis
+      ((n−r) × (n−r) minors: a closed form for 6 × 7). Minors up to 2 × 2 are spelled out.
+    - ``"cofactor"``: always the subsets' generators, batched determinants.
+    - ``"svd"``: always the subsets' generators, batched SVD.
+    """
+    z = _reduce(A, lo, hi, b, tol, method)
+    F, N = z.F, z.N.T
+    width = np.abs(F @ z.G).sum(axis=1)  # Σ_i |u·g_i|, over every generator: Z ⊆ the result
+    u_c = F @ z.c
+    n_c = N @ z.c
+    C = np.concatenate((F, -F, N, -N))
+    d = np.concatenate((u_c + width, width - u_c, n_c, -n_c))
+    return C, d
+
+
+def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:
+    """Support function h_Z(u) = max_{y ∈ Z} u·y = u·c + Σ_i |u·g_i| of Z = {A x + b}.
+
+    ``u`` is one direction (m,) (returns a float) or a stack (k, m) (returns (k,)).
+    """
+    c, G = zonotope_generators(A, lo, hi, b)
+    u = np.asarray(u, dtype=float)
+    if u.shape[-1:] != (c.shape[0],) or u.ndim > 2:
+        raise ValueError(f"u must have shape ({c.shape[0]},) or (k, {c.shape[0]}), got {u.shape}")
+    if not np.isfinite(u).all():
+        raise ValueError("u has non-finite entries")
+    h = u @ c + np.abs(u @ G).sum(axis=-1)
+    return float(h) if u.ndim == 1 else h
+
+
+def zonotope_vertices(A, lo, hi, b=None, *, tol: float = 1e-9) -> np.ndarray:
+    """The vertices (p, m) of Z = {A x + b : lo <= x <= hi}, for tests and plots.
+
+    Enumerates the 2^k corners c + Σ ±g_i of the k nonzero generators (k <= 12) and keeps
+    those where the active facets of :func:`zonotope_hrep` span the set's dimension r
+    (the definition of a vertex of a polytope given by all its facets). A point (r = 0)
+    has one vertex, a segment two. Rows are exact corners, in no particular order.
+    """
+    z = _reduce(A, lo, hi, b, tol, "auto")
+    k = z.Gk.shape[1]
+    if k == 0:
+        return z.c[None, :].copy()
+    if k > _MAX_VERTEX_GENERATORS:
+        raise ValueError(
+            f"zonotope_vertices enumerates 2^n corners: {k} nonzero generators is more "
+            f"than {_MAX_VERTEX_GENERATORS}"
+        )
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=k)))
+    corners = z.c + signs @ z.Gk.T  # (2^k, m)
+    F = z.F
+    width = np.abs(F @ z.G).sum(axis=1)
+    slack = np.abs(corners @ F.T - z.c @ F.T)  # |u·(v − c)| <= Σ|u·g| with equality on ±u facets
+    scale = np.abs(z.Gk).sum()
+    active = slack >= width - max(tol, 64 * np.finfo(float).eps) * scale
+    r = z.B.shape[1]
+    if r == 1:
+        return corners[active[:, 0]]
+    Fr = F @ z.B  # normals in the r coordinates of the span
+    rank = np.linalg.matrix_rank(active[:, :, None] * Fr[None, :, :])
+    return corners[rank == r]
