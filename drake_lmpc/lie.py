@@ -40,6 +40,7 @@ __all__ = [
     "right_jacobian",
     "right_jacobian_inv",
     "se3_exp",
+    "se3_exp_batch",
     "se3_inverse",
     "se3_log",
     "se3_log_near",
@@ -296,6 +297,29 @@ def _se3_exp(xi: np.ndarray) -> np.ndarray:
     return out
 
 
+def se3_exp_batch(xis) -> np.ndarray:
+    """``exp`` of every row of an (n, 6) array at once, as (n, 4, 4) (a retracted horizon)."""
+    xis = np.asarray(xis, dtype=float)
+    phi, rho = xis[:, 3:], xis[:, :3]
+    theta = np.sqrt(np.einsum("ij,ij->i", phi, phi))
+    small = theta < _SMALL
+    t = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    a = np.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, (1.0 - np.cos(t)) / (t * t))
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (t - np.sin(t)) / t**3)
+    K = np.zeros((xis.shape[0], 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
+    K2 = K @ K
+    out = np.zeros((xis.shape[0], 4, 4))
+    out[:, :3, :3] = _I3 + a[:, None, None] * K + b[:, None, None] * K2
+    V = _I3 + b[:, None, None] * K + c[:, None, None] * K2
+    out[:, :3, 3] = np.einsum("nij,nj->ni", V, rho)
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def se3_log(X) -> np.ndarray:
     """``log(X)^∨ = [J_l(φ)⁻¹ p; φ]`` with ‖φ‖ ∈ [0, π]."""
     return _se3_log(as_pose(X))
@@ -360,7 +384,10 @@ def Ad(X) -> np.ndarray:  # noqa: N802 - the thesis's name
     ``Ad(X) @ ξ == vee(X hat(ξ) X⁻¹)``, so ``ᵂv = Ad(X_WB) ᴮv``. The matrix printed in
     (3.21) has the lower-left block form, which is the same map written for ``[ω; v]``.
     """
-    X = as_pose(X)
+    return _Ad(as_pose(X))
+
+
+def _Ad(X: np.ndarray) -> np.ndarray:  # noqa: N802
     R = X[:3, :3]
     out = np.zeros((6, 6))
     out[:3, :3] = R

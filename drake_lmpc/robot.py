@@ -451,7 +451,10 @@ class PandaDynamics:
         J = self._J
         v = J @ qd
         bias = drake_to_thesis(bias_drake)
-        bias[:3] -= np.cross(v[3:], v[:3])  # classical → body-twist derivative
+        w, u = v[3:], v[:3]  # classical → body-twist derivative: minus ω × v
+        bias[0] -= w[1] * u[2] - w[2] * u[1]
+        bias[1] -= w[2] * u[0] - w[0] * u[2]
+        bias[2] -= w[0] * u[1] - w[1] * u[0]
         self._qd = qd.copy()
         self._snap = DynamicsSnapshot(q.copy(), qd.copy(), M, b, tau_g, self._X, v, J, bias)
         return self._snap

@@ -330,3 +330,11 @@ def test_se3_log_near_stays_principal_far_from_pi():
     xi = np.array([0.1, 0.2, 0.3, 0.5, -0.2, 0.1])
     X = lie.se3_exp(xi)
     np.testing.assert_allclose(lie.se3_log_near(X, phi_hint=-xi[3:]), xi, atol=1e-12)
+
+
+@given(st.lists(twists(), min_size=1, max_size=8))
+def test_batched_exp_matches_one_by_one(xis):
+    xis = np.array(xis)
+    batch = lie.se3_exp_batch(xis)
+    for xi, X in zip(xis, batch, strict=True):
+        np.testing.assert_allclose(X, lie.se3_exp(xi), atol=1e-12)

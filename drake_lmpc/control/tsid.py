@@ -114,10 +114,9 @@ def desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
 
     ``v_ref``/``a_ref`` are body quantities at ``X_ref``; ``Ad(X⁻¹X_ref)`` moves them to X.
     """
-    E = lie.se3_inverse(X) @ X_ref
-    e = lie.se3_log(E)
-    Ad = lie.Ad(E)
-    return kp * e + kd * (Ad @ v_ref - v) + Ad @ a_ref
+    E = lie._inv(lie.as_pose(X)) @ lie.as_pose(X_ref, "X_ref")  # validated once
+    Ad = lie._Ad(E)
+    return kp * lie._se3_log(E) + kd * (Ad @ v_ref - v) + Ad @ a_ref
 
 
 @dataclass(frozen=True)

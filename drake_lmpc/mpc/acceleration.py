@@ -147,7 +147,7 @@ class AccelerationMPC(CondensedMpc):
         self._phi_hint = xi_t[3:].copy()
         U = out.U.reshape(h, 6)
         states = np.vstack((x0, self._qp.predict(x0, out.U)))
-        poses = np.array([X0 @ lie._se3_exp(s[:6]) for s in states])  # retract (4.50)
+        poses = X0 @ lie.se3_exp_batch(states[:, :6])  # retract (4.50)
         acc = np.vstack((U, U[-1]))
         jerks = np.diff(acc, axis=0) / self.config.step_durations[:, None]
         return Horizon(

@@ -42,6 +42,7 @@ class CondensedMpc:
         fb = config.solver.fallback_settings
         self._fallback = make_backend(h * self.nu, fb) if fb is not None else None
         self._U_prev: np.ndarray | None = None
+        self._weights = None
 
     # ------------------------------------------------------------- overridable pieces
     def _stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
@@ -100,8 +101,9 @@ class CondensedMpc:
         for the first interval's duration."""
         qp = self._qp
         qp.set_dynamics(A, B)
-        P, R = self._stage_weights()
-        H, f = qp.cost(x0, X_target, P, R)
+        if self._weights is None:  # the configuration is immutable: build P̄, R̄ once
+            self._weights = self._stage_weights()
+        H, f = qp.cost(x0, X_target, *self._weights)
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
         items = list(self._box_sets().items())

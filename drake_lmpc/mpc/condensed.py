@@ -81,6 +81,7 @@ class CondensedQp:
         self._AB_key = None
         self.A_hat = self.B_hat = None
         self._H_key = None
+        self._H_args = (None, None)
         self._H = None
         self._map_cache: dict = {}
         self._row_cache: dict = {}
@@ -98,8 +99,9 @@ class CondensedQp:
 
     def cost(self, x0, X_target, P_diag, R_diag) -> tuple[np.ndarray, np.ndarray]:
         """``H, f`` of ½UᵀHU + fᵀU for the weighted target distance (4.39)."""
-        key = (P_diag.tobytes(), R_diag.tobytes())
-        if key != self._H_key:
+        key = (id(P_diag), id(R_diag))  # the caller passes the same arrays while unchanged
+        if key != self._H_key or self._H_args[0] is not P_diag or self._H_args[1] is not R_diag:
+            self._H_args = (P_diag, R_diag)
             AtP = self.A_hat.T * P_diag
             self._AtP = AtP
             self._H = 2.0 * (AtP @ self.A_hat + np.diag(R_diag))

@@ -114,7 +114,7 @@ class VelocityMPC(CondensedMpc):
         self._phi_hint = xi0[3:].copy()
         U = out.U.reshape(h, 6)
         xis = np.vstack((xi0, self._qp.predict(xi0, out.U)))
-        poses = np.array([Xt @ lie._se3_exp(x) for x in xis])  # retract (3.51)
+        poses = Xt @ lie.se3_exp_batch(xis)  # retract (3.51)
         twists = np.vstack((U, U[-1]))
         acc = np.vstack((np.diff(twists, axis=0) / tau[:, None], np.zeros(6)))
         jerks = np.diff(acc, axis=0) / tau[:, None]
