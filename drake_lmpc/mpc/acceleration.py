@@ -150,7 +150,7 @@ class AccelerationMPC(CondensedMpc):
         poses = X0 @ lie.se3_exp_batch(states[:, :6])  # retract (4.50)
         acc = np.vstack((U, U[-1]))
         jerks = np.diff(acc, axis=0) / self.config.step_durations[:, None]
-        return Horizon(
+        hz = Horizon(
             times,
             poses,
             states[:, 6:],
@@ -161,6 +161,9 @@ class AccelerationMPC(CondensedMpc):
             self.config.acceleration_interpolation,
             out.solver,
         )
+        if np.linalg.norm(states[1, 3:6]) < np.pi:
+            hz.set_first_delta(states[1, :6])  # δ_0 = log(exp(ξ_1)) = ξ_1: no log needed
+        return hz
 
 
 def _failed_horizon(X0, v, times, status, solve_time) -> Horizon:

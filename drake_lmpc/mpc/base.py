@@ -43,6 +43,7 @@ class CondensedMpc:
         self._fallback = make_backend(h * self.nu, fb) if fb is not None else None
         self._U_prev: np.ndarray | None = None
         self._weights = None
+        self._shift_cache: dict = {}
 
     # ------------------------------------------------------------- overridable pieces
     def _stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
@@ -88,10 +89,19 @@ class CondensedMpc:
         U = self._U_prev.reshape(h, nu)
         if h == 1:
             return U.reshape(-1).copy()
-        knots = self.config.knot_times[:-1]
         dt = self.config.step_durations[0] if elapsed is None else max(float(elapsed), 0.0)
-        t = np.clip(knots + dt, knots[0], knots[-1])
-        return np.stack([np.interp(t, knots, U[:, i]) for i in range(nu)], axis=1).reshape(-1)
+        lerp = self._shift_cache.get(dt)
+        if lerp is None:  # knot k of the new plan sits between knots i and i+1 of the old
+            knots = self.config.knot_times[:-1]
+            t = np.clip(knots + dt, knots[0], knots[-1])
+            i = np.minimum(np.searchsorted(knots, t, side="right") - 1, h - 2)
+            w = ((t - knots[i]) / (knots[i + 1] - knots[i]))[:, None]
+            lerp = (i, w)
+            if len(self._shift_cache) > 16:
+                self._shift_cache.clear()
+            self._shift_cache[dt] = lerp
+        i, w = lerp
+        return ((1.0 - w) * U[i] + w * U[i + 1]).reshape(-1)
 
     # ------------------------------------------------------------- the solve
     def _solve_qp(

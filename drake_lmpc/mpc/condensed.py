@@ -79,6 +79,7 @@ class CondensedQp:
         self._rate_dt = durations[:-1]
         self.channels = dict(channels)
         self._AB_key = None
+        self._AB_objs = (None, None)
         self.A_hat = self.B_hat = None
         self._H_key = None
         self._H_args = (None, None)
@@ -91,7 +92,10 @@ class CondensedQp:
     # ---------------------------------------------------------------- dynamics and cost
     def set_dynamics(self, A, B) -> None:
         """One ``(A, B)`` for every step, or sequences of ``h`` matrices each."""
+        if A is self._AB_objs[0] and B is self._AB_objs[1]:
+            return  # the same (immutable) matrices as last time, e.g. the ch. 4 lift
         key = (np.asarray(A).tobytes(), np.asarray(B).tobytes())
+        self._AB_objs = (A, B)
         if key != self._AB_key:
             self.A_hat, self.B_hat = prediction_matrices(A, B, self.h)
             self._AB_key = key

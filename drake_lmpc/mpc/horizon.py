@@ -57,6 +57,10 @@ class Horizon:
         # samples only the first interval of each horizon
         object.__setattr__(self, "_deltas", [None] * (n - 1))
 
+    def set_first_delta(self, delta: np.ndarray) -> None:
+        """Give δ_0 when the planner knows it (lifted at the first knot, δ_0 = ξ_1)."""
+        self._deltas[0] = np.asarray(delta, dtype=float)
+
     def _delta(self, k: int) -> np.ndarray:
         d = self._deltas[k]
         if d is None:
@@ -90,10 +94,11 @@ class Horizon:
         k, alpha = _lerp_index(self.times, t)
         return self.twists[k] + alpha * (self.twists[k + 1] - self.twists[k])
 
-    def sample_acceleration(self, t: float) -> np.ndarray:
-        """The acceleration of :meth:`sample` alone."""
+    def sample_acceleration(self, t: float, interpolation: str | None = None) -> np.ndarray:
+        """The acceleration of :meth:`sample` alone (``interpolation`` overrides the
+        horizon's own ``"hold"``/``"linear"``)."""
         k, alpha = _lerp_index(self.times, t)
-        if self.acceleration_interpolation == "linear":
+        if (interpolation or self.acceleration_interpolation) == "linear":
             return self.accelerations[k] + alpha * (
                 self.accelerations[k + 1] - self.accelerations[k]
             )

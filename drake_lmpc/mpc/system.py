@@ -192,7 +192,7 @@ class TangentSpaceMPC(LeafSystem):
         hz_old, age = self._followed(context)
         elapsed = age if age > 0 else None
         if self._uses_acceleration:
-            a_prev = hz_old.sample_acceleration(age)
+            a_prev = self._executed_acceleration(hz_old, age)
             # a_prev was applied one period ago, even after a streak of failed solves
             hz = self.mpc.solve(
                 X,
@@ -234,7 +234,15 @@ class TangentSpaceMPC(LeafSystem):
 
     def _calc_acceleration(self, context, output: BasicVector):
         hz, age = self._followed(context)
-        output.SetFromVector(hz.sample_acceleration(age))
+        output.SetFromVector(self._executed_acceleration(hz, age))
+
+    def _executed_acceleration(self, hz: Horizon, age: float) -> np.ndarray:
+        """A fresh plan's acceleration as planned; a stale one's (solves failing) linearly
+        interpolated (4.58): held accelerations would jump at the stale plan's knots by up
+        to j_max·T, while interpolated ones change at the planned jerk, within j_max."""
+        if age <= self.period + 1e-12:
+            return hz.sample_acceleration(age)
+        return hz.sample_acceleration(age, "linear")
 
     def _calc_status(self, context, output: BasicVector):
         s = context.get_discrete_state(self._status_index).get_value()

@@ -1,0 +1,290 @@
+"""Actuation capacities as polytopes on the MPC's twist, acceleration and jerk (5.3–5.17, 5.91).
+
+The joint-space constraints (5.3), projected through the body Jacobian J = [J_l; J_a] (5.7),
+give the feasible body twists, twist derivatives and their derivatives (5.4–5.6):
+
+    P_{v|Q̇}   = {J q̇ : q̇ ∈ Q̇}                                             (5.15)
+    P_{v̇|Q̈}   = {J q̈ + B_v̇ : q̈ ∈ Q̈},  B_v̇ = J̇ q̇_k                        (5.16)
+    P_{v̈|Q⃛}   = {J q⃛ + B_v̈ : q⃛ ∈ Q⃛}                                       (5.17)
+
+each the affine image of a box (5.1), i.e. a zonotope, turned into ``C y <= d`` (5.2) by
+:func:`~drake_lmpc.workspace.polytopes.zonotope_hrep`. The biases are set to zero (5.11)
+unless asked for (acceleration only: J̇q̇ comes from the model; the jerk bias needs J̈ and
+the measured q̈, which nothing here measures). The velocity box may be scaled by
+R_q̇ ∈ [0, 1] (5.91–5.92) to modulate the planned speed without touching the tracker.
+
+**Translation only** (5.12–5.14): the linear part feasible while the angular part is held
+at zero, {J_l q̇ : J_a q̇ = 0, q̇ ∈ Q̇}. With N an orthonormal basis of ker J_a (7 − 3 = 4
+columns away from singularities) every such q̇ is N z, so the set is the image under J_l N
+of the polytope {z : lo <= N z <= hi}, which is not a zonotope any more. Its vertices are
+enumerated (k joints at a bound, every choice solved in one batched call), mapped to R³, and their
+convex hull (Qhull) gives the rows on the linear part; the angular part is pinned by the
+pairs ±ω_i <= 0. With the bias kept, it is added to the linear part only, as written in
+(5.13): the angular bias J̇_a q̇ is not compensated (ω̇ = J_a q̈ + J̇_a q̇ is not exactly 0).
+
+Every source returns a :class:`~drake_lmpc.mpc.ConstraintSet` on the variables of the
+end effector's body frame, the frame of the body Jacobian and of the MPC (5.64–5.67).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from itertools import combinations, product
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from ..mpc.constraints import ConstraintSet, Polyhedron
+from ..robot import FRANKA_LIMITS, FrankaLimits, PandaDynamics
+from .base import Measurement
+from .polytopes import zonotope_hrep
+
+__all__ = [
+    "AccelerationCapacity",
+    "JerkCapacity",
+    "TwistCapacity",
+    "capacity_hrep",
+    "points_hrep",
+    "translational_capacity_hrep",
+]
+
+# Relative rank tolerance of the polytopes: above the MPC's feasibility tolerance so that a
+# set thinner than the solver can resolve is flattened rather than kept ill-conditioned
+# (see the polytopes module docstring, "Conditioning").
+DEFAULT_TOL = 1e-6
+
+
+# --------------------------------------------------------------------------- the math
+
+
+def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
+    """``(C, d)`` of {J x + bias : lo <= x <= hi} (5.15–5.17), unit rows, exact (5.2)."""
+    return zonotope_hrep(J, lo, hi, bias, tol=tol)
+
+
+@cache
+def _joint_subsets(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """All k-subsets of range(n) (C(n, k), k) and the 2^k corners of {0, 1}^k (2^k, k)."""
+    s = np.array(list(combinations(range(n), k)), dtype=np.intp).reshape(-1, k)
+    bits = np.array(list(product((0.0, 1.0), repeat=k))).reshape(-1, k)
+    s.setflags(write=False)
+    bits.setflags(write=False)
+    return s, bits
+
+
+def _box_section_vertices(N: np.ndarray, lo, hi, tol: float) -> np.ndarray:
+    """Vertices of the bounded polytope {z : lo <= N z <= hi} (N is n × k, rank k).
+
+    A vertex is where k linearly independent planes are active; the two planes of one
+    row (its lower and upper bound) are parallel, so a vertex is k distinct rows S each
+    at one of its bounds: z = N_S⁻¹ x_S with x_S a corner of [lo_S, hi_S]. That is
+    C(n, k) inverses (35 4 × 4 for the Panda) and 2^k corners each, one batched call;
+    the solutions inside the box (within ``tol`` of its size) are the vertices.
+    Degenerate vertices repeat; that is harmless for the hull.
+    """
+    n, k = N.shape
+    if k == 0:
+        return np.zeros((1, 0))
+    S, bits = _joint_subsets(n, k)
+    M = N[S]  # (K, k, k)
+    # N has orthonormal columns, so its rows have norm <= 1 and |det| measures how far a
+    # subset is from singular (a joint that does not move in the section, say).
+    ok = np.abs(np.linalg.det(M)) > 1e-10
+    S, inv = S[ok], np.linalg.inv(M[ok])
+    X = lo[S][:, None, :] + (hi - lo)[S][:, None, :] * bits  # (K, 2^k, k) corners
+    Z = np.einsum("sij,scj->sci", inv, X).reshape(-1, k)
+    slack = tol * max(float(np.abs(hi - lo).max()), 1e-300)
+    y = Z @ N.T
+    return Z[((y >= lo - slack) & (y <= hi + slack)).all(axis=1)]
+
+
+def _affine_basis(P: np.ndarray, size: float, tol: float):
+    """Centre ``c``, orthonormal basis ``B`` (m × r) of the affine span of the points ``P``
+    and ``N`` (m × (m − r)) of its complement; spreads below ``tol·size`` count as flat."""
+    c = P.mean(axis=0)
+    U, s, Vt = np.linalg.svd(P - c, full_matrices=True)
+    r = int(np.count_nonzero(s > tol * size))
+    return c, Vt[:r].T, Vt[r:].T
+
+
+def _hull_normals(Q: np.ndarray) -> np.ndarray:
+    """Unit outward facet normals of the full-dimensional hull of the points ``Q`` (p × r)."""
+    r = Q.shape[1]
+    if r == 1:
+        return np.array([[1.0], [-1.0]])
+    hull = ConvexHull(Q)
+    F = hull.equations[:, :r]
+    # Qhull triangulates facets: coplanar triangles repeat a normal.
+    _, first = np.unique(np.round(F, 9), axis=0, return_index=True)
+    return F[np.sort(first)]
+
+
+def points_hrep(P: np.ndarray, size: float, tol: float = DEFAULT_TOL):
+    """``(C, d)`` of the convex hull of the points ``P`` (p × m), unit rows.
+
+    A hull flatter than ``tol·size`` along some directions lies in the affine span of the
+    points; those directions become equality pairs ±nᵀy <= ±nᵀc (as in ``zonotope_hrep``)
+    and the facets are computed in the span's coordinates. The offsets are the support
+    values of the points along each normal, so the result contains every point.
+    """
+    m = P.shape[1]
+    c, B, N = _affine_basis(P, size, tol)
+    F = _hull_normals((P - c) @ B) @ B.T if B.shape[1] else np.zeros((0, m))
+    C = np.concatenate((F, N.T, -N.T))
+    d = np.concatenate(((P @ F.T).max(axis=0), N.T @ c, -(N.T @ c)))
+    return C, d
+
+
+def translational_capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
+    """``(C, d)`` on the 6-D twist (or its derivatives) of the purely translational set
+
+        {[J_l x + b_l; 0] : J_a x = 0, lo <= x <= hi}                       (5.12–5.14)
+
+    ``J`` is the 6 × n body Jacobian [J_l; J_a], ``bias`` a 6-vector whose linear part shifts
+    the set (its angular part is ignored, as in (5.13)). Rows: the hull facets on the linear
+    part, then ±ω_i <= 0. The set always contains the bias when lo <= 0 <= hi.
+    """
+    J = np.asarray(J, dtype=float)
+    lo = np.broadcast_to(np.asarray(lo, dtype=float), (J.shape[1],))
+    hi = np.broadcast_to(np.asarray(hi, dtype=float), (J.shape[1],))
+    Jl, Ja = J[:3], J[3:]
+    _, s, Vt = np.linalg.svd(Ja)
+    rank = int(np.count_nonzero(s > tol * max(s[0], 1e-300))) if s.size else 0
+    N = Vt[rank:].T  # (n, k): orthonormal basis of ker J_a
+    # {z : lo <= N z <= hi} is bounded because N has orthonormal columns.
+    Z = _box_section_vertices(N, lo, hi, tol)
+    P = Z @ (Jl @ N).T
+    if bias is not None:
+        P = P + np.asarray(bias, dtype=float)[:3]
+    # The scale of "flat": the widest the linear image of the whole box could be.
+    size = max(float(np.abs(Jl).sum(axis=0) @ (0.5 * (hi - lo))), 1e-300)
+    Cl, dl = points_hrep(P, size, tol)
+    C = np.zeros((Cl.shape[0] + 6, 6))
+    C[: Cl.shape[0], :3] = Cl
+    C[Cl.shape[0] :, 3:] = np.vstack((np.eye(3), -np.eye(3)))
+    return C, np.concatenate((dl, np.zeros(6)))
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_limits(cls: str, limits) -> None:
+    if not isinstance(limits, FrankaLimits):
+        raise ValueError(f"{cls}.limits must be a FrankaLimits, got {type(limits).__name__}")
+
+
+def _check_flag(cls: str, name: str, value) -> None:
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{cls}.{name} must be True or False, got {value!r}")
+
+
+def _check_unit(cls: str, name: str, value, lo: float, hi: float, closed_hi: bool) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = np.nan
+    if not (lo <= x and (x <= hi if closed_hi else x < hi)):
+        bracket = "]" if closed_hi else ")"
+        raise ValueError(f"{cls}.{name} must be a number in [{lo}, {hi}{bracket}, got {value!r}")
+    return x
+
+
+def _hrep(translation_only: bool, J, lo, hi, bias, tol) -> Polyhedron:
+    f = translational_capacity_hrep if translation_only else capacity_hrep
+    return Polyhedron(*f(J, lo, hi, bias, tol=tol))
+
+
+# --------------------------------------------------------------------------- sources
+
+
+@dataclass(frozen=True, eq=False)
+class TwistCapacity:
+    """The feasible body twists P_{v|Q̇'} (5.15, 5.91) → ``ConstraintSet(twist=...)``.
+
+    ``R_qd`` ∈ [0, 1] scales the joint velocity box (5.92); to change it at run time make a
+    new source with ``dataclasses.replace(source, R_qd=...)`` (cheap: validation only).
+    ``translation_only`` holds the angular twist at zero (5.12). ``tol``: relative rank
+    tolerance of the H-representation (flattens sets thinner than that).
+    """
+
+    limits: FrankaLimits = FRANKA_LIMITS
+    R_qd: float = 1.0
+    translation_only: bool = False
+    tol: float = DEFAULT_TOL
+    name: str = "twist_capacity"
+
+    def __post_init__(self):
+        _check_limits("TwistCapacity", self.limits)
+        R = _check_unit("TwistCapacity", "R_qd", self.R_qd, 0.0, 1.0, True)
+        object.__setattr__(self, "R_qd", R)
+        _check_flag("TwistCapacity", "translation_only", self.translation_only)
+        object.__setattr__(self, "tol", _check_unit("TwistCapacity", "tol", self.tol, 0, 1, False))
+        object.__setattr__(self, "_hi", R * self.limits.qd_max)
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        hi = self._hi
+        return ConstraintSet(twist=_hrep(self.translation_only, m.J, -hi, hi, None, self.tol))
+
+
+@dataclass(frozen=True, eq=False)
+class AccelerationCapacity:
+    """The feasible twist derivatives P_{v̇|Q̈} (5.16) → ``ConstraintSet(acceleration=...)``.
+
+    The bias B_v̇ = J̇q̇ is zero (5.11) unless ``keep_bias``; then it is the body-twist
+    bias of ``dynamics.snapshot(q, q̇)`` (a private :class:`~drake_lmpc.robot.PandaDynamics`
+    is built when none is given; pass the analyzer's to share its context). A kept bias
+    moves the set off the origin, which can make the MPC infeasible (§5.2.3).
+    """
+
+    limits: FrankaLimits = FRANKA_LIMITS
+    keep_bias: bool = False
+    translation_only: bool = False
+    dynamics: PandaDynamics | None = None
+    tol: float = DEFAULT_TOL
+    name: str = "acceleration_capacity"
+
+    def __post_init__(self):
+        cls = "AccelerationCapacity"
+        _check_limits(cls, self.limits)
+        _check_flag(cls, "keep_bias", self.keep_bias)
+        _check_flag(cls, "translation_only", self.translation_only)
+        if self.dynamics is not None and not isinstance(self.dynamics, PandaDynamics):
+            raise ValueError(
+                f"{cls}.dynamics must be a PandaDynamics or None, got {type(self.dynamics)}"
+            )
+        object.__setattr__(self, "tol", _check_unit(cls, "tol", self.tol, 0, 1, False))
+        if self.keep_bias and self.dynamics is None:
+            object.__setattr__(self, "dynamics", PandaDynamics())
+
+    def bias(self, m: Measurement) -> np.ndarray | None:
+        """B_v̇ = J̇q̇ (body frame, [linear; angular]) or None when it is neglected (5.11)."""
+        if not self.keep_bias:
+            return None
+        return self.dynamics.snapshot(m.q, m.qd).bias
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        hi = self.limits.qdd_max
+        P = _hrep(self.translation_only, m.J, -hi, hi, self.bias(m), self.tol)
+        return ConstraintSet(acceleration=P)
+
+
+@dataclass(frozen=True, eq=False)
+class JerkCapacity:
+    """The feasible twist second derivatives P_{v̈|Q⃛} (5.17) with B_v̈ = 0 (5.11)
+    → ``ConstraintSet(jerk=...)``. The MPC's jerk is the finite difference of its planned
+    accelerations (4.42), the variable this set bounds."""
+
+    limits: FrankaLimits = FRANKA_LIMITS
+    translation_only: bool = False
+    tol: float = DEFAULT_TOL
+    name: str = "jerk_capacity"
+
+    def __post_init__(self):
+        _check_limits("JerkCapacity", self.limits)
+        _check_flag("JerkCapacity", "translation_only", self.translation_only)
+        object.__setattr__(self, "tol", _check_unit("JerkCapacity", "tol", self.tol, 0, 1, False))
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        hi = self.limits.qddd_max
+        return ConstraintSet(jerk=_hrep(self.translation_only, m.J, -hi, hi, None, self.tol))
