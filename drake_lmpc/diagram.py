@@ -12,10 +12,11 @@ TSID for the velocity IK at 1 kHz, whose integrated joint command is tracked by 
 
 Both return a ``Diagram`` with exported ports: inputs ``target_pose`` (RigidTransform),
 ``external_wrench`` (6: force and torque [f; τ] in the world, applied at the end effector,
-e.g. an operator holding the robot) and ``human_positions`` (3k, world); outputs
+e.g. an operator holding the robot), ``human_positions`` (3k, world), ``R_q`` and ``R_qd``
+(1 each, the joint-range and joint-velocity modulation factors; optional); outputs
 ``state``, ``ee_pose``, ``ee_twist``, ``horizon``, ``mpc_status``, ``desired_pose``,
 ``desired_twist``, ``desired_acceleration``, ``torque``, ``controller_status``,
-``constraints``.
+``constraints``, ``analyzer_status``.
 """
 
 from __future__ import annotations
@@ -192,6 +193,10 @@ def _common(builder, plant, model, mpc_system, sources, max_humans, dyn):
     builder.ExportInput(wrench.get_input_port(), "external_wrench")
     if max_humans:
         builder.ExportInput(analyzer.GetInputPort("human_positions"), "human_positions")
+    # the modulation factors of §5.4.6-5.4.7; unconnected, the analyzer's defaults apply
+    builder.ExportInput(analyzer.GetInputPort("R_q"), "R_q")
+    builder.ExportInput(analyzer.GetInputPort("R_qd"), "R_qd")
+    builder.ExportOutput(analyzer.GetOutputPort("status"), "analyzer_status")
     builder.ExportOutput(state, "state")
     builder.ExportOutput(sensor.GetOutputPort("ee_pose"), "ee_pose")
     builder.ExportOutput(sensor.GetOutputPort("ee_twist"), "ee_twist")

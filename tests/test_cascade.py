@@ -123,7 +123,7 @@ def test_diagram_exports_the_documented_ports():
     d = build_cascade()
     inputs = {d.get_input_port(i).get_name() for i in range(d.num_input_ports())}
     outputs = {d.get_output_port(i).get_name() for i in range(d.num_output_ports())}
-    assert inputs == {"target_pose", "external_wrench", "human_positions"}
+    assert inputs == {"target_pose", "external_wrench", "human_positions", "R_q", "R_qd"}
     assert {
         "state",
         "ee_pose",

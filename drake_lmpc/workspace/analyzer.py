@@ -1,13 +1,29 @@
 """``WorkspaceAnalyzer``: turns the measured robot state and the world into the MPC's
 constraint set, by intersecting its configured sources (5.73–5.82).
 
-Inputs ``state`` (q, q̇: 14) and ``human_positions`` (3k, world frame; optional). Output
-``constraints`` (ConstraintSet) computed when the MPC reads it, and ``status``
-(``[rejected_inputs]``). A human position that is not finite is rejected: the last valid
-value is kept and the rejection is counted.
+Inputs
+
+- ``state`` (q, q̇: 14),
+- ``human_positions`` (3k, world frame; optional),
+- ``R_q`` and ``R_qd`` (1 each; optional): the reachable-set and twist-capacity scaling
+  factors of §5.4 (5.83–5.92) in [0, 1]. Every source that is a dataclass with an ``R_q``
+  or ``R_qd`` field (the ReachableSet, the capacity polytopes) is evaluated with the
+  current value, so the scaling lives in the source and the analyzer only forwards it.
+
+Unconnected optional inputs keep their last value (initially: humans far away, the
+factors given to the constructor). Every update (at initialisation and each simulator
+step) latches the inputs into discrete state: a human position or factor that is not
+finite is rejected (the last valid value is kept and the rejection counted); a factor
+outside [0, 1] is clipped into it and counted.
+
+Outputs ``constraints`` (the ConstraintSet, computed when the MPC reads it) and
+``status``, a vector named by :data:`ANALYZER_STATUS_FIELDS`.
 """
 
 from __future__ import annotations
+
+import dataclasses
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -16,8 +32,39 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from ..mpc.constraints import ConstraintSet
 from ..robot import NQ, PandaDynamics
 from .base import ConstraintSource, Measurement
+from .human import nearest_human_distance
 
-__all__ = ["WorkspaceAnalyzer"]
+__all__ = ["ANALYZER_STATUS_FIELDS", "SCALING_FACTORS", "WorkspaceAnalyzer", "with_factors"]
+
+ANALYZER_STATUS_FIELDS = (
+    "rejected_humans",  # updates whose human positions were not finite (value kept)
+    "rejected_factors",  # non-finite R_q / R_qd values (value kept)
+    "clipped_factors",  # R_q / R_qd values outside [0, 1] (clipped)
+    "human_distance",  # m, end effector to the nearest human (inf without humans)
+    "R_q",  # the factors in use
+    "R_qd",
+)
+SCALING_FACTORS = ("R_q", "R_qd")
+_FAR = 1e3  # m: where humans are assumed before one is seen
+
+
+def _check_factor(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise ValueError(f"{name} must be in [0, 1], got {value!r}")
+    return value
+
+
+def with_factors(source, factors: dict[str, float]):
+    """``source`` with its ``R_q`` / ``R_qd`` dataclass fields set to ``factors`` (others as
+    they are); a source without such fields is returned unchanged."""
+    if not dataclasses.is_dataclass(source) or isinstance(source, type):
+        return source
+    names = {f.name for f in dataclasses.fields(source)}
+    changes = {k: v for k, v in factors.items() if k in names and getattr(source, k) != v}
+    return dataclasses.replace(source, **changes) if changes else source
 
 
 class WorkspaceAnalyzer(LeafSystem):
@@ -26,6 +73,8 @@ class WorkspaceAnalyzer(LeafSystem):
         sources: list[ConstraintSource] | tuple = (),
         max_humans: int = 1,
         dynamics: PandaDynamics | None = None,
+        R_q: float = 1.0,
+        R_qd: float = 1.0,
     ):
         super().__init__()
         self.sources = tuple(sources)
@@ -34,43 +83,82 @@ class WorkspaceAnalyzer(LeafSystem):
                 raise TypeError(f"{s!r} is not a constraint source (no constraints(m) method)")
         if not (isinstance(max_humans, int) and max_humans >= 0):
             raise ValueError(f"max_humans must be an integer >= 0, got {max_humans!r}")
+        defaults = [_check_factor("R_q", R_q), _check_factor("R_qd", R_qd)]
         self.kin = dynamics if dynamics is not None else PandaDynamics()
         self.max_humans = max_humans
-        self.DeclareVectorInputPort("state", 2 * NQ)
+        self._state_port = self.DeclareVectorInputPort("state", 2 * NQ)
         self._humans_port = self.DeclareVectorInputPort("human_positions", 3 * max_humans)
-        # last valid human positions (far away until one is seen) and the rejection count
-        self._humans = self.DeclareDiscreteState(np.full(3 * max_humans, 1e3))
-        self._rejects = self.DeclareDiscreteState(1)
-        if max_humans:
-            self.DeclarePerStepDiscreteUpdateEvent(self._latch_humans)
+        self._factor_ports = [self.DeclareVectorInputPort(n, 1) for n in SCALING_FACTORS]
+        self._humans = self.DeclareDiscreteState(np.full(3 * max_humans, _FAR))
+        self._factors = self.DeclareDiscreteState(defaults)
+        self._counts = self.DeclareDiscreteState(3)  # the first three status fields
+        self.DeclareInitializationDiscreteUpdateEvent(self._latch)
+        self.DeclarePerStepDiscreteUpdateEvent(self._latch)
         self.DeclareAbstractOutputPort(
             "constraints", lambda: AbstractValue.Make(ConstraintSet()), self._calc_constraints
         )
-        self.DeclareVectorOutputPort("status", 1, self._calc_status)
+        self.DeclareVectorOutputPort("status", len(ANALYZER_STATUS_FIELDS), self._calc_status)
+        # sources specialised to recent factor values: replace() re-runs their validation
+        self._specialised: dict[tuple[float, float], tuple] = {}
 
-    def _latch_humans(self, context, discrete_state):
-        if not self._humans_port.HasValue(context):
-            return
-        h = np.asarray(self._humans_port.Eval(context), dtype=float)
-        if np.isfinite(h).all():
-            discrete_state.set_value(self._humans, h)
-        else:
-            n = context.get_discrete_state(self._rejects).get_value()[0]
-            discrete_state.set_value(self._rejects, [n + 1])
+    def _latch(self, context, discrete_state):
+        counts = context.get_discrete_state(self._counts).get_value().copy()
+        if self.max_humans and self._humans_port.HasValue(context):
+            h = np.asarray(self._humans_port.Eval(context), dtype=float)
+            if np.isfinite(h).all():
+                discrete_state.set_value(self._humans, h)
+            else:
+                counts[0] += 1
+        factors = context.get_discrete_state(self._factors).get_value().copy()
+        for i, port in enumerate(self._factor_ports):
+            if not port.HasValue(context):
+                continue
+            r = float(port.Eval(context)[0])
+            if not math.isfinite(r):
+                counts[1] += 1
+                continue
+            if not 0.0 <= r <= 1.0:
+                counts[2] += 1
+                r = min(max(r, 0.0), 1.0)
+            factors[i] = r
+        discrete_state.set_value(self._factors, factors)
+        discrete_state.set_value(self._counts, counts)
+
+    def factors(self, context) -> dict[str, float]:
+        """The latched ``{"R_q": ..., "R_qd": ...}``."""
+        values = context.get_discrete_state(self._factors).get_value()
+        return dict(zip(SCALING_FACTORS, map(float, values), strict=True))
 
     def measurement(self, context) -> Measurement:
-        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
+        x = np.asarray(self._state_port.Eval(context), dtype=float)
         q, qd = x[:NQ], x[NQ:]
         X, J = self.kin.ee_pose_and_jacobian(q)
         humans = context.get_discrete_state(self._humans).get_value().reshape(-1, 3)
         return Measurement(context.get_time(), q, qd, X, J @ qd, J, humans)
 
+    def active_sources(self, context) -> tuple:
+        """The sources with the current factors applied (``with_factors``)."""
+        f = self.factors(context)
+        key = (f["R_q"], f["R_qd"])
+        if key not in self._specialised:
+            if len(self._specialised) > 16:
+                self._specialised.clear()
+            self._specialised[key] = tuple(with_factors(s, f) for s in self.sources)
+        return self._specialised[key]
+
     def _calc_constraints(self, context, output):
         m = self.measurement(context)
         sets = ConstraintSet()
-        for s in self.sources:
+        for s in self.active_sources(context):
             sets = sets.intersect(s.constraints(m))
         output.set_value(sets)
 
     def _calc_status(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._rejects).get_value())
+        counts = context.get_discrete_state(self._counts).get_value()
+        if self.max_humans:
+            m = self.measurement(context)
+            distance = nearest_human_distance(m.X[:3, 3], m.humans)
+        else:
+            distance = np.inf
+        f = self.factors(context)
+        output.SetFromVector(np.concatenate((counts, [distance, f["R_q"], f["R_qd"]])))

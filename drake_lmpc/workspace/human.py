@@ -1,0 +1,106 @@
+"""Velocity modulation by the distance to the nearest human (3.52–3.53).
+
+Each component i of the twist bound ``u_M`` ([v; ω], body frame) is a piecewise-linear
+function of the distance ``d_h`` between the end effector and the human:
+
+    u_M,i(d_h) = V_m,i                                   d_h ≤ d_m
+               = max(V_m,i, (d_h − d_m)/(d_M − d_m)·V_M,i)   d_m < d_h < d_M        (3.52)
+               = V_M,i                                   d_h ≥ d_M
+
+with the values of (3.53) as defaults: d_m = 0.2 m, d_M = 1 m, V_m = 0.01 m/s and
+0.01 rad/s, V_M = 1 m/s and 1.5 rad/s.
+
+Two deliberate deviations from the printed text:
+
+- The printed middle branch ``(d_h − d_m)/(d_M − d_m)·V_M`` falls to 0 just above d_m,
+  below the value V_m it takes for d_h ≤ d_m; the bound is floored at V_m so it is
+  continuous and never lower than when the human is closer.
+- The thesis writes ``d_h = ‖p_ee − p_h‖²``, a squared norm, which would make d_m = 0.2 m
+  mean a distance of 0.45 m; the thesis describes d_h as the (laser-measured) distance, so
+  the Euclidean distance is used.
+
+The thesis bounds the body twist component-wise (Fig. 3.9), which is the MPC's own twist
+variable, so the box needs no change of frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mpc.constraints import ConstraintSet, Polyhedron
+from .base import Measurement
+
+__all__ = ["HumanVelocityModulation", "modulated_velocity_bound", "nearest_human_distance"]
+
+
+def modulated_velocity_bound(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
+    """(3.52) with the V_m floor: the bound for distance ``d`` (numpy broadcasting between
+    ``d`` and ``V_m``/``V_M``; for a batch of distances pass ``d[:, None]``)."""
+    d = np.asarray(d, dtype=float)
+    V_m = np.asarray(V_m, dtype=float)
+    V_M = np.asarray(V_M, dtype=float)
+    ramp = np.maximum(V_m, (d - d_m) / (d_M - d_m) * V_M)
+    return np.where(d <= d_m, V_m, np.where(d >= d_M, V_M, ramp))
+
+
+def nearest_human_distance(p, humans) -> float:
+    """Euclidean distance from the point ``p`` (3,) to the nearest of ``humans`` (k×3);
+    ``inf`` when there is none."""
+    humans = np.asarray(humans, dtype=float).reshape(-1, 3)
+    if humans.shape[0] == 0:
+        return np.inf
+    return float(np.min(np.linalg.norm(humans - np.asarray(p, dtype=float), axis=1)))
+
+
+def _six_vector(name: str, value) -> np.ndarray:
+    # a scalar applies to all six components, a pair is (linear, angular)
+    arr = np.array(value, dtype=float).reshape(-1)
+    if arr.size == 1:
+        arr = np.full(6, arr[0])
+    elif arr.size == 2:
+        arr = np.repeat(arr, 3)
+    if arr.shape != (6,) or not np.isfinite(arr).all() or (arr <= 0).any():
+        raise ValueError(
+            f"HumanVelocityModulation.{name} must be positive and finite: a scalar, "
+            f"(linear, angular) or a 6-vector, got {value!r}"
+        )
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class HumanVelocityModulation:
+    """A symmetric box on the body twist shrinking as the nearest human comes close (3.52).
+
+    ``V_m``, ``V_M``: a scalar, ``(linear, angular)`` or a 6-vector ``[v; ω]``.
+    """
+
+    d_m: float = 0.2
+    d_M: float = 1.0
+    V_m: object = (0.01, 0.01)
+    V_M: object = (1.0, 1.5)
+    name: str = "human_velocity_modulation"
+
+    def __post_init__(self):
+        d_m, d_M = float(self.d_m), float(self.d_M)
+        if not (np.isfinite(d_m) and np.isfinite(d_M) and 0 < d_m < d_M):
+            raise ValueError(f"HumanVelocityModulation: need 0 < d_m < d_M, got {d_m}, {d_M}")
+        V_m, V_M = _six_vector("V_m", self.V_m), _six_vector("V_M", self.V_M)
+        if (V_m > V_M).any():
+            raise ValueError(f"HumanVelocityModulation: need V_m <= V_M, got {V_m}, {V_M}")
+        for f, v in (("d_m", d_m), ("d_M", d_M), ("V_m", V_m), ("V_M", V_M)):
+            object.__setattr__(self, f, v)
+
+    def bound(self, d: float) -> np.ndarray:
+        """The twist bound [v; ω] (6,) at distance ``d`` (3.52)."""
+        return modulated_velocity_bound(d, self.d_m, self.d_M, self.V_m, self.V_M)
+
+    def distance(self, m: Measurement) -> float:
+        """d_h: from the end-effector position to the nearest human (world frame)."""
+        return nearest_human_distance(m.X[:3, 3], m.humans)
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        # one Polyhedron (not per-step sets) so that the MPC can relax it into a bounded
+        # deceleration when the measured twist already breaks it (mpc.constraints.recoverable)
+        return ConstraintSet(twist=Polyhedron.symmetric_box(self.bound(self.distance(m))))

@@ -1,0 +1,83 @@
+"""Virtual walls: half-spaces ``n·p ≤ c`` on the end-effector position (world frame).
+
+As for the safety box (5.64–5.66), the MPC's pose variable is ξ = log(X0⁻¹X) lifted at
+the current pose X0 = (R0, p0), so to first order ``p ≈ p0 + R0 ρ`` (ρ the linear part of
+ξ) and the wall becomes a displacement bound rotated into the body frame:
+
+    n·(p0 + R0 ρ) ≤ c   ⇔   (R0ᵀn)·ρ ≤ c − n·p0                              (5.65–5.66)
+
+one row on ``pose`` (zeros on the angular part), re-computed from the measured pose
+every tick. The normal is normalised (with c scaled alike) so ``c − n·p0`` is the
+distance to the wall in metres.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mpc.constraints import ConstraintSet, Polyhedron
+from .base import Measurement
+
+__all__ = ["VirtualWall", "VirtualWalls"]
+
+
+@dataclass(frozen=True, eq=False)
+class VirtualWall:
+    """The half-space ``normal·p ≤ offset`` (world frame) the end effector must stay in."""
+
+    normal: np.ndarray
+    offset: float
+    name: str = "virtual_wall"
+
+    def __post_init__(self):
+        n = np.array(self.normal, dtype=float).reshape(-1)
+        c = float(self.offset)
+        if n.shape != (3,) or not np.isfinite(n).all() or not np.isfinite(c):
+            raise ValueError(
+                f"VirtualWall: normal must be a finite 3-vector and offset finite, "
+                f"got {self.normal!r}, {self.offset!r}"
+            )
+        norm = np.linalg.norm(n)
+        if norm < 1e-12:
+            raise ValueError(f"VirtualWall: the normal must be nonzero, got {n}")
+        n = n / norm
+        n.setflags(write=False)
+        object.__setattr__(self, "normal", n)
+        object.__setattr__(self, "offset", c / norm)
+
+    def row(self, X0) -> tuple[np.ndarray, float]:
+        """(5.66): the pose row ``[R0ᵀn, 0]`` and its bound ``c − n·p0``."""
+        R0, p0 = X0[:3, :3], X0[:3, 3]
+        C = np.zeros(6)
+        C[:3] = R0.T @ self.normal
+        return C, self.offset - self.normal @ p0
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        C, d = self.row(m.X)
+        return ConstraintSet(pose=Polyhedron(C[None, :], [d]))
+
+
+@dataclass(frozen=True, eq=False)
+class VirtualWalls:
+    """Several walls as one source: their rows stacked into one ``pose`` polyhedron."""
+
+    walls: Sequence[VirtualWall]
+    name: str = "virtual_walls"
+
+    def __post_init__(self):
+        walls = tuple(self.walls)
+        for w in walls:
+            if not isinstance(w, VirtualWall):
+                raise TypeError(f"VirtualWalls: expected VirtualWall items, got {w!r}")
+        object.__setattr__(self, "walls", walls)
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        if not self.walls:
+            return ConstraintSet()
+        rows = [w.row(m.X) for w in self.walls]
+        return ConstraintSet(
+            pose=Polyhedron(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]))
+        )
