@@ -8,7 +8,9 @@ of ``drake_lmpc.diagram.build_cascade`` runs headless from home towards a target
 wrapping their methods (before the diagram is built, since Drake binds them then). The
 plant's own step is measured in a plant-only diagram driven by a constant torque; what is
 left of the wall time is the systems framework (events, port evaluation, Python↔C++).
-The target of the closed-loop issue: real-time factor >= 1.0 with the MPC at 1 kHz.
+A last run adds every chapter-5 constraint set (capacities, reachable set, safety box,
+wall, human modulation) to time the WorkspaceAnalyzer and the larger QP. The target of
+the closed-loop issue: real-time factor >= 1.0 with the MPC at 1 kHz.
 """
 
 from __future__ import annotations
@@ -75,11 +77,36 @@ def target_pose() -> RigidTransform:
     return X0.multiply(RigidTransform(RollPitchYaw(0.3, -0.2, 0.3), [0.15, 0.2, -0.15]))
 
 
-def run_cascade(solver: str, mpc_period: float, duration: float) -> dict:
+def chapter5_sources() -> tuple:
+    """Every chapter-5 set at once: twist/acceleration/jerk capacities, the reachable set,
+    a safety box, a virtual wall and the human modulation (a human 1.5 m away)."""
+    from drake_lmpc.workspace import (
+        AccelerationCapacity,
+        HumanVelocityModulation,
+        JerkCapacity,
+        ReachableSet,
+        SafetyBox,
+        TwistCapacity,
+        VirtualWall,
+    )
+
+    return (
+        TwistCapacity(),
+        AccelerationCapacity(),
+        JerkCapacity(),
+        ReachableSet(),
+        SafetyBox([-0.2, -0.6, 0.05], [0.8, 0.6, 0.9]),
+        VirtualWall([0.0, 1.0, 0.0], 0.5),
+        HumanVelocityModulation(),
+    )
+
+
+def run_cascade(solver: str, mpc_period: float, duration: float, sources=()) -> dict:
     config = CascadeConfig(mpc_period=mpc_period)
     config = CascadeConfig(
         mpc=config.mpc.replace(solver=SolverSettings(solver=solver, fallback=None)),
         mpc_period=mpc_period,
+        workspace_sources=sources,
     )
     with timed_blocks() as calls:
         diagram = build_cascade(config)
@@ -87,7 +114,7 @@ def run_cascade(solver: str, mpc_period: float, duration: float) -> dict:
         ctx = sim.get_mutable_context()
         diagram.GetInputPort("target_pose").FixValue(ctx, target_pose())
         diagram.GetInputPort("external_wrench").FixValue(ctx, np.zeros(6))
-        diagram.GetInputPort("human_positions").FixValue(ctx, np.full(3, 1e3))
+        diagram.GetInputPort("human_positions").FixValue(ctx, np.array([1.5, 0.0, 0.5]))
         sim.Initialize()
         for bucket in calls.values():
             bucket.clear()
@@ -97,9 +124,12 @@ def run_cascade(solver: str, mpc_period: float, duration: float) -> dict:
         status = diagram.GetOutputPort("mpc_status").Eval(ctx)
     ticks = duration / 1e-3
     per_tick = {name: sum(v) / ticks for name, v in calls.items()}
+    # the MPC's update evaluates its input ports, i.e. the sensor and the analyzer run
+    # inside it: report the MPC's own share
+    per_tick["mpc"] -= per_tick["analyzer"] + per_tick["sensor"]
     medians = {name: (statistics.median(v) if v else 0.0) for name, v in calls.items()}
     return {
-        "solver": solver,
+        "solver": solver + (" + ch5 sets" if sources else ""),
         "mpc_rate_hz": round(1.0 / mpc_period),
         "duration_s": duration,
         "wall_s": wall,
@@ -143,6 +173,7 @@ def main(argv=None) -> int:
     plant_ms = plant_step_ms(args.duration)
     runs = [run_cascade(b, 1e-3, args.duration) for b in backends]
     runs.append(run_cascade(backends[0], 1e-2, args.duration))
+    runs.append(run_cascade(backends[0], 1e-3, args.duration, chapter5_sources()))
     for r in runs:
         r["per_tick_ms"]["plant"] = plant_ms
         blocks = sum(r["per_tick_ms"].values())
@@ -153,13 +184,14 @@ def main(argv=None) -> int:
         f"ch. 4 cascade, {args.duration:g} s simulated, plant/TSID at 1 kHz "
         f"(python {sys.version.split()[0]})"
     )
-    print("time per 1 ms tick, milliseconds (block totals / ticks):")
-    header = f"{'MPC backend':<16}{'MPC Hz':>7}{'RTF':>7}{'tick':>8}" + "".join(
+    print("time per 1 ms tick, milliseconds (block totals / ticks; the MPC column excludes")
+    print("the sensor and analyzer evaluations its update triggers):")
+    header = f"{'MPC backend':<22}{'MPC Hz':>7}{'RTF':>7}{'tick':>8}" + "".join(
         f"{c:>10}" for c in cols
     )
     print(header)
     for r in runs:
-        row = f"{r['solver']:<16}{r['mpc_rate_hz']:>7}{r['realtime_factor']:>7.2f}"
+        row = f"{r['solver']:<22}{r['mpc_rate_hz']:>7}{r['realtime_factor']:>7.2f}"
         row += f"{r['tick_ms']:>8.3f}" + "".join(f"{r['per_tick_ms'][c]:>10.3f}" for c in cols)
         if r["mpc_failures"]:
             row += f"  ({r['mpc_failures']:.0f} MPC failures)"
