@@ -140,6 +140,62 @@ def test_per_step_polyhedra_and_jerk_polytope(solver):
         assert relative_excess(jerk_set, j) <= 1e-6
 
 
+@pytest.mark.parametrize("mpc_class", ["acceleration", "position", "velocity"])
+def test_integral_stage_cost_is_the_time_integral_along_the_model(mpc_class):
+    """½UᵀHU + fᵀU = J(U) − J(0) with J the stage weights integrated over the horizon along
+    the model's own trajectory (held inputs), (h / t_h)·∫‖x(t) − x_t‖²_P dt, plus P_T at
+    knot h and γ‖U‖²: the Gauss–Legendre nodes integrate it exactly."""
+    rng = np.random.default_rng(4)
+    w = MpcWeights(pose=rng.uniform(0.5, 2, 6), twist=rng.uniform(0, 1, 6), terminal_twist=0.3)
+    cfg = MpcConfig(weights=w, solver=SolverSettings(solver="daqp"))
+    if mpc_class == "acceleration":
+        mpc = AccelerationMPC(cfg)
+        A, B, nx = mpc._A, mpc._B, 12
+    elif mpc_class == "position":
+        mpc = PositionMPC(cfg)
+        A, B, nx = mpc._A, mpc._B, 6
+    else:
+        mpc = VelocityMPC(cfg)
+        mpc._dlog = lie.right_jacobian_inv(rng.normal(size=6) * 0.3)
+        A = [np.eye(6)] * cfg.horizon_steps
+        B = [mpc._dlog * t for t in cfg.step_durations]
+        nx = 6
+    h, nu, tau = cfg.horizon_steps, mpc.nu, cfg.step_durations
+    mpc._qp.set_dynamics(A, B)
+    x0, xt = rng.normal(size=nx), rng.normal(size=nx)
+    H, f = mpc._cost(x0, np.tile(xt, h))
+    stage, terminal, r = mpc._weight_vectors()
+
+    def J(U):
+        U = U.reshape(h, nu)
+        x, total = x0.copy(), 0.0
+        for k in range(h):
+            s = np.linspace(0.0, tau[k], 2001)
+            e = np.array([mpc._substep(k, si)[0] @ x + mpc._substep(k, si)[1] @ U[k] for si in s])
+            g = ((e - xt) ** 2 * stage).sum(axis=1)
+            total += h / tau.sum() * float(np.sum((g[1:] + g[:-1]) / 2 * np.diff(s)))
+            x = A[k] @ x + B[k] @ U[k]
+        return total + float(((x - xt) ** 2 * terminal).sum() + (r * U**2).sum())
+
+    for _ in range(2):
+        U = rng.normal(size=h * nu)
+        assert 0.5 * U @ H @ U + f @ U == pytest.approx(J(U) - J(np.zeros(h * nu)), rel=1e-6)
+
+
+def test_knots_stage_cost_is_the_thesis_sum():
+    """``stage_cost="knots"`` keeps (4.39): the stage weights at knots 1..h−1 only."""
+    mpc = AccelerationMPC(MpcConfig(weights=MpcWeights(stage_cost="knots")))
+    mpc._qp.set_dynamics(mpc._A, mpc._B)
+    rng = np.random.default_rng(5)
+    x0, goal = rng.normal(size=12), np.tile(rng.normal(size=12), 5)
+    P, R = mpc._stage_weights()
+    A_hat, B_hat = mpc._qp.A_hat, mpc._qp.B_hat
+    H, f = mpc._cost(x0, goal)
+    np.testing.assert_allclose(H, 2 * (A_hat.T @ np.diag(P) @ A_hat + np.diag(R)))
+    np.testing.assert_allclose(f, 2 * A_hat.T @ np.diag(P) @ (B_hat @ x0 - goal))
+    assert MpcConfig.thesis().weights.stage_cost == "knots"
+
+
 def test_backends_agree():
     """The backends reach the same optimal cost (the optimum itself is flat in the later
     inputs, whose effect on the pose error is small, so compare objectives)."""
@@ -151,7 +207,7 @@ def test_backends_agree():
         h = mpc.config.horizon_steps
         x0 = np.zeros(12)
         goal = np.tile(np.concatenate((mpc.lift_target(np.eye(4), X_TARGET), np.zeros(6))), h)
-        H, f = mpc._qp.cost(x0, goal, *mpc._stage_weights())
+        H, f = mpc._cost(x0, goal)
         U = hz.accelerations[:h].reshape(-1)
         costs.append(0.5 * U @ H @ U + f @ U)
     osqp, daqp, clarabel = costs
@@ -363,6 +419,8 @@ def test_solver_and_weight_validation():
         MpcWeights(pose=-1.0)
     with pytest.raises(ValueError, match="weights.input"):
         MpcWeights(input=0.0)
+    with pytest.raises(ValueError, match="weights.stage_cost"):
+        MpcWeights(stage_cost="midpoint")
 
 
 def test_solve_rejects_bad_inputs():

@@ -158,9 +158,11 @@ def test_no_run_violates_its_limits_or_fails(topt):
 def test_fig_3_7_mpcs_are_close_to_time_optimal(topt):
     _, m = topt
     runs = m["fig_3_7"]["runs"]
-    # measured: 1.062 (velocity MPC, 3.3 mm overshoot) and 1.075 (acceleration MPC)
+    # measured: 1.060 (velocity MPC, 3.2 mm overshoot) and 1.025 (acceleration MPC, 0.5 mm
+    # overshoot: the integral stage cost; 1.075 and 1.2 mm with the error at the knots only)
     assert runs["velocity_mpc"]["ratio_to_ruckig"] == pytest.approx(1.062, abs=0.01)
-    assert runs["acceleration_mpc_default"]["ratio_to_ruckig"] == pytest.approx(1.075, abs=0.01)
+    assert runs["acceleration_mpc_default"]["ratio_to_ruckig"] == pytest.approx(1.025, abs=0.01)
+    assert runs["acceleration_mpc_default"]["overshoot_m"] < 1e-3
     # the thesis preset creeps towards the target: still ~5 cm away after 3.2 s
     thesis = runs["acceleration_mpc_thesis"]
     assert thesis["settle_time_s"] is None
@@ -172,13 +174,14 @@ def test_default_pose_mpc_is_within_25_percent_of_ruckig_and_beats_the_thesis_pr
     _, m = topt
     summary = m["pose_targets"]["summary"]
     assert summary["default"]["all_settled"]
-    # measured: 1.116, 1.165, 1.050 — each run's last ~0.1 s is a 1.1–1.3 mm overshoot
-    assert summary["default"]["max_ratio"] <= 1.18
-    assert summary["default"]["max_ratio"] <= 1.25
-    assert summary["default"]["mean_ratio"] == pytest.approx(1.110, abs=0.01)
+    # measured: 1.058, 1.099, 1.013 with the integral stage cost, whose overshoot (~0.5 mm)
+    # stays inside the 1 mm tolerance (1.116, 1.165, 1.050 with the error at the knots only:
+    # each run's last ~0.1 s was a 1.1–1.3 mm overshoot)
+    assert summary["default"]["max_ratio"] <= 1.11
+    assert summary["default"]["mean_ratio"] == pytest.approx(1.057, abs=0.01)
     for e in m["pose_targets"]["targets"]:
         d, t = e["runs"]["default"], e["runs"]["thesis"]
-        assert d["reach_ratio_to_ruckig"] <= 1.10
+        assert d["reach_ratio_to_ruckig"] <= 1.10  # measured at most 1.099 (target-2)
         # strictly better: the thesis preset has not settled within 2x ruckig's time
         assert t["settle_time_s"] is None or t["settle_time_s"] > d["settle_time_s"]
         assert t["error_at_ruckig_duration"]["linear_m"] > d["error_at_ruckig_duration"]["linear_m"]

@@ -6,8 +6,10 @@ State ``x = [ξ; v]`` (lifted pose, body twist), input ``u = v̇``. Lifting at t
     A = [I, T·I; 0, I],   B = [T²/2·I; T·I]                                  (4.53)
 
 are constant and the condensed Hessian is built once. The target is ``x_t = [ψ(X_t); 0]``
-(4.56). Boxes on the twist (steps 1..h), acceleration (0..h−1) and jerk
-``(u_{k+1} − u_k)/T`` (4.42; the first step against the previously applied acceleration)
+(4.56). By default the stage cost integrates the error (4.55) over the horizon along the
+planned trajectory ``ξ(t_k + s) = ξ_k + s v_k + s²/2 u_k`` rather than sampling it at the
+knots (``MpcWeights.stage_cost``). Boxes on the twist (steps 1..h), acceleration (0..h−1)
+and jerk ``(u_{k+1} − u_k)/T`` (4.42; the first step against the previously applied acceleration)
 come from the configuration; polyhedra on ``pose``, ``twist``, ``acceleration`` and
 ``jerk`` come from a :class:`ConstraintSet` expressed in the body frame at X0.
 """
@@ -89,6 +91,12 @@ class AccelerationMPC(CondensedMpc):
         if tw is not constraints.twist:
             constraints = dataclasses.replace(constraints, twist=tw)
         return constraints
+
+    def _substep(self, k: int, s: float):
+        """(4.53) over ``s`` seconds: the acceleration held, ``dlog = I`` at ξ0 = 0."""
+        I6 = np.eye(6)
+        A = np.block([[I6, s * I6], [np.zeros((6, 6)), I6]])
+        return A, np.vstack((0.5 * s * s * I6, s * I6))
 
     def lift_target(self, X, X_target) -> np.ndarray:
         """ψ(X_t) = log(X⁻¹ X_t), on the rotation branch of the previous solve near |φ| = π."""

@@ -46,15 +46,34 @@ class CondensedMpc:
         self._shift_cache: dict = {}
 
     # ------------------------------------------------------------- overridable pieces
-    def _stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
-        """Diagonals ``(P̄, R̄)`` of (4.29): pose/twist at steps 1..h−1, P_T at step h."""
+    def _weight_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Diagonals of the stage weight P_k (nx), the terminal P_T (nx) and R_k (nu)."""
         w = self.config.weights
-        h = self.config.horizon_steps
         stage = np.concatenate((w.pose, w.twist))
         terminal = np.concatenate((w.terminal_pose, w.terminal_twist))
-        P = np.concatenate([np.tile(stage, h - 1), terminal])
-        R = np.tile(w.input, h)
-        return P, R
+        return stage, terminal, w.input
+
+    def _substep(self, k: int, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(A_k(s), B_k(s))``: the model over the first ``s`` seconds of interval k,
+        ``x(t_k + s) = A_k(s) x_k + B_k(s) u_k`` (for the integral stage cost)."""
+        raise NotImplementedError(
+            f"{type(self).__name__} has no sub-step model: use MpcWeights(stage_cost='knots')"
+        )
+
+    def _stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Diagonals ``(P̄, R̄)`` of (4.29): the stage weights at steps 1..h−1, P_T at step h."""
+        stage, terminal, r = self._weight_vectors()
+        h = self.config.horizon_steps
+        return np.concatenate([np.tile(stage, h - 1), terminal]), np.tile(r, h)
+
+    def _cost(self, x0, X_target) -> tuple[np.ndarray, np.ndarray]:
+        """``H, f`` of the QP for the configuration's ``weights.stage_cost`` (dynamics set)."""
+        knots = self.config.weights.stage_cost == "knots"
+        if self._weights is None:  # the configuration is immutable: build the weights once
+            self._weights = self._stage_weights() if knots else self._weight_vectors()
+        if knots:
+            return self._qp.cost(x0, X_target, *self._weights)
+        return self._qp.integral_cost(x0, X_target, *self._weights, self._substep)
 
     def _box_sets(self) -> ConstraintSet:
         return ConstraintSet()
@@ -111,9 +130,7 @@ class CondensedMpc:
         for the first interval's duration."""
         qp = self._qp
         qp.set_dynamics(A, B)
-        if self._weights is None:  # the configuration is immutable: build P̄, R̄ once
-            self._weights = self._stage_weights()
-        H, f = qp.cost(x0, X_target, *self._weights)
+        H, f = self._cost(x0, X_target)
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
         items = list(self._box_sets().items())

@@ -9,6 +9,11 @@ over ``U`` alone:
 
 and every constraint on a state channel at step k (4.40, 4.43), on an input (4.41) or on
 the input rate (u_{k+1} − u_k)/T (4.42) becomes rows of ``lo <= G U <= hi``.
+
+The stage cost may instead integrate the error over the horizon (:meth:`CondensedQp.
+integral_cost`): inside interval k the model gives ``x(t_k + s) = A_k(s) x_k + B_k(s) u_k``,
+affine in U, so the integral is again ½UᵀHU + fᵀU (+ const.), evaluated exactly by
+Gauss–Legendre nodes when the integrand is a polynomial of degree <= 5.
 """
 
 from __future__ import annotations
@@ -20,7 +25,14 @@ import numpy as np
 
 from .constraints import Polyhedron
 
-__all__ = ["Channel", "CondensedQp", "prediction_matrices"]
+__all__ = ["GAUSS_LEGENDRE_3", "Channel", "CondensedQp", "prediction_matrices"]
+
+# nodes and weights on [0, 1]: exact for polynomials of degree <= 5; the squared error
+# of a trajectory quadratic in time (held accelerations) is a quartic
+GAUSS_LEGENDRE_3 = (
+    np.array([0.5 - np.sqrt(15.0) / 10.0, 0.5, 0.5 + np.sqrt(15.0) / 10.0]),
+    np.array([5.0, 8.0, 5.0]) / 18.0,
+)
 
 
 def prediction_matrices(A, B, h: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -111,6 +123,56 @@ class CondensedQp:
             self._H = 2.0 * (AtP @ self.A_hat + np.diag(R_diag))
             self._H_key = key
         f = 2.0 * self._AtP @ (self.B_hat @ x0 - X_target)
+        return self._H, f
+
+    def integral_cost(
+        self, x0, X_target, stage, terminal, R_diag, substep, quadrature=GAUSS_LEGENDRE_3
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``H, f`` of ½UᵀHU + fᵀU for
+
+            (h / t_h) ∫₀^{t_h} ‖x(t) − x_t‖²_stage dt + ‖x_h − x_t‖²_terminal + ‖U‖²_R
+
+        with ``x(t_k + s) = A_k(s) x_k + B_k(s) u_k`` inside interval k, ``(A_k(s), B_k(s))
+        = substep(k, s)`` (the model's own dynamics over a part s of the interval), and
+        ``x_t`` the target of knot k+1 (``X_target`` block k). ``stage``, ``terminal``:
+        diagonals (nx,); the terminal term is the knot formulation's P_T.
+        """
+        h, nx, nu = self.h, self.nx, self.nu
+        key = ("integral", self._AB_key, stage.tobytes(), terminal.tobytes(), R_diag.tobytes())
+        if key != self._H_key:
+            nodes, weights = quadrature
+            q = len(nodes)
+            rho = h / float(self.durations.sum())
+            A_hat = self.A_hat.reshape(h, nx, h * nu)
+            B_hat = self.B_hat.reshape(h, nx, nx)
+            S = np.zeros((h * q, nx, h * nu))  # node state: S U + S0 x0
+            S0 = np.zeros((h * q, nx, nx))
+            w = np.zeros(h * q)
+            for k, tau in enumerate(self.durations):
+                Mk = np.zeros((nx, h * nu)) if k == 0 else A_hat[k - 1]
+                Nk = np.eye(nx) if k == 0 else B_hat[k - 1]
+                for j in range(q):
+                    i = k * q + j
+                    As, Bs = substep(k, nodes[j] * tau)
+                    S[i] = As @ Mk
+                    S[i][:, k * nu : (k + 1) * nu] += Bs
+                    S0[i] = As @ Nk
+                    w[i] = rho * weights[j] * tau
+            WS = S * (w[:, None, None] * stage[None, :, None])
+            A_h = A_hat[-1]
+            AtP_h = A_h.T * terminal
+            self._H = 2.0 * (
+                np.einsum("nia,nib->ab", WS, S) + AtP_h @ A_h + np.diag(np.tile(R_diag, h))
+            )
+            # f = F_x x0 − Σ_k F_k x_t,k: the node terms summed once, per interval for x_t
+            F_x = 2.0 * (np.einsum("nia,nij->aj", WS, S0) + AtP_h @ B_hat[-1])
+            F_t = 2.0 * WS.reshape(h, q, nx, h * nu).sum(axis=1).transpose(0, 2, 1)
+            F_t[-1] += 2.0 * AtP_h
+            self._integral = (F_x, F_t)
+            self._H_key = key
+        F_x, F_t = self._integral
+        targets = np.asarray(X_target, dtype=float).reshape(h, nx)
+        f = F_x @ x0 - np.einsum("kaj,kj->a", F_t, targets)
         return self._H, f
 
     def predict(self, x0, U) -> np.ndarray:

@@ -26,6 +26,7 @@ TABLE_4_2_A_MAX = (2.0, 2.0, 2.0, 5.0, 5.0, 5.0)
 TABLE_4_2_J_MAX = (1000.0, 1000.0, 1000.0, 3000.0, 3000.0, 3000.0)
 
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
+STAGE_COSTS = ("integral", "knots")
 
 
 def _positive_vector(name: str, value, n: int = 6, allow_none: bool = True):
@@ -60,9 +61,23 @@ def _nonnegative_vector(name: str, value, n: int):
 class MpcWeights:
     """Diagonal weights of the condensed cost (4.29–4.32, 4.39).
 
-    ``pose``/``twist`` weight the state error at steps 1..h−1, ``terminal_pose``/
-    ``terminal_twist`` at step h (P_T), ``input`` is γ on every input (R = γI). Each is a
-    scalar or a 6-vector ``[linear; angular]``.
+    ``pose``/``twist`` weight the state error over the horizon (the stage cost),
+    ``terminal_pose``/``terminal_twist`` at step h (P_T), ``input`` is γ on every input
+    (R = γI). Each is a scalar or a 6-vector ``[linear; angular]``.
+
+    ``stage_cost`` says where the stage weights look at the state:
+
+    - ``"integral"`` (default): the squared error integrated over the whole horizon along
+      the model's own trajectory between the knots, ``(h / t_h) ∫₀^{t_h} ‖x(t) − x_t‖²_P dt``.
+      With held accelerations ``x(t_k + s) = A(s) x_k + B(s) u_k`` is quadratic in ``s``, so
+      the integrand is a quartic per interval and 3-point Gauss–Legendre integrates it
+      exactly; ``h / t_h`` (one over the mean step) makes a constant error cost what it
+      costs at the knots. A plan can no longer hide an excursion past the target between
+      two knots, and every interval counts by its duration (at the knots, the short first
+      interval weighs as much as a whole step).
+    - ``"knots"``: the error at the knots 1..h−1 only (4.29–4.30), the thesis's.
+
+    The terminal weights apply at knot h in both.
     """
 
     pose: object = 1.0
@@ -70,6 +85,7 @@ class MpcWeights:
     terminal_pose: object = 1.0
     terminal_twist: object = 0.1
     input: object = 1e-6
+    stage_cost: str = "integral"
 
     def __post_init__(self):
         for name in ("pose", "twist", "terminal_pose", "terminal_twist", "input"):
@@ -78,19 +94,32 @@ class MpcWeights:
             )
         if not (self.input > 0).all():
             raise ValueError("weights.input (γ) must be > 0 so the QP is strictly convex")
+        if self.stage_cost not in STAGE_COSTS:
+            raise ValueError(
+                f"weights.stage_cost must be one of {STAGE_COSTS}, got {self.stage_cost!r}"
+            )
 
     @classmethod
     def thesis(cls, step_duration: float) -> MpcWeights:
-        """The thesis's weights, for reproduction: P_k = I (4.30), P_T = diag(I, T·I)
-        with w_T = 1 and γ = 10⁻² T/2 (Table 5.2)."""
+        """The thesis's weights, for reproduction: P_k = I (4.30) at the knots, P_T =
+        diag(I, T·I) with w_T = 1 and γ = 10⁻² T/2 (Table 5.2)."""
         T = float(step_duration)
-        return cls(pose=1.0, twist=1.0, terminal_pose=1.0, terminal_twist=T, input=1e-2 * T / 2)
+        return cls(
+            pose=1.0,
+            twist=1.0,
+            terminal_pose=1.0,
+            terminal_twist=T,
+            input=1e-2 * T / 2,
+            stage_cost="knots",
+        )
 
     def as_dict(self) -> dict:
-        return {
+        out = {
             k: getattr(self, k).tolist()
             for k in ("pose", "twist", "terminal_pose", "terminal_twist", "input")
         }
+        out["stage_cost"] = self.stage_cost
+        return out
 
 
 @dataclass(frozen=True)

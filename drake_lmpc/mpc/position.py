@@ -26,8 +26,8 @@ class PositionMPC(CondensedMpc):
     """``PositionMPC(config).solve(p, pd, p_target) -> PositionHorizon``.
 
     ``config.weights``: the linear (first three) components of ``pose``/``twist`` weight
-    position/velocity at steps 1..h−1, of ``terminal_pose``/``terminal_twist`` at step h,
-    and of ``input`` the acceleration.
+    position/velocity over the horizon (``stage_cost``), of ``terminal_pose``/
+    ``terminal_twist`` at step h, and of ``input`` the acceleration.
     """
 
     nx, nu = 6, 3
@@ -56,12 +56,16 @@ class PositionMPC(CondensedMpc):
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
 
-    def _stage_weights(self):
+    def _weight_vectors(self):
         w = self.config.weights
-        h = self.config.horizon_steps
         stage = np.concatenate((w.pose[:3], w.twist[:3]))
         terminal = np.concatenate((w.terminal_pose[:3], w.terminal_twist[:3]))
-        return np.concatenate([np.tile(stage, h - 1), terminal]), np.tile(w.input[:3], h)
+        return stage, terminal, w.input[:3]
+
+    def _substep(self, k: int, s: float):
+        I3 = np.eye(3)
+        A = np.block([[I3, s * I3], [np.zeros((3, 3)), I3]])
+        return A, np.vstack((0.5 * s * s * I3, s * I3))
 
     def solve(
         self,

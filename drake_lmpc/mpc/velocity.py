@@ -47,12 +47,14 @@ class VelocityMPC(CondensedMpc):
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
 
-    def _stage_weights(self):
+    def _weight_vectors(self):
         """(3.47): ‖X̄ − X̄_t‖² + γ‖U‖², the terminal pose weighted by ``terminal_pose``."""
         w = self.config.weights
-        h = self.config.horizon_steps
-        P = np.concatenate([np.tile(w.pose, h - 1), w.terminal_pose])
-        return P, np.tile(w.input, h)
+        return w.pose, w.terminal_pose, w.input
+
+    def _substep(self, k: int, s: float):
+        """(3.50) over ``s`` seconds: the twist held, dlog of this solve."""
+        return np.eye(6), self._dlog * s
 
     def solve(
         self,
@@ -89,6 +91,7 @@ class VelocityMPC(CondensedMpc):
                 if tw is not constraints.twist:
                     constraints = dataclasses.replace(constraints, twist=tw)
         dlog = lie.right_jacobian_inv(xi0)
+        self._dlog = dlog
         out = self._solve_qp(
             [np.eye(6)] * h,
             [dlog * t for t in tau],

@@ -92,7 +92,12 @@ def thesis_weights(step_duration: float = STEP_DURATION) -> MpcWeights:
     """P = I at steps 1…h−1 (4.30), P_T = diag(100·I, 100T·I) (5.57), γ = 5T²/2."""
     T = float(step_duration)
     return MpcWeights(
-        pose=1.0, twist=1.0, terminal_pose=100.0, terminal_twist=100.0 * T, input=5.0 * T * T / 2
+        pose=1.0,
+        twist=1.0,
+        terminal_pose=100.0,
+        terminal_twist=100.0 * T,
+        input=5.0 * T * T / 2,
+        stage_cost="knots",
     )
 
 
