@@ -16,6 +16,9 @@ Commands:
 - ``run moving-target --out DIR [--duration S] [--seed N] [--hold {force,grip}]``: the
   chapter-4 closed-loop experiment (§4.4, Fig 4.5) on the simulated Panda, headless, with
   a progress bar on stderr.
+- ``run velocity-modulation | joint-bounds | joint-velocity-modulation --out DIR
+  [--duration S]``: the workspace experiments of §3.4 (Fig 3.9) and §5.4.6–5.4.7
+  (Figs 5.11–5.14).
 """
 
 from __future__ import annotations
@@ -320,6 +323,63 @@ def _add_run(commands) -> None:
         "20 N)",
     )
     moving.set_defaults(handler=_run_moving_target)
+    for name, (module, function, helptext) in _CH5_EXPERIMENTS.items():
+        sub = experiments.add_parser(name, help=helptext, description=helptext)
+        sub.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+        sub.add_argument(
+            "--duration",
+            type=_positive_float,
+            default=None,
+            metavar="S",
+            help="simulate only the first S seconds (default: the whole experiment)",
+        )
+        sub.set_defaults(handler=_run_experiment, experiment_module=module, function=function)
+
+
+# name -> (module, function, help): the chapter-3 and chapter-5 workspace experiments
+_CH5_EXPERIMENTS = {
+    "velocity-modulation": (
+        "drake_lmpc.scenarios.velocity_modulation",
+        "run_velocity_modulation",
+        "cycle through four poses while a human walks up to the robot and away; the twist "
+        "bound follows (3.52) (section 3.4, Fig 3.9)",
+    ),
+    "joint-bounds": (
+        "drake_lmpc.scenarios.joint_bounds",
+        "run_joint_bounds",
+        "motionless planning near the joint limits with and without the reachable set, and "
+        "back and forth with R_q = 0.6 then 1 (section 5.4.6, Figs 5.11-5.12)",
+    ),
+    "joint-velocity-modulation": (
+        "drake_lmpc.scenarios.joint_velocity_modulation",
+        "run_joint_velocity_modulation",
+        "back and forth with and without re-orientation while R_qd steps 1, 0.5, 0.25, 1 "
+        "(section 5.4.7, Figs 5.13-5.14)",
+    ),
+}
+
+
+def _run_experiment(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import importlib
+    import json
+
+    out = _output_dir(args, parser)
+    run = getattr(importlib.import_module(args.experiment_module), args.function)
+    metrics = run(out, duration=args.duration)
+    print(f"{args.experiment} experiment written to {out}:")
+    for path in sorted(out.glob("*")):
+        print(f"  {path}")
+    aims = metrics.get("aims")
+    if isinstance(aims, dict):
+        missed = [k for k, v in aims.items() if k != "all_met" and not _met(v)]
+        print("  aims: " + ("all met" if not missed else "missed: " + ", ".join(missed)))
+    else:
+        print("  metrics: " + json.dumps({k: metrics[k] for k in list(metrics)[:4]}, default=str))
+    return 0
+
+
+def _met(v) -> bool:
+    return bool(v.get("met", True)) if isinstance(v, dict) else bool(v)
 
 
 def build_parser() -> argparse.ArgumentParser:

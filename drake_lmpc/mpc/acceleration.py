@@ -69,9 +69,11 @@ class AccelerationMPC(CondensedMpc):
         push instead of re-planning from a runaway state.
 
         By knot k a twist component can have dropped by ``r₀τ₀ + a_max(t_k − τ₀)``: over the
-        first interval the held acceleration is within ``j_max·rate_dt`` of ``a_prev``
-        (worst case pointing outwards, so ``r₀ = j_max·rate_dt − |a_prev|``, possibly < 0),
-        afterwards it may take any value in its box.
+        first interval the held acceleration is within ``j_max·rate_dt`` of ``a_prev``, so
+        ``r₀ = j_max·rate_dt − sign(v)·a_prev`` (more than j_max·rate_dt when the robot is
+        already braking, negative when it still accelerates outwards), afterwards it may
+        take any value in its box. Re-planned every tick from the measured twist, this
+        forces the deceleration to ramp up at j_max until a_max.
         """
         c = self.config
         if constraints is not None:
@@ -79,11 +81,13 @@ class AccelerationMPC(CondensedMpc):
         if c.a_max is None or constraints is None or not isinstance(constraints.twist, Polyhedron):
             return constraints
         tau = c.step_durations
-        r0 = (
-            np.full(6, np.inf)
-            if c.j_max is None or a_prev is None
-            else (c.j_max * (rate_dt if rate_dt is not None else tau[0]) - np.abs(a_prev))
-        )
+        # over the first interval u_0 is within j_max·rate_dt of a_prev: component i can drop
+        # towards zero at j_max·rate_dt − sign(v_i)·a_prev_i (more if it already decelerates)
+        if c.j_max is None or a_prev is None:
+            r0 = np.full(6, np.inf)
+        else:
+            dt0 = rate_dt if rate_dt is not None else tau[0]
+            r0 = c.j_max * dt0 - np.sign(v) * a_prev
         r0 = np.clip(r0, -c.a_max, c.a_max)
         t = c.knot_times[1:]
         decrease = r0 * tau[0] + c.a_max * (t - tau[0])[:, None]

@@ -1,0 +1,280 @@
+"""Joint-velocity modulation of the task-space plan (thesis §5.4.7, Figs 5.13–5.16; (5.86)–(5.88),
+(5.91)–(5.92)).
+
+The chapter-4 cascade with ``TwistCapacity`` (P_{v|Q̇'}, (5.91)) and ``AccelerationCapacity``
+as workspace sources moves back and forth between two poses (every ``hold_s`` seconds) while
+the velocity factor R_q̇ (5.92), written to the cascade's ``R_qd`` input, steps through
+``factors`` (1 → 0.5 → 0.25 → 1 by default), each for ``segment_s`` seconds. Two variants:
+``translation`` (the poses differ by ``displacement``, Fig 5.13) and ``reorientation`` (the
+second pose is also turned by ``rotation``, Fig 5.14).
+
+The MPC uses the Cartesian limits of Table 5.3 (as the thesis's ch. 5 experiments, §5.4.1)
+rather than Table 4.2's 0.2 m/s, which would cap the joint velocities far below any R_q̇ of
+interest; horizon h = 5 of T = 100 ms (Table 5.2). As in the thesis, the TSID keeps the full
+joint limits (it does not know R_q̇): only the plan is modulated.
+
+Metrics per variant and segment: the peak normalised joint velocity (5.86) and the peak
+non-kernel normalised joint velocity (5.88) (q̇ − q̇_ker with q̇_ker = (I − J⁺J) q̇ (5.87), J the
+body Jacobian at each recorded q), also excluding the first ``transient_s`` after a step
+down of R_q̇ (when the robot must first brake), MPC failures.
+
+Figure per variant: ``fig_5_13_translation.png`` / ``fig_5_14_reorientation.png``: normalised
+and non-kernel normalised joint velocities with R_q̇, target position/orientation error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from drake_lmpc.scenarios.joint_bounds import _figure, _mpc_failures, factor_driver
+
+__all__ = [
+    "AIM_MARGIN",
+    "VARIANTS",
+    "VelocityModulationScenario",
+    "chapter5_mpc",
+    "run_joint_velocity_modulation",
+    "run_variant",
+    "segment_metrics",
+]
+
+VARIANTS = ("translation", "reorientation")
+AIM_MARGIN = 0.1  # the non-kernel peak may exceed R_q̇ by this much
+
+
+@dataclass(frozen=True)
+class VelocityModulationScenario:
+    factors: tuple = (1.0, 0.5, 0.25, 1.0)
+    segment_s: float = 3.0
+    hold_s: float = 1.5
+    displacement: tuple = (0.0, 0.3, -0.1)  # m, world
+    rotation: tuple = (0.0, 0.0, 0.6)  # rad, world rotation vector (reorientation only)
+    transient_s: float = 0.3
+    variants: tuple = VARIANTS
+
+    def __post_init__(self):
+        for name in ("segment_s", "hold_s", "transient_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not self.factors or not all(0.0 <= f <= 1.0 for f in self.factors):
+            raise ValueError(f"factors must be in [0, 1], got {self.factors!r}")
+        for v in self.variants:
+            if v not in VARIANTS:
+                raise ValueError(f"variants must be among {VARIANTS}, got {v!r}")
+
+    @property
+    def duration_s(self) -> float:
+        return self.segment_s * len(self.factors)
+
+    def factor(self, t: float) -> float:
+        return float(self.factors[min(int(t / self.segment_s), len(self.factors) - 1)])
+
+
+def chapter5_mpc():
+    """The default cascade MPC with Table 5.3's Cartesian limits and T = 100 ms (Table 5.2)."""
+    from drake_lmpc.diagram import _chapter4_mpc
+    from drake_lmpc.robot import FRANKA_LIMITS as L
+
+    return replace(
+        _chapter4_mpc(), step_duration=0.1, v_max=L.v_max6, a_max=L.a_max6, j_max=L.j_max6
+    )
+
+
+def _poses(s: VelocityModulationScenario, variant: str):
+    from drake_lmpc import lie
+    from drake_lmpc.robot import HOME_Q, PandaKinematics
+
+    A = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
+    B = A.copy()
+    B[:3, 3] += np.asarray(s.displacement, dtype=float)
+    if variant == "reorientation":
+        B[:3, :3] = lie.so3_exp(np.asarray(s.rotation, dtype=float)) @ A[:3, :3]
+    return A, B
+
+
+def run_variant(
+    s: VelocityModulationScenario,
+    variant: str,
+    duration: float,
+    progress=None,
+    mpc=None,
+):
+    """Simulate one variant for ``duration`` s; return ``(log, R_qd(t), config)``."""
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.runs import simulate
+    from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
+
+    A, B = (RigidTransform(X) for X in _poses(s, variant))
+    cfg = CascadeConfig(
+        mpc=mpc if mpc is not None else chapter5_mpc(),
+        workspace_sources=(TwistCapacity(), AccelerationCapacity()),
+    )
+    diagram = build_cascade(cfg)
+    sim = Simulator(diagram)
+
+    def target(t):
+        return B if int(t / s.hold_s) % 2 == 0 else A
+
+    driver = factor_driver(
+        diagram, sim.get_mutable_context(), target, lambda t: {"R_qd": s.factor(t)}
+    )
+    log = simulate(diagram, duration, driver, simulator=sim, progress=progress)
+    return log, s.factor, cfg
+
+
+def _velocities(log):
+    from drake_lmpc.robot import PandaDynamics
+    from drake_lmpc.workspace.reachable import (
+        nonkernel_normalized_joint_velocity,
+        normalized_joint_velocity,
+    )
+
+    dyn = PandaDynamics()
+    J = np.array([dyn.ee_pose_and_jacobian(q)[1] for q in log.q])
+    return normalized_joint_velocity(log.qd), nonkernel_normalized_joint_velocity(log.qd, J)
+
+
+def segment_metrics(log, s: VelocityModulationScenario) -> list[dict]:
+    """Per R_q̇ segment that the run reached: peaks of (5.86) and (5.88), also after the
+    braking transient that follows a step down."""
+    from drake_lmpc.mpc import STATUS_FIELDS
+
+    norm, nonker = _velocities(log)
+    fails = log.mpc_status[:, STATUS_FIELDS.index("total_failures")]
+    out = []
+    for i, R in enumerate(s.factors):
+        a, b = i * s.segment_s, (i + 1) * s.segment_s
+        m = (log.t >= a) & (log.t < b)
+        if not m.any():
+            break
+        step_down = i > 0 and R < s.factors[i - 1]
+        after = m & (log.t >= a + (s.transient_s if step_down else 0.0))
+        idx = np.flatnonzero(m)
+        peak_after = float(nonker[after].max()) if after.any() else None
+        out.append(
+            {
+                "R_qd": float(R),
+                "start_s": float(a),
+                "end_s": float(min(b, log.t[-1])),
+                "peak_nonkernel_normalized_velocity": float(nonker[m].max()),
+                "peak_normalized_velocity": float(norm[m].max()),
+                "step_down": bool(step_down),
+                "peak_nonkernel_normalized_velocity_after_transient": peak_after,
+                "peak_normalized_velocity_after_transient": float(norm[after].max())
+                if after.any()
+                else None,
+                "within_aim": None if peak_after is None else bool(peak_after <= R + AIM_MARGIN),
+                "within_aim_including_transient": bool(nonker[m].max() <= R + AIM_MARGIN),
+                "mpc_failures": int(fails[idx[-1]] - (fails[idx[0] - 1] if idx[0] > 0 else 0)),
+            }
+        )
+    return out
+
+
+def run_joint_velocity_modulation(
+    out_dir,
+    *,
+    duration: float | None = None,
+    progress: Callable[[float], None] | None = None,
+    scenario: VelocityModulationScenario | None = None,
+) -> dict:
+    """Run each variant, write ``metrics.json`` and one figure per variant to ``out_dir``;
+    return the metrics. ``duration`` shortens each variant; ``progress`` gets the
+    simulated time summed over the variants."""
+    started = time.perf_counter()
+    s = scenario if scenario is not None else VelocityModulationScenario()
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
+    total = s.duration_s if duration is None else min(float(duration), s.duration_s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {
+        "experiment": "joint-velocity-modulation",
+        "thesis": "section 5.4.7, Figs 5.13-5.16, (5.86)-(5.88), (5.91)-(5.92)",
+        "duration_s": float(total),
+        "aim": f"non-kernel peak <= R_qd + {AIM_MARGIN} per segment (after the transient)",
+        "variants": {},
+        "scenario": asdict(s),
+    }
+    names = {
+        "translation": "fig_5_13_translation.png",
+        "reorientation": "fig_5_14_reorientation.png",
+    }
+    for k, variant in enumerate(s.variants):
+        prog = None if progress is None else (lambda t, k=k: progress(k * total + t))
+        log, R_qd, cfg = run_variant(s, variant, total, prog)
+        segs = segment_metrics(log, s)
+        el, ea = log.target_error()
+        metrics["variants"][variant] = {
+            "segments": segs,
+            "mpc_failures": _mpc_failures(log),
+            "realtime_factor": float(log.realtime_factor),
+            "target_error_mm_end": float(1e3 * el[-1]),
+            "target_error_rad_end": float(ea[-1]),
+            "all_within_aim": all(x["within_aim"] is not False for x in segs),
+        }
+        _plot(out / names[variant], log, s, variant)
+    metrics["segments"] = metrics["variants"][s.variants[0]]["segments"]
+    c = cfg.mpc
+    metrics["config"] = {
+        "mpc": {
+            "horizon_steps": c.horizon_steps,
+            "step_duration_s": c.step_duration,
+            "v_max": [float(v) for v in c.v_max],
+            "a_max": [float(v) for v in c.a_max],
+            "j_max": [float(v) for v in c.j_max],
+            "limits_source": "Table 5.3",
+        },
+        "workspace_sources": [type(x).__name__ for x in cfg.workspace_sources],
+        "tsid_joint_velocity_limits": "full Table 5.4 (does not know R_qd)",
+    }
+    metrics["runtime_s"] = time.perf_counter() - started
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+def _plot(path: Path, log, s: VelocityModulationScenario, variant: str) -> None:
+    t = log.t
+    norm, nonker = _velocities(log)
+    R = np.array([s.factor(x) for x in t])
+    el, ea = log.target_error()
+    fig, ax = _figure(4, 1, (10, 11))
+    for j in range(7):
+        ax[0, 0].plot(t, norm[:, j], lw=0.9, label=f"joint {j + 1}")
+        ax[1, 0].plot(t, nonker[:, j], lw=0.9, label=f"joint {j + 1}")
+    for a in ax[:2, 0]:
+        a.plot(t, R, color="k", lw=1.6, label="R_q̇")
+        a.fill_between(t, 0, R, color="0.85", alpha=0.5, lw=0)
+    ax[0, 0].set_ylabel("|q̇|/q̇_M (5.86)")
+    ax[1, 0].set_ylabel("non-kernel (5.88)")
+    ax[0, 0].set_title("(a) normalised joint velocities", fontsize=10, loc="left")
+    ax[1, 0].set_title("(b) non-kernel normalised joint velocities", fontsize=10, loc="left")
+    ax[2, 0].plot(t, 1e3 * el, color="k", lw=0.9)
+    ax[2, 0].set_ylabel("position error [mm]")
+    ax[3, 0].plot(t, ea, color="k", lw=0.9)
+    ax[3, 0].set_ylabel("orientation error [rad]")
+    ax[2, 0].set_title("(c) target position error (5.83)", fontsize=10, loc="left")
+    ax[3, 0].set_title("(d) target orientation error (5.84)", fontsize=10, loc="left")
+    ax[3, 0].set_xlabel("time [s]")
+    for a in ax[:, 0]:
+        a.grid(alpha=0.3)
+        for i in range(1, len(s.factors)):
+            if i * s.segment_s < t[-1]:
+                a.axvline(i * s.segment_s, color="k", ls="--", lw=0.8)
+    ax[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
+    fig.suptitle(
+        f"Joint-velocity modulation, back and forth ({variant}), §5.4.7 "
+        f"(Fig {'5.13' if variant == 'translation' else '5.14'})"
+    )
+    fig.savefig(path, dpi=90)

@@ -1,0 +1,526 @@
+"""The chapter-3 experiment: velocity modulation by a human's distance (thesis §3.4, Fig 3.9).
+
+The Panda cycles through four preset poses (:data:`VelocityModulationScenario.poses`,
+0.19–0.30 m apart, rotations of 0.2–0.36 rad from the home TCP orientation), each
+requested for ``target_period_s`` (4 s) whether it was reached or not, as the thesis does
+("periodically requesting the robot to move to a different pose"). Meanwhile a simulated
+human (one point, :class:`ApproachingHuman`) walks towards the end effector and away
+twice: from 2 m to 0.1 m (inside d_m = 0.2 m), stays there, and back, along a quintic
+(rest-to-rest) profile with a peak walking speed of about 1 m/s.
+
+The distance d_h modulates the MPC's twist box through
+:class:`~drake_lmpc.workspace.human.HumanVelocityModulation` (3.52). d_m, d_M and V_m are
+those of (3.53). V_M is, by default, the MPC's own twist bounds (Table 4.2: 0.2 m/s,
+0.8 rad/s) rather than (3.53)'s 1 m/s and 1.5 rad/s: the MPC bounds the twist by both
+boxes, so with (3.53)'s V_M the modulated bound would only bite below ≈ 0.36 m and the
+shaded bound of Fig 3.9 would be mostly the MPC's own; scaled, the bound is the modulation
+over the whole ramp d_m..d_M, which is what Fig 3.9 shows. ``v_max_source="thesis"`` keeps
+(3.53)'s values (the effective bound is then ``min(u_M(d), v_max)``, which the metrics use).
+
+The human's point is placed at ``p_ee + d(t)·u`` (``u`` horizontal, from the operator's
+side of the table), reading the end-effector position from the simulator's context each
+input period: the distance the analyzer measures is the prescribed ``d(t)`` however the
+robot moves, as with the laser of Fig 3.8 that measures the operator's distance directly.
+
+Metrics (``metrics.json``):
+
+- ``max_twist_to_bound_ratio``: per body-twist component, the largest ``|v_des,i|/b_i``
+  with ``b`` the effective bound at the time the plan being followed was computed;
+  ``raw`` over every sample, ``excluding_deceleration_transient`` without the samples in
+  which the MPC's relaxation was active for that component (the measured twist at the
+  solve already broke the new bound, so the plan must return at the acceleration limit,
+  :func:`drake_lmpc.mpc.constraints.recoverable`) and the planned twist was not growing;
+  ``transient_peak_deceleration_ratio``: how close to ``a_max`` those returns decelerate.
+- ``max_actual_twist_to_bound_ratio``: the same for the measured twist, against the bound
+  at that time (``raw``) and excluding the plan's transients extended by
+  ``tracking_lag_s`` (the measured twist follows the plan with a small lag).
+- ``max_speed_while_human_within_dm``: largest ‖v‖ (m/s) while d_h ≤ d_m, ``raw`` and
+  ``after_braking`` (excluding the first ``braking_s`` = 0.2 s after each entry: the time
+  to brake from 0.2 m/s at 2 m/s²).
+- ``planned_limit_violation``: largest ``|y|/y_max − 1`` of the planned twists (vs the
+  MPC's static box), accelerations and jerks over all horizons, as in
+  :mod:`drake_lmpc.scenarios.moving_target`; ≤ 0 (within ``violation_tolerance``) is none.
+- ``targets``: per request, the pose, when it was requested and whether (when) the end
+  effector came within 2 mm and 0.01 rad of it.
+
+Figure ``fig_3_9.png``: (a) target error, linear and angular components (3.54); (b) the
+body twist, linear and angular, with the modulated bound shaded red; (c) the human
+distance with d_m and d_M.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drake_lmpc import lie
+from drake_lmpc.scenarios.moving_target import (
+    VIOLATION_TOL,
+    _excess,
+    _figure,
+    _horizon_arrays,
+    _pose,
+    _smootherstep,
+    text_progress,
+)
+
+__all__ = [
+    "CASCADES",
+    "ApproachingHuman",
+    "TargetCycle",
+    "VelocityModulationScenario",
+    "human_distance",
+    "run_velocity_modulation",
+    "text_progress",
+]
+
+CASCADES = ("ch4", "ch3")
+V_MAX_SOURCES = ("mpc", "thesis")
+
+AIMS = {
+    "max_twist_to_bound_ratio_excluding_transient": 1.0,
+    "max_speed_while_human_within_dm_after_braking": 0.02,
+    "planned_acceleration_violation": 0.0,
+    "planned_jerk_violation": 0.0,
+}
+
+
+@dataclass(frozen=True)
+class VelocityModulationScenario:
+    """Targets, the human's walk and the modulation (see the module doc).
+
+    Positions in the world (the Panda base frame) in m; rotations are world rotation
+    vectors applied to the home TCP orientation (``R = exp(φ) R_home``).
+    """
+
+    poses: tuple = (
+        ((0.45, 0.15, 0.35), (0.20, 0.0, 0.30)),
+        ((0.45, -0.15, 0.35), (-0.20, 0.0, -0.30)),
+        ((0.55, -0.05, 0.50), (0.0, 0.25, 0.0)),
+        ((0.32, 0.05, 0.55), (0.0, -0.20, 0.15)),
+    )
+    target_period_s: float = 4.0
+    # the human: far, walk in, stay, walk out; repeated ``approaches`` times, then far
+    d_far: float = 2.0
+    d_near: float = 0.1
+    far_s: float = 2.0
+    walk_s: float = 3.6  # 1.9 m rest to rest: peak 1.875·1.9/3.6 ≈ 0.99 m/s
+    near_s: float = 2.0
+    approaches: int = 2
+    direction: tuple = (1.0, 0.0, 0.0)  # from the end effector towards the human
+    constant_distance: float | None = None  # a human standing still at this distance
+    # (3.52)-(3.53); V_M from the MPC's own bounds unless v_max_source == "thesis"
+    d_m: float = 0.2
+    d_M: float = 1.0
+    V_m: tuple = (0.01, 0.01)
+    v_max_source: str = "mpc"
+    thesis_V_M: tuple = (1.0, 1.5)
+    # metrics
+    braking_s: float = 0.2
+    tracking_lag_s: float = 0.05
+    reach_tol_m: float = 2e-3
+    reach_tol_rad: float = 0.01
+
+    def __post_init__(self):
+        if self.v_max_source not in V_MAX_SOURCES:
+            raise ValueError(f"v_max_source must be one of {V_MAX_SOURCES}")
+        for name in ("target_period_s", "walk_s", "near_s", "far_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if not 0 <= self.d_near < self.d_far:
+            raise ValueError("need 0 <= d_near < d_far")
+
+    @property
+    def cycle_s(self) -> float:
+        return self.far_s + 2 * self.walk_s + self.near_s
+
+    @property
+    def duration_s(self) -> float:
+        return self.approaches * self.cycle_s + self.far_s
+
+    def distance(self, t: float) -> float:
+        """The prescribed human distance d(t) (m)."""
+        if self.constant_distance is not None:
+            return float(self.constant_distance)
+        k, u = divmod(t, self.cycle_s)
+        if k >= self.approaches:
+            return self.d_far
+        span = self.d_far - self.d_near
+        if u < self.far_s:
+            return self.d_far
+        u -= self.far_s
+        if u < self.walk_s:
+            return self.d_far - span * _smootherstep(u / self.walk_s)
+        u -= self.walk_s
+        if u < self.near_s:
+            return self.d_near
+        u -= self.near_s
+        return self.d_near + span * _smootherstep(u / self.walk_s)
+
+
+def human_distance(scenario: VelocityModulationScenario, t) -> np.ndarray:
+    return np.array([scenario.distance(float(x)) for x in np.atleast_1d(t)])
+
+
+class TargetCycle:
+    """The target pose: ``poses[k mod 4]`` during ``[k·P, (k+1)·P)``; a ``RigidTransform``
+    from ``__call__(t)``, a 4×4 array from ``pose(t)``."""
+
+    def __init__(self, X_home, scenario: VelocityModulationScenario):
+        from pydrake.math import RigidTransform
+
+        self._rigid = RigidTransform
+        self.scenario = scenario
+        R_home = lie.as_pose(X_home, "X_home")[:3, :3]
+        self.poses = [_pose(p, lie.so3_exp(phi) @ R_home) for p, phi in scenario.poses]
+
+    def index(self, t: float) -> int:
+        return int(t // self.scenario.target_period_s)
+
+    def pose(self, t: float) -> np.ndarray:
+        return self.poses[self.index(t) % len(self.poses)]
+
+    def __call__(self, t: float):
+        return self._rigid(self.pose(t))
+
+
+class ApproachingHuman:
+    """The human point ``p_ee(t) + d(t)·u`` for the ``human_positions`` input; reads the
+    end-effector pose from ``diagram``'s output in ``context`` (the simulator's)."""
+
+    def __init__(self, scenario: VelocityModulationScenario, diagram, context):
+        self._s = scenario
+        u = np.asarray(scenario.direction, dtype=float)
+        self._u = u / np.linalg.norm(u)
+        self._port = diagram.GetOutputPort("ee_pose")
+        self._context = context
+
+    def __call__(self, t: float) -> np.ndarray:
+        p = self._port.Eval(self._context).translation()
+        return p + self._s.distance(t) * self._u
+
+
+def _modulation(s: VelocityModulationScenario, v_max):
+    from drake_lmpc.workspace.human import HumanVelocityModulation
+
+    if s.v_max_source == "thesis":
+        V_M = s.thesis_V_M
+    else:
+        vm = np.asarray(v_max, dtype=float)
+        V_M = tuple(float(x) for x in vm)
+    return HumanVelocityModulation(d_m=s.d_m, d_M=s.d_M, V_m=s.V_m, V_M=V_M)
+
+
+def _build(cascade: str, modulation):
+    from drake_lmpc.diagram import (
+        CascadeConfig,
+        VelocityCascadeConfig,
+        build_cascade,
+        build_velocity_cascade,
+    )
+
+    if cascade == "ch4":
+        cfg = CascadeConfig(workspace_sources=(modulation,), max_humans=1)
+        return cfg, build_cascade(cfg)
+    cfg = VelocityCascadeConfig(workspace_sources=(modulation,), max_humans=1)
+    return cfg, build_velocity_cascade(cfg)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def _ratio_summary(r: np.ndarray) -> list:
+    return [float(x) for x in (r.max(axis=0) if r.size else np.zeros(6))]
+
+
+def _episodes(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, end)`` index runs where ``mask`` holds."""
+    m = np.concatenate(([False], mask, [False])).astype(int)
+    d = np.diff(m)
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def velocity_metrics(log, s: VelocityModulationScenario, modulation, mpc_config) -> dict:
+    """The twist-vs-bound, speed-inside-d_m and planned-limit metrics of a run."""
+    from drake_lmpc.mpc import STATUS_FIELDS
+
+    c = mpc_config
+    t = log.t
+    v_max = np.asarray(c.v_max, dtype=float)
+    a_max = np.asarray(c.a_max, dtype=float)
+    d = human_distance(s, t)
+    bound_now = np.minimum(modulation.bound(d[:, None]), v_max)
+    # the plan followed at t was computed at t − horizon_age: the bound (and the measured
+    # twist the MPC saw) then
+    age = log.mpc_status[:, STATUS_FIELDS.index("horizon_age")]
+    i_solve = np.clip(np.searchsorted(t, t - age - 1e-9), 0, len(t) - 1)
+    bound_plan = bound_now[i_solve]
+    v0 = log.v[i_solve]
+    ratio = np.abs(log.v_des) / bound_plan
+    over = ratio > 1.0 + VIOLATION_TOL
+    relaxed = np.abs(v0) > bound_plan * (1.0 + VIOLATION_TOL)
+    not_growing = np.sign(log.v_des) * log.a_des <= 1e-9
+    transient = over & relaxed & not_growing
+    decel = -np.sign(log.v_des) * log.a_des / a_max
+    dec_ratio = [
+        float(decel[transient[:, i], i].max()) if transient[:, i].any() else None for i in range(6)
+    ]
+    excl = np.where(transient, 0.0, ratio)
+    # measured twist: against the bound now; excluding the transients widened by a lag
+    actual = np.abs(log.v) / bound_now
+    lag = max(int(round(s.tracking_lag_s / max(np.median(np.diff(t)), 1e-6))), 0)
+    widened = transient.copy()
+    for i in range(6):
+        for a, b in _episodes(transient[:, i]):
+            widened[a : min(b + lag, len(t)), i] = True
+    actual_excl = np.where(widened, 0.0, actual)
+    # speed inside d_m
+    speed = np.linalg.norm(log.v[:, :3], axis=1)
+    inside = d <= s.d_m
+    after = np.zeros_like(inside)
+    entries = []
+    for a, b in _episodes(inside):
+        entries.append([float(t[a]), float(t[b - 1])])
+        after[a:b] = t[a:b] >= t[a] + s.braking_s
+    hz = _horizon_arrays(log)
+    violation = {
+        "velocity": _excess(hz["twists"][:, 1:], c.v_max),
+        "acceleration": _excess(hz["acc"][:, :-1], c.a_max),
+        "jerk": _excess(hz["jerks"][:, :-1], c.j_max),
+    }
+    fails = log.mpc_status[:, STATUS_FIELDS.index("total_failures")]
+    return {
+        "max_twist_to_bound_ratio": {
+            "raw": _ratio_summary(ratio),
+            "excluding_deceleration_transient": _ratio_summary(excl),
+            "transient_samples": [int(x) for x in transient.sum(axis=0)],
+            "transient_peak_deceleration_ratio": dec_ratio,
+            "over_bound_samples_not_transient": [int(x) for x in (over & ~transient).sum(axis=0)],
+        },
+        "max_actual_twist_to_bound_ratio": {
+            "raw": _ratio_summary(actual),
+            "excluding_deceleration_transient": _ratio_summary(actual_excl),
+        },
+        "max_speed_while_human_within_dm": {
+            "raw": float(speed[inside].max()) if inside.any() else None,
+            "after_braking": float(speed[after].max()) if after.any() else None,
+            "max_angular_rate_after_braking": (
+                float(np.linalg.norm(log.v[after, 3:], axis=1).max()) if after.any() else None
+            ),
+            "within_dm_windows_s": entries,
+            "braking_s": s.braking_s,
+        },
+        "planned_limit_violation": max(violation["acceleration"], violation["jerk"]),
+        "planned_limit_violation_by_kind": violation,
+        "mpc_failures": int(fails[-1]) if fails.size else 0,
+        "_arrays": {"d": d, "bound_plan": bound_plan, "bound_now": bound_now},
+    }
+
+
+def target_metrics(log, targets: TargetCycle, s: VelocityModulationScenario) -> list[dict]:
+    el, ea = log.target_error()
+    t = log.t
+    # one request per run of the logged target (the input changes one step after k·P)
+    changed = np.any(np.abs(np.diff(log.X_target, axis=0)) > 1e-12, axis=(1, 2))
+    idx = np.concatenate(([0], np.cumsum(changed))) + targets.index(t[0])
+    out = []
+    for k in np.unique(idx):
+        m = idx == k
+        ok = (el[m] <= s.reach_tol_m) & (ea[m] <= s.reach_tol_rad)
+        tk = t[m]
+        out.append(
+            {
+                "request": int(k),
+                "pose": int(k % len(targets.poses)),
+                "requested_at_s": float(tk[0]),
+                "reached": bool(ok.any()),
+                "reached_at_s": float(tk[np.argmax(ok)]) if ok.any() else None,
+                "final_error_mm": float(1e3 * el[m][-1]),
+                "final_error_rad": float(ea[m][-1]),
+                "human_min_distance_m": float(human_distance(s, tk).min()),
+            }
+        )
+    return out
+
+
+def _aims(vm: dict) -> dict:
+    def mx(x):
+        return max(x) if isinstance(x, list) else x
+
+    values = {
+        "max_twist_to_bound_ratio_excluding_transient": mx(
+            vm["max_twist_to_bound_ratio"]["excluding_deceleration_transient"]
+        ),
+        "max_speed_while_human_within_dm_after_braking": vm["max_speed_while_human_within_dm"][
+            "after_braking"
+        ],
+        "planned_acceleration_violation": vm["planned_limit_violation_by_kind"]["acceleration"],
+        "planned_jerk_violation": vm["planned_limit_violation_by_kind"]["jerk"],
+    }
+    slack = {
+        "max_twist_to_bound_ratio_excluding_transient": VIOLATION_TOL,
+        "planned_acceleration_violation": VIOLATION_TOL,
+        "planned_jerk_violation": VIOLATION_TOL,
+    }
+    out = {}
+    for k, v in values.items():
+        met = True if v is None else bool(v <= AIMS[k] + slack.get(k, 0.0))
+        out[k] = {"value": v, "aim": AIMS[k], "met": met}
+    out["all_met"] = all(e["met"] for e in out.values())
+    return out
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def run_velocity_modulation(
+    out_dir,
+    *,
+    duration: float | None = None,
+    seed: int = 0,
+    cascade: str = "ch4",
+    progress: Callable[[float], None] | None = None,
+    scenario: VelocityModulationScenario | None = None,
+) -> dict:
+    """Simulate the §3.4 experiment and write ``metrics.json`` and ``fig_3_9.png`` to
+    ``out_dir``; return the metrics.
+
+    ``duration`` (s) shortens the run (default: the whole scenario, two approaches);
+    ``seed`` is recorded only (the scenario is deterministic); ``cascade``: ``"ch4"``
+    (acceleration MPC + TSID at 1 kHz, default) or ``"ch3"`` (velocity MPC at 50 Hz + IK);
+    ``progress`` is called with the simulated time (see :func:`text_progress`).
+    """
+    from pydrake.systems.analysis import Simulator
+
+    from drake_lmpc.mpc import MpcConfig
+    from drake_lmpc.robot import HOME_Q, PandaKinematics
+    from drake_lmpc.runs import simulate
+
+    if cascade not in CASCADES:
+        raise ValueError(f"cascade must be one of {CASCADES}, got {cascade!r}")
+    s = scenario if scenario is not None else VelocityModulationScenario()
+    if duration is None:
+        total = s.duration_s
+    elif isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0:
+        total = float(duration)
+    else:
+        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
+    started = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+
+    modulation = _modulation(s, MpcConfig().v_max)
+    cfg, diagram = _build(cascade, modulation)
+    X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
+    targets = TargetCycle(X_home, s)
+    sim = Simulator(diagram)
+    human = ApproachingHuman(s, diagram, sim.get_mutable_context())
+    log = simulate(diagram, total, targets, humans=human, simulator=sim, progress=progress)
+
+    vm = velocity_metrics(log, s, modulation, cfg.mpc)
+    arrays = vm.pop("_arrays")
+    tm = target_metrics(log, targets, s)
+    c = cfg.mpc
+    metrics = {
+        "experiment": "velocity-modulation",
+        "thesis": "section 3.4, Fig 3.9 (velocity modulation, (3.52)-(3.53))",
+        "cascade": cascade,
+        "duration_s": total,
+        "seed": int(seed),
+        "realtime_factor": float(log.realtime_factor),
+        "simulation_wall_time_s": float(log.wall_time),
+        **vm,
+        "targets_requested": len(tm),
+        "targets_reached": int(sum(e["reached"] for e in tm)),
+        "targets": tm,
+        "violation_tolerance": VIOLATION_TOL,
+        "aims": _aims(vm),
+        "modulation": {
+            "d_m": float(modulation.d_m),
+            "d_M": float(modulation.d_M),
+            "V_m": [float(x) for x in modulation.V_m],
+            "V_M": [float(x) for x in modulation.V_M],
+            "V_M_source": (
+                "(3.53): 1 m/s, 1.5 rad/s; effective bound min(u_M(d), v_max)"
+                if s.v_max_source == "thesis"
+                else "the MPC's own twist bounds (Table 4.2), so the modulated bound is the "
+                "effective one over d_m..d_M; (3.53)'s V_M (1 m/s, 1.5 rad/s) is above them "
+                "and would bite only below ~0.36 m"
+            ),
+            "distance": "Euclidean, end effector to the human point (see human.py)",
+        },
+        "mpc": {
+            "horizon_steps": c.horizon_steps,
+            "step_duration_s": c.step_duration,
+            "period_s": cfg.mpc_period,
+            "v_max": [float(x) for x in np.asarray(c.v_max)],
+            "a_max": [float(x) for x in np.asarray(c.a_max)],
+            "j_max": None if c.j_max is None else [float(x) for x in np.asarray(c.j_max)],
+            "solver": c.solver.solver,
+        },
+        "scenario": asdict(s),
+    }
+    _plot(out / "fig_3_9.png", log, arrays, s, cascade)
+    metrics["runtime_s"] = time.perf_counter() - started
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
+
+
+# --------------------------------------------------------------------------- figure
+
+_XYZ = ("tab:red", "tab:green", "tab:blue")
+
+
+def _plot(path: Path, log, arrays: dict, s: VelocityModulationScenario, cascade: str) -> None:
+    t = log.t
+    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
+    ang = np.array(
+        [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
+    )
+    b = arrays["bound_now"]
+    fig, ax = _figure(3, 2, (13, 10))
+    for k in range(3):
+        ax[0, 0].plot(t, lin[:, k], color=_XYZ[k], lw=1.0, label=f"e {'xyz'[k]}")
+        ax[0, 1].plot(t, ang[:, k], color=_XYZ[k], lw=1.0, label=f"φ {'xyz'[k]}")
+    for col, sl in ((0, slice(0, 3)), (1, slice(3, 6))):
+        bb = b[:, sl].max(axis=1)
+        ax[1, col].fill_between(t, -bb, bb, color="tab:red", alpha=0.18, lw=0, label="bound")
+        for k in range(3):
+            j = sl.start + k
+            name = ("v", "ω")[col]
+            ax[1, col].plot(t, log.v[:, j], color=_XYZ[k], lw=1.0, label=f"{name} {'xyz'[k]}")
+            ax[1, col].plot(t, log.v_des[:, j], color=_XYZ[k], lw=0.8, ls=":")
+        ax[2, col].plot(t, arrays["d"], color="k", lw=1.0)
+        for dv, lab in ((s.d_m, "d_m"), (s.d_M, "d_M")):
+            ax[2, col].axhline(dv, color="tab:red", lw=0.8, ls="--")
+            ax[2, col].text(t[0], dv, f" {lab}", va="bottom", fontsize=8, color="tab:red")
+    labels = [
+        ("(a) target error p_t − p_k [m]", "log(R_kᵀ R_t) [rad]"),
+        ("(b) body twist v [m/s] (dotted: planned)", "ω [rad/s]"),
+        ("(c) human distance d_h [m]", "d_h [m]"),
+    ]
+    for r, (ll, la) in enumerate(labels):
+        ax[r, 0].set_title(ll, fontsize=10, loc="left")
+        ax[r, 1].set_title(la, fontsize=10, loc="left")
+        for col in (0, 1):
+            a = ax[r, col]
+            a.grid(alpha=0.3)
+            for k in range(1, int(t[-1] // s.target_period_s) + 1):
+                a.axvline(k * s.target_period_s, color="0.6", lw=0.6)
+    ax[0, 0].legend(fontsize=7, ncol=3, loc="lower right")
+    ax[1, 0].legend(fontsize=7, ncol=4, loc="lower right")
+    ax[1, 1].legend(fontsize=7, ncol=4, loc="lower right")
+    for col in (0, 1):
+        ax[-1, col].set_xlabel("time [s]")
+    fig.suptitle(
+        f"Velocity modulation (§3.4, Fig 3.9), {cascade} cascade: four poses every "
+        f"{s.target_period_s:g} s, modulated twist bound (3.52) shaded red"
+    )
+    fig.savefig(path, dpi=90)

@@ -1,0 +1,90 @@
+"""§5.4.6–5.4.7: joint-range (R_q) and joint-velocity (R_q̇) modulation of the plan."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drake_lmpc.scenarios.joint_bounds import (
+    JointBoundsScenario,
+    run_joint_bounds,
+    shrunk_range_excursion,
+)
+from drake_lmpc.scenarios.joint_velocity_modulation import (
+    VelocityModulationScenario,
+    _velocities,
+    run_variant,
+)
+from drake_lmpc.workspace.reachable import shrunk_joint_bounds
+
+
+def test_shrunk_range_excursion_is_zero_inside_and_the_distance_outside():
+    lo, hi = shrunk_joint_bounds(0.6)
+    mid = 0.5 * (lo + hi)
+    assert shrunk_range_excursion(mid[None], 0.6).max() == 0.0
+    q = mid.copy()
+    q[3] = lo[3] - 0.05
+    assert np.isclose(shrunk_range_excursion(q, 0.6)[3], 0.05)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured 0.387: the TSID does not know R_qd and its PD servoing overshoots the plan",
+)
+def test_velocity_modulation_keeps_nonkernel_velocity_under_the_factor():
+    # R_q̇ = 0.3 throughout, one move there and back (Table 5.3 Cartesian limits)
+    s = VelocityModulationScenario(factors=(0.3,), segment_s=2.4, hold_s=1.2)
+    log, _, _ = run_variant(s, "translation", 2.4)
+    _, nonker = _velocities(log)
+    assert nonker.max() <= 0.35
+    assert np.abs(log.qd).max() > 0.05  # it did move
+
+
+@pytest.fixture(scope="module")
+def short_joint_bounds(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("joint_bounds")
+    s = JointBoundsScenario(
+        hold_s=1.5, stage1_targets=("A",), stage2_targets=("A",), planning_s=1.0
+    )
+    return tmp_path, run_joint_bounds(tmp_path, duration=1.5, scenario=s)
+
+
+def test_joint_bounds_run_writes_its_files(short_joint_bounds):
+    tmp_path, m = short_joint_bounds
+    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    for key in (
+        "worst_excursion_rad_Rq06",
+        "target_error_mm_end_Rq06",
+        "target_error_mm_end_Rq1",
+        "motionless",
+    ):
+        assert key in on_disk
+    assert on_disk["target_error_mm_end_Rq1"] is None  # the run stopped before stage 2
+    for name in ("fig_5_11_motionless.png", "fig_5_12_joint_bounds.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    a = m["motionless"]
+    # with the reachable set the plan stops at the bound; without, it runs ahead
+    assert (
+        a["with_reachable_set"]["plan_lead_mm_end_mean"]
+        < a["without_reachable_set"]["plan_lead_mm_end_mean"]
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the reachable set bounds the planned pose, not the joints: the TSID realises "
+    "the pose with its own (redundant) joint motion and joint 4 leaves the R_q = 0.6 range",
+)
+def test_joint_bounds_keep_the_shrunk_range(short_joint_bounds):
+    _, m = short_joint_bounds
+    assert m["worst_excursion_rad_Rq06"] <= 0.02
+
+
+def test_cli_registers_the_workspace_experiments():
+    import importlib
+
+    from drake_lmpc.cli import build_parser
+
+    for name in ("velocity-modulation", "joint-bounds", "joint-velocity-modulation"):
+        args = build_parser().parse_args(["run", name, "--out", "unused", "--duration", "1"])
+        assert callable(getattr(importlib.import_module(args.experiment_module), args.function))
