@@ -1,6 +1,348 @@
-"""Dense QP backends shared by the MPC, TSID and IK solvers (temporary re-export)."""
+"""Dense QP backends shared by the MPC, the TSID and the IK:
+``min ½ uᵀHu + fᵀu  s.t.  lo <= G u <= hi``.
 
-from .mpc.config import SolverSettings
-from .mpc.qp import QpResult, make_backend
+``DrakeQp`` is the default: one ``MathematicalProgram`` built once, its cost and linear
+constraint updated in place every solve (``UpdateCoefficients``), solved by a Drake solver
+(OSQP by default). ``DaqpQp`` hands the same matrices to DAQP, a dual active-set solver of
+the qpOASES family, warm-started from the previous active set. ``OsqpPersistentQp`` keeps
+one ``osqp`` workspace over the matrices' nonzero pattern and only refreshes its numbers
+while that pattern holds. :func:`solve_checked` tries a backend and its fallback and keeps
+only a solution that satisfies the constraints.
+"""
 
-__all__ = ["QpResult", "SolverSettings", "make_backend"]
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """QP solver selection, OSQP's tolerances and limits, and a fallback solver.
+
+    ``solver``: ``"osqp"`` (Drake ``MathematicalProgram`` + ``OsqpSolver``, default),
+    ``"daqp"`` (dense dual active-set, the qpOASES family; the fastest here),
+    ``"osqp-persistent"`` (one ``osqp`` workspace updated in place, warm-started in primal
+    and dual), or another Drake solver (``"clarabel"``, ``"scs"``).
+
+    ``fallback``: solver tried on the same QP when the first one fails or returns a
+    solution outside its constraints (``None``: no second try). ADMM (OSQP) converges
+    slowly on the degenerate vertex solutions that polytope constraints produce; the
+    interior-point Clarabel (also through ``MathematicalProgram``) does not.
+    """
+
+    solver: str = "osqp"
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 2000
+    time_limit: float = 0.0  # seconds; 0 means no limit
+    # Drake's bundled OSQP prints "Polishing not needed" whenever no constraint is active,
+    # whatever its verbosity; solutions are verified against their constraints instead.
+    polishing: bool = False
+    # A returned solution whose constraint excess exceeds this (relative to max(1, |bound|))
+    # is treated as a failure: the caller then keeps its last valid plan.
+    feasibility_tol: float = 1e-6
+    fallback: str | None = "clarabel"
+    # First-order solvers (OSQP, SCS) stop within ~eps of the constraints, on either side;
+    # they solve a problem tightened by this margin (in unit-row units, i.e. a distance
+    # in the space of the inputs) so their answers land inside the true constraints.
+    # None: 10·max(eps_abs, eps_rel) for them and 0 for the exact solvers.
+    constraint_margin: float | None = None
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.fallback is not None and self.fallback not in SOLVERS:
+            raise ValueError(
+                f"solver.fallback must be None or one of {SOLVERS}, got {self.fallback!r}"
+            )
+        for name in ("eps_abs", "eps_rel", "feasibility_tol"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"solver.{name} must be finite and > 0, got {v}")
+        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
+            raise ValueError(f"solver.max_iter must be an integer >= 1, got {self.max_iter}")
+        if not (math.isfinite(self.time_limit) and self.time_limit >= 0):
+            raise ValueError(f"solver.time_limit must be finite and >= 0, got {self.time_limit}")
+        m = self.constraint_margin
+        if m is not None and not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
+            raise ValueError(f"solver.constraint_margin must be None or finite >= 0, got {m!r}")
+
+    @property
+    def margin(self) -> float:
+        if self.constraint_margin is not None:
+            return self.constraint_margin
+        if self.solver in ("osqp", "osqp-persistent", "scs"):
+            return 10.0 * max(self.eps_abs, self.eps_rel)
+        return 0.0
+
+    @property
+    def fallback_settings(self) -> SolverSettings | None:
+        if self.fallback is None or self.fallback == self.solver:
+            return None
+        return replace(self, solver=self.fallback, fallback=None)
+
+
+__all__ = ["QpResult", "SOLVERS", "SolverSettings", "make_backend", "solve_checked"]
+
+# Bounds past this magnitude are "no bound" for the solvers that do not take inf.
+_INF = 1e20
+
+
+@dataclass
+class QpResult:
+    x: np.ndarray | None
+    success: bool
+    status: str
+    solve_time: float
+
+
+class DrakeQp:
+    """A persistent ``MathematicalProgram`` over ``n`` variables, solved with a Drake solver."""
+
+    def __init__(self, n: int, settings: SolverSettings):
+        from pydrake.solvers import (
+            ClarabelSolver,
+            MathematicalProgram,
+            OsqpSolver,
+            ScsSolver,
+            SolverOptions,
+        )
+
+        solver_cls = {"osqp": OsqpSolver, "clarabel": ClarabelSolver, "scs": ScsSolver}[
+            settings.solver
+        ]
+        self._solver = solver_cls()
+        if not self._solver.available() or not self._solver.enabled():
+            raise RuntimeError(f"Drake's {settings.solver} solver is not available")
+        self.prog = MathematicalProgram()
+        self.u = self.prog.NewContinuousVariables(n, "u")
+        self._cost = self.prog.AddQuadraticCost(np.eye(n), np.zeros(n), self.u, is_convex=True)
+        self._constraint = None
+        self._options = SolverOptions()
+        sid = solver_cls.id()
+        if settings.solver == "osqp":
+            self._options.SetOption(sid, "eps_abs", settings.eps_abs)
+            self._options.SetOption(sid, "eps_rel", settings.eps_rel)
+            self._options.SetOption(sid, "max_iter", settings.max_iter)
+            self._options.SetOption(sid, "polishing", int(settings.polishing))
+            self._options.SetOption(sid, "verbose", 0)
+            if settings.time_limit > 0:
+                self._options.SetOption(sid, "time_limit", settings.time_limit)
+        self._n = n
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+        from pydrake.solvers import SolutionResult
+
+        t0 = time.perf_counter()
+        self._cost.evaluator().UpdateCoefficients(H, f, 0.0, True)
+        if self._constraint is None:
+            self._constraint = self.prog.AddLinearConstraint(G, lo, hi, self.u)
+        else:
+            self._constraint.evaluator().UpdateCoefficients(G, lo, hi)
+        result = self._solver.Solve(self.prog, guess, self._options)
+        dt = time.perf_counter() - t0
+        status = result.get_solution_result()
+        if not result.is_success():
+            name = {
+                SolutionResult.kInfeasibleConstraints: "infeasible",
+                SolutionResult.kIterationLimit: "iteration_limit",
+                SolutionResult.kDualInfeasible: "dual_infeasible",
+            }.get(status, str(status).split(".")[-1])
+            return QpResult(None, False, name, dt)
+        # the program holds only u, in order: the raw decision vector is u (and far cheaper
+        # to read than GetSolution on a variable array)
+        return QpResult(np.array(result.get_x_val()), True, "ok", dt)
+
+
+class DaqpQp:
+    """DAQP on the dense matrices, warm-started from the previous solve's active set.
+
+    No DAQP model is kept (every solve sets DAQP up again from the dense matrices), but
+    the multipliers of the last solution are: when the caller passes a warm start (``guess``)
+    and the constraint count is unchanged, they seed DAQP's working set (``dual_start``).
+    Rows of the condensed QP keep their meaning from tick to tick, so the active set moves
+    little and DAQP needs a few iterations instead of one per active constraint. A failed
+    warm-started solve is retried cold; ``guess=None`` (e.g. after ``reset()``) solves cold.
+    """
+
+    _EXIT = {
+        1: "ok",
+        2: "ok",
+        -1: "infeasible",
+        -2: "cycling",
+        -3: "unbounded",
+        -4: "iteration_limit",
+        -5: "nonconvex",
+        -6: "initial_infeasible",
+    }
+
+    def __init__(self, n: int, settings: SolverSettings):
+        import daqp  # noqa: F401  - fail at construction, not at the first tick
+
+        self._settings = settings
+        self._lam: np.ndarray | None = None
+        self._dual_start = True  # False once this daqp turns out not to take dual_start
+
+    def _solve(self, args, m, lam):
+        import daqp
+
+        sense = np.zeros(m, dtype=np.intc)
+        if lam is not None and self._dual_start:
+            try:
+                return daqp.solve(*args, sense, dual_start=lam)
+            except (TypeError, ValueError, KeyError):
+                self._dual_start = False  # an older daqp: solve cold from now on
+        return daqp.solve(*args, sense)
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+        t0 = time.perf_counter()
+        m = G.shape[0]
+        args = (
+            np.ascontiguousarray(H, dtype=np.float64),
+            np.ascontiguousarray(f, dtype=np.float64),
+            np.ascontiguousarray(G, dtype=np.float64),
+            np.clip(hi, -_INF, _INF).astype(np.float64),
+            np.clip(lo, -_INF, _INF).astype(np.float64),
+        )
+        lam = self._lam if guess is not None and self._lam is not None else None
+        if lam is not None and lam.shape != (m,):
+            lam = None
+        x, _, exitflag, info = self._solve(args, m, lam)
+        if exitflag < 0 and lam is not None:  # never worse than a cold start
+            x, _, exitflag, info = self._solve(args, m, None)
+        dt = time.perf_counter() - t0
+        status = self._EXIT.get(int(exitflag), f"exitflag_{exitflag}")
+        if status != "ok":
+            self._lam = None
+            return QpResult(None, False, status, dt)
+        lam = info.get("lam") if isinstance(info, dict) else None
+        self._lam = None if lam is None else np.array(lam, dtype=np.float64).reshape(-1)
+        return QpResult(np.asarray(x, dtype=float), True, "ok", dt)
+
+
+def _pattern_csc(M: np.ndarray, mask: np.ndarray):
+    """``M`` as a CSC matrix storing exactly the entries of ``mask`` (zeros included), and
+    the ``(rows, cols)`` of those entries in CSC order, to refresh its values in place."""
+    import scipy.sparse as sp
+
+    c, r = np.nonzero(mask.T)  # column-major: the CSC order of the stored values
+    return sp.csc_matrix((M[r, c], (r, c)), shape=M.shape), (r, c)
+
+
+class OsqpPersistentQp:
+    """One ``osqp`` workspace: numbers refreshed in place while the pattern is unchanged.
+
+    P (upper triangle of H) and A (G) store their structural nonzeros only: the condensed
+    matrices are mostly zeros (block-triangular prediction, per-axis decoupling), and every
+    stored entry costs in the KKT factorisation. The pattern only grows: a new nonzero
+    outside it (or a new shape) sets the workspace up again on the union. Matrix values are
+    sent, and the KKT matrix refactorised, only when they changed.
+    """
+
+    def __init__(self, n: int, settings: SolverSettings):
+        import osqp  # noqa: F401
+
+        self._settings = settings
+        self._solver = None
+        self._shape = None
+        self._p_mask = self._a_mask = None
+
+    def _setup(self, H, f, G, lo, hi):
+        import osqp
+
+        s = self._settings
+        n = H.shape[0]
+        p_mask = np.triu(H != 0.0) | np.eye(n, dtype=bool)
+        a_mask = G != 0.0
+        if self._p_mask is not None and self._p_mask.shape == p_mask.shape:
+            p_mask |= self._p_mask
+        if self._a_mask is not None and self._a_mask.shape == a_mask.shape:
+            a_mask |= self._a_mask
+        self._p_mask, self._a_mask = p_mask, a_mask
+        P, self._p_idx = _pattern_csc(H, p_mask)
+        A, self._a_idx = _pattern_csc(G, a_mask)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            f,
+            A,
+            lo,
+            hi,
+            verbose=False,
+            eps_abs=s.eps_abs,
+            eps_rel=s.eps_rel,
+            max_iter=s.max_iter,
+            polishing=s.polishing,
+            warm_starting=True,
+            **({"time_limit": s.time_limit} if s.time_limit > 0 else {}),
+        )
+        self._shape = G.shape
+        self._H, self._G = H.copy(), G.copy()
+
+    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+        t0 = time.perf_counter()
+        lo = np.clip(lo, -_INF, _INF)
+        hi = np.clip(hi, -_INF, _INF)
+        if self._solver is None or G.shape != self._shape:
+            self._setup(H, f, G, lo, hi)
+        else:
+            # new matrix values force a KKT refactorisation: only send them when they changed
+            mats = {}
+            H_new = not np.array_equal(H, self._H)
+            G_new = not np.array_equal(G, self._G)
+            if (H_new and np.triu(H)[~self._p_mask].any()) or (G_new and G[~self._a_mask].any()):
+                self._setup(H, f, G, lo, hi)  # a nonzero outside the pattern
+            else:
+                if H_new:
+                    pr, pc = self._p_idx
+                    mats["Px"] = H[pr, pc]
+                    self._H = H.copy()
+                if G_new:
+                    ar, ac = self._a_idx
+                    mats["Ax"] = G[ar, ac]
+                    self._G = G.copy()
+                self._solver.update(q=f, l=lo, u=hi, **mats)
+        if guess is not None:
+            self._solver.warm_start(x=guess)
+        res = self._solver.solve()
+        dt = time.perf_counter() - t0
+        if res.info.status_val not in (1, 2):  # solved, solved inaccurate
+            return QpResult(None, False, str(res.info.status), dt)
+        return QpResult(np.asarray(res.x, dtype=float), True, "ok", dt)
+
+
+def make_backend(n: int, settings: SolverSettings):
+    if settings.solver == "daqp":
+        return DaqpQp(n, settings)
+    if settings.solver == "osqp-persistent":
+        return OsqpPersistentQp(n, settings)
+    return DrakeQp(n, settings)
+
+
+def solve_checked(backends, H, f, G, lo, hi, guess, tol: float):
+    """Solve with each backend in turn until one returns a finite solution within
+    ``lo - tol·max(1, |lo|) <= G u <= hi + tol·max(1, |hi|)``.
+
+    Returns ``(x or None, status, total solve time)``.
+    """
+    total, status = 0.0, "infeasible_bounds"
+    if not (lo <= hi).all():
+        return None, status, total
+    for backend in backends:
+        if backend is None:
+            continue
+        r = backend.solve(H, f, G, lo, hi, guess)
+        total += r.solve_time
+        status = r.status
+        if r.success and np.isfinite(r.x).all():
+            excess = np.maximum(G @ r.x - hi, lo - G @ r.x)
+            if (excess <= tol * np.maximum(1.0, np.maximum(np.abs(hi), np.abs(lo)))).all():
+                return r.x, "ok", total
+            status = "constraint_violation"
+    return None, status, total

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import lie
-from ..qp import SolverSettings, make_backend
+from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import FRANKA_LIMITS, NQ, FrankaLimits
 from .nullspace import nullspace_projector
 
@@ -96,19 +96,18 @@ class DiffIkSolver:
     def solve(self, q, X, J, X_ref, v_ref, qd_prev) -> DiffIkResult:
         """Joint velocities for one control period; on failure, a braking command."""
         H, f, G, lo, hi = self.qp(q, X, J, X_ref, v_ref, qd_prev)
-        total, status = 0.0, "infeasible_bounds"
-        if (lo <= hi).all():
-            for backend in (self._backend, self._fallback):
-                if backend is None:
-                    continue
-                r = backend.solve(H, f, G, lo, hi, qd_prev)
-                total += r.solve_time
-                status = r.status
-                if r.success and np.isfinite(r.x).all():
-                    tol = self.config.solver.feasibility_tol * np.maximum(1.0, np.abs(hi))
-                    if (np.maximum(G @ r.x - hi, lo - G @ r.x) <= tol).all():
-                        return DiffIkResult(r.x, True, "ok", total)
-                    status = "constraint_violation"
+        x, status, total = solve_checked(
+            (self._backend, self._fallback),
+            H,
+            f,
+            G,
+            lo,
+            hi,
+            qd_prev,
+            self.config.solver.feasibility_tol,
+        )
+        if x is not None:
+            return DiffIkResult(x, True, "ok", total)
         # decelerate as fast as the joint acceleration limit allows
         lim = self.config.limits
         step = lim.qdd_max * self.config.control_period

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import lie
-from ..qp import SolverSettings, make_backend
+from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import FRANKA_LIMITS, NQ, DynamicsSnapshot, FrankaLimits
 from .nullspace import nullspace_projector
 
@@ -178,22 +178,18 @@ class TsidSolver:
         g = self.config.gains
         vdot_star = desired_acceleration(s.X, s.v, X_ref, v_ref, a_ref, g.kp, g.kd)
         H, f, G, lo, hi = self.qp(s, vdot_star, tau_prev)
-        total = 0.0
-        status = "infeasible_bounds"
-        if (lo <= hi).all():
-            for backend in (self._backend, self._fallback):
-                if backend is None:
-                    continue
-                r = backend.solve(H, f, G, lo, hi, tau_prev)
-                total += r.solve_time
-                status = r.status
-                if r.success and np.isfinite(r.x).all():
-                    excess = np.maximum(G @ r.x - hi, lo - G @ r.x)
-                    tol = self.config.solver.feasibility_tol * np.maximum(1.0, np.abs(hi))
-                    if (excess <= tol).all():
-                        # the torque and torque-rate boxes (the first NQ rows) are hardware
-                        # limits: remove the solver's last ~1e-7 of excess exactly
-                        tau = np.clip(r.x, lo[:NQ], hi[:NQ])
-                        return TsidResult(tau, True, "ok", total, vdot_star)
-                    status = "constraint_violation"
+        x, status, total = solve_checked(
+            (self._backend, self._fallback),
+            H,
+            f,
+            G,
+            lo,
+            hi,
+            tau_prev,
+            self.config.solver.feasibility_tol,
+        )
+        if x is not None:
+            # the torque and torque-rate boxes (the first NQ rows) are hardware limits:
+            # remove the solver's last ~1e-7 of excess exactly
+            return TsidResult(np.clip(x, lo[:NQ], hi[:NQ]), True, "ok", total, vdot_star)
         return TsidResult(self.safe_torque(s, tau_prev), False, status, total, vdot_star)

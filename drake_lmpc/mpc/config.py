@@ -12,6 +12,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..qp import SolverSettings
+
 __all__ = [
     "MpcConfig",
     "MpcWeights",
@@ -25,7 +27,6 @@ TABLE_4_2_V_MAX = (0.2, 0.2, 0.2, 0.8, 0.8, 0.8)
 TABLE_4_2_A_MAX = (2.0, 2.0, 2.0, 5.0, 5.0, 5.0)
 TABLE_4_2_J_MAX = (1000.0, 1000.0, 1000.0, 3000.0, 3000.0, 3000.0)
 
-SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
 STAGE_COSTS = ("integral", "knots")
 
 
@@ -120,73 +121,6 @@ class MpcWeights:
         }
         out["stage_cost"] = self.stage_cost
         return out
-
-
-@dataclass(frozen=True)
-class SolverSettings:
-    """QP solver selection, OSQP's tolerances and limits, and a fallback solver.
-
-    ``solver``: ``"osqp"`` (Drake ``MathematicalProgram`` + ``OsqpSolver``, default),
-    ``"daqp"`` (dense dual active-set, the qpOASES family; the fastest here),
-    ``"osqp-persistent"`` (one ``osqp`` workspace updated in place, warm-started in primal
-    and dual), or another Drake solver (``"clarabel"``, ``"scs"``).
-
-    ``fallback``: solver tried on the same QP when the first one fails or returns a
-    solution outside its constraints (``None``: no second try). ADMM (OSQP) converges
-    slowly on the degenerate vertex solutions that polytope constraints produce; the
-    interior-point Clarabel (also through ``MathematicalProgram``) does not.
-    """
-
-    solver: str = "osqp"
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
-    max_iter: int = 2000
-    time_limit: float = 0.0  # seconds; 0 means no limit
-    # Drake's bundled OSQP prints "Polishing not needed" whenever no constraint is active,
-    # whatever its verbosity; solutions are verified against their constraints instead.
-    polishing: bool = False
-    # A returned solution whose constraint excess exceeds this (relative to max(1, |bound|))
-    # is treated as a failure: the caller then keeps its last valid plan.
-    feasibility_tol: float = 1e-6
-    fallback: str | None = "clarabel"
-    # First-order solvers (OSQP, SCS) stop within ~eps of the constraints, on either side;
-    # they solve a problem tightened by this margin (in unit-row units, i.e. a distance
-    # in the space of the inputs) so their answers land inside the true constraints.
-    # None: 10·max(eps_abs, eps_rel) for them and 0 for the exact solvers.
-    constraint_margin: float | None = None
-
-    def __post_init__(self):
-        if self.solver not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
-        if self.fallback is not None and self.fallback not in SOLVERS:
-            raise ValueError(
-                f"solver.fallback must be None or one of {SOLVERS}, got {self.fallback!r}"
-            )
-        for name in ("eps_abs", "eps_rel", "feasibility_tol"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"solver.{name} must be finite and > 0, got {v}")
-        if not (isinstance(self.max_iter, int) and self.max_iter >= 1):
-            raise ValueError(f"solver.max_iter must be an integer >= 1, got {self.max_iter}")
-        if not (math.isfinite(self.time_limit) and self.time_limit >= 0):
-            raise ValueError(f"solver.time_limit must be finite and >= 0, got {self.time_limit}")
-        m = self.constraint_margin
-        if m is not None and not (isinstance(m, (int, float)) and math.isfinite(m) and m >= 0):
-            raise ValueError(f"solver.constraint_margin must be None or finite >= 0, got {m!r}")
-
-    @property
-    def margin(self) -> float:
-        if self.constraint_margin is not None:
-            return self.constraint_margin
-        if self.solver in ("osqp", "osqp-persistent", "scs"):
-            return 10.0 * max(self.eps_abs, self.eps_rel)
-        return 0.0
-
-    @property
-    def fallback_settings(self) -> SolverSettings | None:
-        if self.fallback is None or self.fallback == self.solver:
-            return None
-        return replace(self, solver=self.fallback, fallback=None)
 
 
 @dataclass(frozen=True, eq=False)
