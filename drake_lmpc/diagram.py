@@ -227,6 +227,9 @@ def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
     builder.Connect(state, tsid.GetInputPort("state"))
     for name in ("desired_pose", "desired_twist", "desired_acceleration"):
         builder.Connect(mpc.GetOutputPort(name), tsid.GetInputPort(name))
+    # the modulation factors reach the joint limits of the tracker as well as the planner
+    builder.ConnectInput("R_q", tsid.GetInputPort("R_q"))
+    builder.ConnectInput("R_qd", tsid.GetInputPort("R_qd"))
     builder.Connect(tsid.GetOutputPort("torque"), plant.get_actuation_input_port())
     builder.ExportOutput(tsid.GetOutputPort("torque"), "torque")
     builder.ExportOutput(tsid.GetOutputPort("status"), "controller_status")

@@ -67,6 +67,7 @@ __all__ = [
     "model_path",
     "panda_description_path",
     "panda_urdf_text",
+    "shrunk_joint_bounds",
 ]
 
 NQ = 7
@@ -342,6 +343,23 @@ class PandaKinematics:
             self._context, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._world
         )
         return drake_to_thesis(J)
+
+
+# --------------------------------------------------------------------------- R_q, R_qd
+
+KEPT_UPPER = (3,)  # joint 4's upper bound, −0.0698 rad, is not scaled by R_q (5.90)
+KEPT_LOWER = (5,)  # joint 6's lower bound, −0.0175 rad, is not scaled by R_q (5.90)
+
+
+def shrunk_joint_bounds(R_q: float, limits: FrankaLimits = FRANKA_LIMITS):
+    """``(q'_m, q'_M)`` of (5.90): the joint bounds scaled by R_q, but for joint 4's upper
+    and joint 6's lower bound (Table 5.5 for R_q = 0.6). A scaled lower bound above its
+    kept upper bound (joint 4, R_q < 0.023) is clamped to it."""
+    lo = R_q * limits.q_min
+    hi = R_q * limits.q_max
+    lo[list(KEPT_LOWER)] = limits.q_min[list(KEPT_LOWER)]
+    hi[list(KEPT_UPPER)] = limits.q_max[list(KEPT_UPPER)]
+    return np.minimum(lo, hi), hi
 
 
 # --------------------------------------------------------------------------- dynamics

@@ -178,3 +178,27 @@ def test_diffik_tracks_a_twist_and_respects_limits(dyn):
     big = ik.solve(q, X, J, X, np.full(6, 10.0), np.zeros(7))
     assert np.all(np.abs(big.qd) <= lim.qd_max + 1e-9)
     assert np.all(np.abs(big.qd) <= lim.qdd_max * 1e-3 + 1e-9)
+
+
+def test_tsid_joint_bounds_follow_R_q_and_R_qd(dyn):
+    from drake_lmpc.robot import shrunk_joint_bounds
+
+    tsid = TsidSolver(TsidConfig(solver=SolverSettings(solver="daqp")))
+    lim, dq = FRANKA_LIMITS, tsid.config.joint_lookahead
+    q_lo, q_hi = shrunk_joint_bounds(0.6)
+    q = HOME_Q.copy()
+    q[0] = q_hi[0] + 0.1  # outside the shrunk range, moving further out
+    q[2] = q_hi[2] - 0.005  # inside, near its shrunk bound
+    qd = np.zeros(7)
+    qd[0], qd[1] = 0.5, 2.0  # joint 2 above 0.5·q̇_M
+    s = dyn.snapshot(q, qd)
+    lo, hi = tsid.joint_acceleration_bounds(s, R_q=0.6, R_qd=0.5)
+    # joint 1: no further outward motion, braked at most at q̈_max
+    assert hi[0] == pytest.approx(max(-qd[0] / dq, -lim.qdd_max[0]))
+    # joint 3: the second-order prediction against the shrunk bound (4.18)
+    assert hi[2] == pytest.approx(2 * (q_hi[2] - q[2]) / dq**2)
+    # joint 2: above R_q̇·q̇_M, it ramps down at q̈_max
+    assert hi[1] == pytest.approx(-lim.qdd_max[1])
+    # with both factors at 1 the bounds are the full limits of (4.18)-(4.19)
+    full_lo, full_hi = tsid.joint_acceleration_bounds(s)
+    assert np.all(full_hi >= hi - 1e-9) and np.all(full_lo <= lo + 1e-9)

@@ -27,17 +27,29 @@ def test_shrunk_range_excursion_is_zero_inside_and_the_distance_outside():
     assert np.isclose(shrunk_range_excursion(q, 0.6)[3], 0.05)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured 0.387: the TSID does not know R_qd and its PD servoing overshoots the plan",
-)
-def test_velocity_modulation_keeps_nonkernel_velocity_under_the_factor():
+@pytest.fixture(scope="module")
+def rqd_03_run():
     # R_q̇ = 0.3 throughout, one move there and back (Table 5.3 Cartesian limits)
     s = VelocityModulationScenario(factors=(0.3,), segment_s=2.4, hold_s=1.2)
     log, _, _ = run_variant(s, "translation", 2.4)
-    _, nonker = _velocities(log)
+    return log
+
+
+def test_joint_velocities_keep_to_the_factor(rqd_03_run):
+    """The TSID receives R_q̇ too: every joint velocity stays within 0.3 q̇_M."""
+    raw, _ = _velocities(rqd_03_run)
+    assert raw.max() <= 0.3 + 1e-4
+    assert np.abs(rqd_03_run.qd).max() > 0.05  # it did move
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured 0.41 with every joint velocity within 0.3 q̇_M: the non-kernel part "
+    "J⁺J q̇ of (5.87–5.88) can exceed a bounded q̇ joint by joint",
+)
+def test_velocity_modulation_keeps_nonkernel_velocity_under_the_factor(rqd_03_run):
+    _, nonker = _velocities(rqd_03_run)
     assert nonker.max() <= 0.35
-    assert np.abs(log.qd).max() > 0.05  # it did move
 
 
 @pytest.fixture(scope="module")
@@ -70,11 +82,6 @@ def test_joint_bounds_run_writes_its_files(short_joint_bounds):
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the reachable set bounds the planned pose, not the joints: the TSID realises "
-    "the pose with its own (redundant) joint motion and joint 4 leaves the R_q = 0.6 range",
-)
 def test_joint_bounds_keep_the_shrunk_range(short_joint_bounds):
     _, m = short_joint_bounds
     assert m["worst_excursion_rad_Rq06"] <= 0.02

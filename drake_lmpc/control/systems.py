@@ -40,7 +40,9 @@ class TSIDController(LeafSystem):
     """Joint torques tracking the MPC's plan (§4.2, Appendix D).
 
     Inputs ``state`` (q, q̇: 14), ``desired_pose`` (RigidTransform), ``desired_twist`` (6),
-    ``desired_acceleration`` (6); outputs ``torque`` (7), ``status``
+    ``desired_acceleration`` (6), and the optional factors ``R_q``, ``R_qd`` (1 each: the
+    joint range and velocity limits are shrunk with them, see
+    :meth:`TsidSolver.joint_acceleration_bounds`); outputs ``torque`` (7), ``status``
     (:data:`TSID_STATUS_FIELDS`) and ``desired_spatial_acceleration`` (v̇* of D.16, 6).
     """
 
@@ -53,6 +55,9 @@ class TSIDController(LeafSystem):
         self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
         self.DeclareVectorInputPort("desired_twist", 6)
         self.DeclareVectorInputPort("desired_acceleration", 6)
+        # optional modulation factors (§5.4.6–5.4.7) applied to the joint limits too
+        self._R_q_port = self.DeclareVectorInputPort("R_q", 1)
+        self._R_qd_port = self.DeclareVectorInputPort("R_qd", 1)
         # [τ (7), status (5), v̇* (6)]; initialised to gravity compensation at the start
         self._n_status = len(TSID_STATUS_FIELDS)
         self._state = self.DeclareDiscreteState(NQ + self._n_status + 6)
@@ -93,7 +98,15 @@ class TSIDController(LeafSystem):
             return
         s = self.dynamics.snapshot(x[:NQ], x[NQ:])
         if refs_ok:
-            r = self.solver.solve(s, X_ref, v_ref, a_ref, tau_prev)
+            r = self.solver.solve(
+                s,
+                X_ref,
+                v_ref,
+                a_ref,
+                tau_prev,
+                self._factor(context, self._R_q_port),
+                self._factor(context, self._R_qd_port),
+            )
             tau, ok, solve_time, vdot = r.tau, r.ok, r.solve_time, r.vdot_star
         else:
             tau, ok, solve_time, vdot = (
@@ -110,6 +123,15 @@ class TSIDController(LeafSystem):
         status[3] = solve_time
         out[NQ + self._n_status :] = vdot
         discrete_state.set_value(self._state, out)
+
+    @staticmethod
+    def _factor(context, port) -> float:
+        """A modulation factor from its port, clipped to [0, 1]; 1 when unconnected or not
+        finite (the WorkspaceAnalyzer flags such values on its own status port)."""
+        if not port.HasValue(context):
+            return 1.0
+        value = float(port.Eval(context)[0])
+        return min(max(value, 0.0), 1.0) if np.isfinite(value) else 1.0
 
     def _calc_torque(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[:NQ])

@@ -27,7 +27,7 @@ import numpy as np
 
 from .. import lie
 from ..qp import SolverSettings, make_backend, solve_checked
-from ..robot import FRANKA_LIMITS, NQ, DynamicsSnapshot, FrankaLimits
+from ..robot import FRANKA_LIMITS, NQ, DynamicsSnapshot, FrankaLimits, shrunk_joint_bounds
 from .nullspace import nullspace_projector
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
@@ -145,7 +145,40 @@ class TsidSolver:
         tau = np.clip(tau, tau_prev - step, tau_prev + step)
         return np.clip(tau, -lim.tau_max, lim.tau_max)
 
-    def qp(self, s: DynamicsSnapshot, vdot_star, tau_prev):
+    def joint_acceleration_bounds(self, s: DynamicsSnapshot, R_q: float = 1.0, R_qd: float = 1.0):
+        """Bounds on q̈ from the joint position (4.18) and velocity (4.19) limits, the
+        position range shrunk by R_q (5.90) and the velocity limit scaled by R_q̇ (5.92), so
+        that the null-space motion the MPC's task-space sets cannot see keeps to them too.
+
+        A joint already outside a shrunk bound (the factor was just lowered) is not asked to
+        jump back, which the torque limits would not allow: it may not move further out and
+        is braked at most at q̈_max (Table 5.4) — likewise for a velocity above R_q̇·q̇_M.
+        The full limits (4.18–4.19) hold in every case.
+        """
+        lim, dq = self.config.limits, self.config.joint_lookahead
+        q, qd = s.q, s.qd
+        lo = np.maximum(2.0 * (lim.q_min - q - qd * dq) / dq**2, (-lim.qd_max - qd) / dq)
+        hi = np.minimum(2.0 * (lim.q_max - q - qd * dq) / dq**2, (lim.qd_max - qd) / dq)
+        if R_q < 1.0 or R_qd < 1.0:
+            q_lo, q_hi = shrunk_joint_bounds(R_q, lim)
+            brake = lim.qdd_max
+            # position: the second-order prediction of (4.18) against the shrunk range,
+            # or, outside it, no further outward velocity (braking at most at q̈_max)
+            hi_q = np.where(
+                q > q_hi, np.maximum(-qd / dq, -brake), 2.0 * (q_hi - q - qd * dq) / dq**2
+            )
+            lo_q = np.where(
+                q < q_lo, np.minimum(-qd / dq, brake), 2.0 * (q_lo - q - qd * dq) / dq**2
+            )
+            # velocity: (4.19) against R_q̇·q̇_M, ramped down at q̈_max when above it
+            v_hi = np.maximum(R_qd * lim.qd_max, qd - brake * dq)
+            v_lo = np.minimum(-R_qd * lim.qd_max, qd + brake * dq)
+            hi = np.minimum(hi, np.minimum(hi_q, (v_hi - qd) / dq))
+            lo = np.maximum(lo, np.maximum(lo_q, (v_lo - qd) / dq))
+            lo = np.minimum(lo, hi)  # never tighter than the full limits make feasible
+        return lo, hi
+
+    def qp(self, s: DynamicsSnapshot, vdot_star, tau_prev, R_q: float = 1.0, R_qd: float = 1.0):
         """``H, f, G, lo, hi`` of ½τᵀHτ + fᵀτ, lo ≤ Gτ ≤ hi (the module docstring's QP)."""
         c, lim = self.config, self.config.limits
         g = c.gains
@@ -162,22 +195,23 @@ class TsidSolver:
             M2 = Minv @ Minv
         H = 2.0 * (A.T @ A + g.w_reg * M2)
         f = 2.0 * (A.T @ (a0 - vdot_star) - g.w_reg * M2 @ tau_reg)
-        dt, dq = c.control_period, c.joint_lookahead
+        dt = c.control_period
         step = lim.taud_max * dt
         tau_lo = np.maximum(-lim.tau_max, tau_prev - step)
         tau_hi = np.minimum(lim.tau_max, tau_prev + step)
-        qdd_lo = np.maximum(2.0 * (lim.q_min - s.q - s.qd * dq) / dq**2, (-lim.qd_max - s.qd) / dq)
-        qdd_hi = np.minimum(2.0 * (lim.q_max - s.q - s.qd * dq) / dq**2, (lim.qd_max - s.qd) / dq)
+        qdd_lo, qdd_hi = self.joint_acceleration_bounds(s, R_q, R_qd)
         Minv_b = Minv @ s.b
         G = np.vstack((np.eye(NQ), Minv))
         lo = np.concatenate((tau_lo, qdd_lo + Minv_b))
         hi = np.concatenate((tau_hi, qdd_hi + Minv_b))
         return H, f, G, lo, hi
 
-    def solve(self, s: DynamicsSnapshot, X_ref, v_ref, a_ref, tau_prev) -> TsidResult:
+    def solve(
+        self, s: DynamicsSnapshot, X_ref, v_ref, a_ref, tau_prev, R_q=1.0, R_qd=1.0
+    ) -> TsidResult:
         g = self.config.gains
         vdot_star = desired_acceleration(s.X, s.v, X_ref, v_ref, a_ref, g.kp, g.kd)
-        H, f, G, lo, hi = self.qp(s, vdot_star, tau_prev)
+        H, f, G, lo, hi = self.qp(s, vdot_star, tau_prev, R_q, R_qd)
         x, status, total = solve_checked(
             (self._backend, self._fallback),
             H,

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..mpc.constraints import ConstraintSet, Polyhedron
-from ..robot import FRANKA_LIMITS, FrankaLimits
+from ..robot import FRANKA_LIMITS, KEPT_LOWER, KEPT_UPPER, FrankaLimits, shrunk_joint_bounds
 from .base import Measurement
 from .polytopes import zonotope_hrep
 
@@ -52,22 +52,9 @@ __all__ = [
 ]
 
 # (5.90): joints (0-based) whose bound near zero is not scaled by R_q.
-KEPT_UPPER = (3,)  # joint 4's upper bound, −0.0698 rad
-KEPT_LOWER = (5,)  # joint 6's lower bound, −0.0175 rad
 
 
 # --------------------------------------------------------------------------- the math
-
-
-def shrunk_joint_bounds(R_q: float, limits: FrankaLimits = FRANKA_LIMITS):
-    """``(q'_m, q'_M)`` of (5.90): the joint bounds scaled by R_q, but for joint 4's upper
-    and joint 6's lower bound (Table 5.5 for R_q = 0.6). A scaled lower bound above its
-    kept upper bound (joint 4, R_q < 0.023) is clamped to it."""
-    lo = R_q * limits.q_min
-    hi = R_q * limits.q_max
-    lo[list(KEPT_LOWER)] = limits.q_min[list(KEPT_LOWER)]
-    hi[list(KEPT_UPPER)] = limits.q_max[list(KEPT_UPPER)]
-    return np.minimum(lo, hi), hi
 
 
 def reachable_interval(q, q_lo, q_hi):
