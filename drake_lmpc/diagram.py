@@ -51,6 +51,15 @@ def _check_period(name, value):
         raise ValueError(f"{name} must be finite and > 0 seconds, got {value!r}")
 
 
+def _check_q0(value, limits) -> np.ndarray:
+    q0 = np.array(value, dtype=float).reshape(-1)
+    if q0.shape != (NQ,) or not np.isfinite(q0).all():
+        raise ValueError(f"q0 must be a finite {NQ}-vector, got {value!r}")
+    if (q0 < limits.q_min).any() or (q0 > limits.q_max).any():
+        raise ValueError(f"q0 must lie within the joint limits, got {q0.tolist()}")
+    return q0
+
+
 def _chapter4_mpc() -> MpcConfig:
     # h = 5, T = 150 ms and Table 4.2 limits (§4.4); DAQP so that re-planning fits in 1 ms
     return MpcConfig(solver=SolverSettings(solver="daqp"))
@@ -85,13 +94,7 @@ class CascadeConfig:
     def __post_init__(self):
         _check_period("time_step", self.time_step)
         _check_period("mpc_period", self.mpc_period)
-        q0 = np.array(self.q0, dtype=float).reshape(-1)
-        if q0.shape != (NQ,) or not np.isfinite(q0).all():
-            raise ValueError(f"q0 must be a finite {NQ}-vector, got {self.q0!r}")
-        lim = self.tsid.limits
-        if (q0 < lim.q_min).any() or (q0 > lim.q_max).any():
-            raise ValueError(f"q0 must lie within the joint limits, got {q0.tolist()}")
-        object.__setattr__(self, "q0", q0)
+        object.__setattr__(self, "q0", _check_q0(self.q0, self.tsid.limits))
 
 
 def _velocity_mpc() -> MpcConfig:
@@ -127,10 +130,7 @@ class VelocityCascadeConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
-        q0 = np.array(self.q0, dtype=float).reshape(-1)
-        if q0.shape != (NQ,) or not np.isfinite(q0).all():
-            raise ValueError(f"q0 must be a finite {NQ}-vector, got {self.q0!r}")
-        object.__setattr__(self, "q0", q0)
+        object.__setattr__(self, "q0", _check_q0(self.q0, self.ik.limits))
 
 
 class ExternalWrenchApplier(LeafSystem):
