@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import lie
 from .base import CondensedMpc, finite_vector, symmetric_box
-from .condensed import Channel
+from .condensed import Channel, double_integrator
 from .config import MpcConfig
 from .constraints import ConstraintSet, Polyhedron, recoverable
 from .horizon import Horizon
@@ -43,11 +43,8 @@ class AccelerationMPC(CondensedMpc):
 
     def __init__(self, config: MpcConfig | None = None):
         super().__init__(config if config is not None else MpcConfig())
-        I6 = np.eye(6)
-        Z6 = np.zeros((6, 6))
         tau = self.config.step_durations
-        self._A = [np.block([[I6, t * I6], [Z6, I6]]) for t in tau]
-        self._B = [np.vstack((0.5 * t * t * I6, t * I6)) for t in tau]
+        self._A, self._B = zip(*(double_integrator(t, 6) for t in tau), strict=True)
         c = self.config
         self._boxes = ConstraintSet(
             twist=symmetric_box(c.v_max),
@@ -98,9 +95,7 @@ class AccelerationMPC(CondensedMpc):
 
     def _substep(self, k: int, s: float):
         """(4.53) over ``s`` seconds: the acceleration held, ``dlog = I`` at ξ0 = 0."""
-        I6 = np.eye(6)
-        A = np.block([[I6, s * I6], [np.zeros((6, 6)), I6]])
-        return A, np.vstack((0.5 * s * s * I6, s * I6))
+        return double_integrator(s, 6)
 
     def lift_target(self, X, X_target) -> np.ndarray:
         """ψ(X_t) = log(X⁻¹ X_t), on the rotation branch of the previous solve near |φ| = π."""

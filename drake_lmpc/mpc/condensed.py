@@ -61,6 +61,13 @@ def prediction_matrices(A, B, h: int | None = None) -> tuple[np.ndarray, np.ndar
     return A_hat, B_hat
 
 
+def double_integrator(s: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``A = [I, sI; 0, I]``, ``B = [s²/2·I; sI]``: n coordinates under an acceleration held
+    for ``s`` seconds (4.45–4.46, 4.53 with dlog = I, 5.38–5.41)."""
+    I = np.eye(n)
+    return np.block([[I, s * I], [np.zeros((n, n)), I]]), np.vstack((0.5 * s * s * I, s * I))
+
+
 @dataclass(frozen=True)
 class Channel:
     """Where a named MPC variable lives: a slice of the state (steps 1..h), the input

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from .base import CondensedMpc, finite_vector
-from .condensed import Channel
+from .condensed import Channel, double_integrator
 from .config import MpcConfig
 from .constraints import ConstraintSet, Polyhedron
 from .horizon import PositionHorizon
@@ -40,10 +40,8 @@ class PositionMPC(CondensedMpc):
 
     def __init__(self, config: MpcConfig):
         super().__init__(config)
-        I3 = np.eye(3)
         tau = self.config.step_durations
-        self._A = [np.block([[I3, t * I3], [np.zeros((3, 3)), I3]]) for t in tau]
-        self._B = [np.vstack((0.5 * t * t * I3, t * I3)) for t in tau]
+        self._A, self._B = zip(*(double_integrator(t, 3) for t in tau), strict=True)
         c = self.config
 
         def box(b):
@@ -63,9 +61,7 @@ class PositionMPC(CondensedMpc):
         return stage, terminal, w.input[:3]
 
     def _substep(self, k: int, s: float):
-        I3 = np.eye(3)
-        A = np.block([[I3, s * I3], [np.zeros((3, 3)), I3]])
-        return A, np.vstack((0.5 * s * s * I3, s * I3))
+        return double_integrator(s, 3)
 
     def solve(
         self,

@@ -272,8 +272,8 @@ def simulate_velocity_mpc(
     """Re-plan every ``replan_period`` (Fig 3.7: 50 Hz) and apply the planned twist.
 
     At each substep the twist ``Horizon.sample(t − t_plan)`` is held over dt and the pose
-    integrated exactly, ``X ← X exp(dt v)`` (3.41). The MPC is given the twist applied last
-    and ``elapsed = dt`` (see the module docstring).
+    integrated exactly, ``X ← X exp(dt v)`` (3.41). The MPC is given the twist applied last,
+    ``elapsed = replan_period`` and ``rate_dt = dt`` (see the module docstring).
     """
     cfg = mpc.config
     steps = _steps(duration, replan_period, dt)
@@ -339,7 +339,7 @@ def simulate_acceleration_mpc(
     At each substep ``a = Horizon.sample(t − t_plan)`` (held or interpolated by 4.58, as
     the configuration says) is held over dt: ``X ← X exp(dt v + dt²/2 a)``,
     ``v ← v + dt a`` (4.45–4.46). The MPC gets the measured twist, the acceleration applied
-    last and ``elapsed = dt`` (see the module docstring).
+    last, ``elapsed = replan_period`` and ``rate_dt = dt`` (see the module docstring).
     """
     cfg = mpc.config
     steps = _steps(duration, replan_period, dt)
