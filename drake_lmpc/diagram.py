@@ -146,6 +146,8 @@ class ExternalWrenchApplier(LeafSystem):
             "spatial_forces",
             lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
             self._calc,
+            # a function of the wrench alone: recomputed when it changes, not every step
+            prerequisites_of_calc={self.all_input_ports_ticket()},
         )
 
     def _calc(self, context, output):

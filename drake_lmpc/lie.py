@@ -34,6 +34,7 @@ __all__ = [
     "drake_to_thesis",
     "hat",
     "interpolate",
+    "is_pose_matrix",
     "lift",
     "me2",
     "retract",
@@ -98,6 +99,25 @@ def as_pose(X, name: str = "X") -> np.ndarray:
         raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {X[3].tolist()}")
     _check_rotation(X[:3, :3], name)
     return X
+
+
+def is_pose_matrix(X: np.ndarray) -> bool:
+    """Whether the 4×4 ``X`` is finite with an orthonormal, right-handed rotation and last
+    row ``[0, 0, 0, 1]`` (the checks of :func:`as_pose`, without raising)."""
+    if not np.isfinite(X).all():
+        return False
+    R = X[:3, :3]
+    if np.abs(R.T @ R - _I3).max() > ORTHONORMAL_TOL:
+        return False
+    a, b, c = R.T.tolist()  # the columns; orthonormal, so det = a·(b×c) = ±1
+    det = (
+        a[0] * (b[1] * c[2] - b[2] * c[1])
+        + a[1] * (b[2] * c[0] - b[0] * c[2])
+        + a[2] * (b[0] * c[1] - b[1] * c[0])
+    )
+    if det < 0.0:
+        return False
+    return X[3].tolist() == [0.0, 0.0, 0.0, 1.0]
 
 
 def _check_rotation(R: np.ndarray, name: str) -> None:
@@ -209,31 +229,40 @@ def so3_exp(phi) -> np.ndarray:
 
 
 def _so3_log(R: np.ndarray) -> np.ndarray:
+    return np.array(_so3_log_f(R.tolist()))
+
+
+def _so3_log_f(R) -> tuple[float, float, float]:
+    """``log(R)^∨`` of a nested-list rotation, in floats (scalar math is several times
+    faster than numpy on 3×3 blocks, and these run several times per control tick)."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (row[:3] for row in R[:3])
     # Shepperd's method: the largest of the four quaternion candidates is well conditioned.
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr >= max(R[0, 0], R[1, 1], R[2, 2]):
+    tr = r00 + r11 + r22
+    if tr >= max(r00, r11, r22):
         s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
         w = 0.25 * s
-        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / s
-    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
-        s = 2.0 * math.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 0.0))
-        w = (R[2, 1] - R[1, 2]) / s
-        v = np.array([0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] >= R[2, 2]:
-        s = 2.0 * math.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 0.0))
-        w = (R[0, 2] - R[2, 0]) / s
-        v = np.array([(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+        v0, v1, v2 = (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif r00 >= r11 and r00 >= r22:
+        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
+        w = (r21 - r12) / s
+        v0, v1, v2 = 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
+    elif r11 >= r22:
+        s = 2.0 * math.sqrt(max(1.0 - r00 + r11 - r22, 0.0))
+        w = (r02 - r20) / s
+        v0, v1, v2 = (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
     else:
-        s = 2.0 * math.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 0.0))
-        w = (R[1, 0] - R[0, 1]) / s
-        v = np.array([(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+        s = 2.0 * math.sqrt(max(1.0 - r00 - r11 + r22, 0.0))
+        w = (r10 - r01) / s
+        v0, v1, v2 = (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
     if w < 0.0:  # the same rotation; pick the branch with θ ∈ [0, π]
-        w, v = -w, -v
-    n = math.sqrt(v @ v)
+        w, v0, v1, v2 = -w, -v0, -v1, -v2
+    n = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
     if n < 1e-8:
         # θ ≈ 2n/w: 2·atan2(n, w)/n = (2/w)(1 − n²/(3w²) + ...)
-        return (2.0 / w) * (1.0 - n * n / (3.0 * w * w)) * v
-    return (2.0 * math.atan2(n, w) / n) * v
+        k = (2.0 / w) * (1.0 - n * n / (3.0 * w * w))
+    else:
+        k = 2.0 * math.atan2(n, w) / n
+    return k * v0, k * v1, k * v2
 
 
 def so3_log(R) -> np.ndarray:
@@ -285,16 +314,26 @@ def se3_exp(xi) -> np.ndarray:
 
 
 def _se3_exp(xi: np.ndarray) -> np.ndarray:
-    phi = xi[3:]
-    theta = math.sqrt(phi @ phi)
+    # R = I + a K + b K², V = I + b K + c K² with K = φ^ and K² = φφᵀ − θ²I, in floats
+    r0, r1, r2, w0, w1, w2 = xi.tolist()
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    theta = math.sqrt(t2)
     a, b = _so3_coeffs(theta)
     c = _c_theta(theta)
-    K = _skew(phi)
-    K2 = K @ K
-    out = np.eye(4)
-    out[:3, :3] = _I3 + a * K + b * K2
-    out[:3, 3] = (_I3 + b * K + c * K2) @ xi[:3]
-    return out
+    x01, x02, x12 = w0 * w1, w0 * w2, w1 * w2
+    d0, d1, d2 = w0 * w0 - t2, w1 * w1 - t2, w2 * w2 - t2
+    v00, v11, v22 = 1.0 + c * d0, 1.0 + c * d1, 1.0 + c * d2
+    v01, v10 = c * x01 - b * w2, c * x01 + b * w2
+    v02, v20 = c * x02 + b * w1, c * x02 - b * w1
+    v12, v21 = c * x12 - b * w0, c * x12 + b * w0
+    return np.array(
+        [
+            [1.0 + b * d0, b * x01 - a * w2, b * x02 + a * w1, v00 * r0 + v01 * r1 + v02 * r2],
+            [b * x01 + a * w2, 1.0 + b * d1, b * x12 - a * w0, v10 * r0 + v11 * r1 + v12 * r2],
+            [b * x02 - a * w1, b * x12 + a * w0, 1.0 + b * d2, v20 * r0 + v21 * r1 + v22 * r2],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
 
 
 def se3_exp_batch(xis) -> np.ndarray:
@@ -326,15 +365,23 @@ def se3_log(X) -> np.ndarray:
 
 
 def _se3_log(X: np.ndarray) -> np.ndarray:
-    phi = _so3_log(X[:3, :3])
-    theta = math.sqrt(phi @ phi)
-    K = _skew(phi)
-    # J_l⁻¹(φ) = I − ½φ^ + coeff·φ^²  (the left/right inverses differ only in the sign of ½φ^)
-    V_inv = _I3 - 0.5 * K + _so3_jr_inv_coeff(theta) * (K @ K)
-    out = np.empty(6)
-    out[:3] = V_inv @ X[:3, 3]
-    out[3:] = phi
-    return out
+    rows = X.tolist()
+    w0, w1, w2 = _so3_log_f(rows)
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    k = _so3_jr_inv_coeff(math.sqrt(t2))
+    # J_l⁻¹(φ) = I − ½φ^ + k·φ^²  (the left/right inverses differ only in the sign of ½φ^)
+    p0, p1, p2 = rows[0][3], rows[1][3], rows[2][3]
+    x01, x02, x12 = k * w0 * w1, k * w0 * w2, k * w1 * w2
+    return np.array(
+        [
+            (1.0 + k * (w0 * w0 - t2)) * p0 + (x01 + 0.5 * w2) * p1 + (x02 - 0.5 * w1) * p2,
+            (x01 - 0.5 * w2) * p0 + (1.0 + k * (w1 * w1 - t2)) * p1 + (x12 + 0.5 * w0) * p2,
+            (x02 + 0.5 * w1) * p0 + (x12 - 0.5 * w0) * p1 + (1.0 + k * (w2 * w2 - t2)) * p2,
+            w0,
+            w1,
+            w2,
+        ]
+    )
 
 
 def se3_log_near(X, phi_hint=None, max_angle: float = math.pi + 0.3) -> np.ndarray:
@@ -347,15 +394,20 @@ def se3_log_near(X, phi_hint=None, max_angle: float = math.pi + 0.3) -> np.ndarr
     below ``max_angle``.
     """
     X = as_pose(X)
+    if phi_hint is not None:
+        phi_hint = _as_vec(phi_hint, 3, "phi_hint")
+    return _se3_log_near(X, phi_hint, max_angle)
+
+
+def _se3_log_near(X: np.ndarray, hint, max_angle: float = math.pi + 0.3) -> np.ndarray:
     xi = _se3_log(X)
-    if phi_hint is None:
+    if hint is None:
         return xi
     phi = xi[3:]
     theta = math.sqrt(phi @ phi)
     if theta < 1e-9 or 2.0 * math.pi - theta > max_angle:
         return xi
     phi_alt = phi * (1.0 - 2.0 * math.pi / theta)
-    hint = _as_vec(phi_hint, 3, "phi_hint")
     if np.sum((phi_alt - hint) ** 2) >= np.sum((phi - hint) ** 2):
         return xi
     K = _skew(phi_alt)

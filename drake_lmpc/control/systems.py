@@ -15,6 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from .. import lie
 from ..robot import NQ, PandaDynamics
 from .tsid import TsidConfig, TsidSolver
 
@@ -51,10 +52,12 @@ class TSIDController(LeafSystem):
         self.config = config if config is not None else TsidConfig()
         self.solver = TsidSolver(self.config)
         self.dynamics = dynamics if dynamics is not None else PandaDynamics()
-        self.DeclareVectorInputPort("state", 2 * NQ)
-        self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
-        self.DeclareVectorInputPort("desired_twist", 6)
-        self.DeclareVectorInputPort("desired_acceleration", 6)
+        self._inputs = (
+            self.DeclareVectorInputPort("state", 2 * NQ),
+            self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform())),
+            self.DeclareVectorInputPort("desired_twist", 6),
+            self.DeclareVectorInputPort("desired_acceleration", 6),
+        )
         # optional modulation factors (§5.4.6–5.4.7) applied to the joint limits too
         self._R_q_port = self.DeclareVectorInputPort("R_q", 1)
         self._R_qd_port = self.DeclareVectorInputPort("R_qd", 1)
@@ -85,12 +88,18 @@ class TSIDController(LeafSystem):
         out = prev.copy()
         tau_prev = prev[:NQ]
         status = out[NQ : NQ + self._n_status]
-        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
-        X_ref = self.get_input_port(1).Eval(context).GetAsMatrix4()
-        v_ref = np.asarray(self.get_input_port(2).Eval(context), dtype=float)
-        a_ref = np.asarray(self.get_input_port(3).Eval(context), dtype=float)
+        state_port, pose_port, twist_port, acc_port = self._inputs
+        x = state_port.Eval(context)
+        X_ref = pose_port.Eval(context)
+        v_ref = twist_port.Eval(context)
+        a_ref = acc_port.Eval(context)
         state_ok = np.isfinite(x).all()
-        refs_ok = np.isfinite(X_ref).all() and np.isfinite(v_ref).all() and np.isfinite(a_ref).all()
+        # a RigidTransform is only checked on construction in debug builds of Drake
+        refs_ok = (
+            lie.is_pose_matrix(X_ref.GetAsMatrix4())
+            and np.isfinite(v_ref).all()
+            and np.isfinite(a_ref).all()
+        )
         if not state_ok:
             # nothing to compute a torque from: hold the last one (it is within limits)
             status[0], status[1], status[4] = 0.0, status[1] + 1, status[4] + 1

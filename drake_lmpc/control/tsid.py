@@ -28,9 +28,11 @@ import numpy as np
 from .. import lie
 from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import FRANKA_LIMITS, NQ, DynamicsSnapshot, FrankaLimits, shrunk_joint_bounds
-from .nullspace import nullspace_projector
+from .nullspace import nullspace_projector, spd_solve
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
+
+_EYE = np.eye(NQ)  # the torque rows of the constraint matrix
 
 
 def _gain(name, value, n):
@@ -114,7 +116,14 @@ def desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
 
     ``v_ref``/``a_ref`` are body quantities at ``X_ref``; ``Ad(X⁻¹X_ref)`` moves them to X.
     """
-    E = lie._inv(lie.as_pose(X)) @ lie.as_pose(X_ref, "X_ref")  # validated once
+    return _desired_acceleration(
+        lie.as_pose(X), v, lie.as_pose(X_ref, "X_ref"), v_ref, a_ref, kp, kd
+    )
+
+
+def _desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
+    """(D.16) on validated 4×4 poses."""
+    E = lie._inv(X) @ X_ref
     Ad = lie._Ad(E)
     return kp * lie._se3_log(E) + kd * (Ad @ v_ref - v) + Ad @ a_ref
 
@@ -182,7 +191,7 @@ class TsidSolver:
         """``H, f, G, lo, hi`` of ½τᵀHτ + fᵀτ, lo ≤ Gτ ≤ hi (the module docstring's QP)."""
         c, lim = self.config, self.config.limits
         g = c.gains
-        Minv = np.linalg.inv(s.M)
+        Minv, _ = spd_solve(s.M, _EYE)
         Minv = 0.5 * (Minv + Minv.T)
         A = s.J @ Minv  # v̇(τ) = A τ + a0
         a0 = s.bias - A @ s.b
@@ -201,7 +210,7 @@ class TsidSolver:
         tau_hi = np.minimum(lim.tau_max, tau_prev + step)
         qdd_lo, qdd_hi = self.joint_acceleration_bounds(s, R_q, R_qd)
         Minv_b = Minv @ s.b
-        G = np.vstack((np.eye(NQ), Minv))
+        G = np.concatenate((_EYE, Minv))
         lo = np.concatenate((tau_lo, qdd_lo + Minv_b))
         hi = np.concatenate((tau_hi, qdd_hi + Minv_b))
         return H, f, G, lo, hi
@@ -210,7 +219,9 @@ class TsidSolver:
         self, s: DynamicsSnapshot, X_ref, v_ref, a_ref, tau_prev, R_q=1.0, R_qd=1.0
     ) -> TsidResult:
         g = self.config.gains
-        vdot_star = desired_acceleration(s.X, s.v, X_ref, v_ref, a_ref, g.kp, g.kd)
+        # s.X comes from the plant's kinematics: only the reference needs validating
+        X_ref = lie.as_pose(X_ref, "X_ref")
+        vdot_star = _desired_acceleration(s.X, s.v, X_ref, v_ref, a_ref, g.kp, g.kd)
         H, f, G, lo, hi = self.qp(s, vdot_star, tau_prev, R_q, R_qd)
         x, status, total = solve_checked(
             (self._backend, self._fallback),

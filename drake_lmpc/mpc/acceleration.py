@@ -44,6 +44,7 @@ class AccelerationMPC(CondensedMpc):
     def __init__(self, config: MpcConfig | None = None):
         super().__init__(config if config is not None else MpcConfig())
         tau = self.config.step_durations
+        self._tau_col = tau[:, None]
         self._A, self._B = zip(*(double_integrator(t, 6) for t in tau), strict=True)
         c = self.config
         self._boxes = ConstraintSet(
@@ -130,10 +131,12 @@ class AccelerationMPC(CondensedMpc):
         v = finite_vector("v", v, 6)
         if a_prev is not None:
             a_prev = finite_vector("a_prev", a_prev, 6)
-        xi_t = lie.se3_log_near(lie._inv(X0) @ Xt, self._phi_hint)
+        xi_t = lie._se3_log_near(lie._inv(X0) @ Xt, self._phi_hint)  # both validated
         h = self.config.horizon_steps
         x0 = np.concatenate((np.zeros(6), v))
-        X_goal = np.tile(np.concatenate((xi_t, np.zeros(6))), h)
+        X_goal = np.zeros((h, 12))
+        X_goal[:, :6] = xi_t
+        X_goal = X_goal.reshape(-1)
         rate_dt = elapsed if rate_dt is None else rate_dt
         constraints = self._recoverable_twist(v, a_prev, rate_dt, constraints)
         # the first jerk step runs over the time since a_prev was applied: re-planned every
@@ -153,13 +156,12 @@ class AccelerationMPC(CondensedMpc):
             return _failed_horizon(X0, v, times, out.status, out.solve_time)
         self._phi_hint = xi_t[3:].copy()
         U = out.U.reshape(h, 6)
-        states = np.vstack((x0, self._qp.predict(x0, out.U)))
-        poses = X0 @ lie.se3_exp_batch(states[:, :6])  # retract (4.50)
-        acc = np.vstack((U, U[-1]))
-        jerks = np.diff(acc, axis=0) / self.config.step_durations[:, None]
-        hz = Horizon(
+        states = np.concatenate((x0[None], self._qp.predict(x0, out.U)))
+        acc = np.concatenate((U, U[-1:]))
+        jerks = (acc[1:] - acc[:-1]) / self._tau_col
+        hz = Horizon(  # retracted X0 exp(ξ_k) (4.50) when the poses are read
             times,
-            poses,
+            None,
             states[:, 6:],
             acc,
             jerks,
@@ -167,8 +169,11 @@ class AccelerationMPC(CondensedMpc):
             out.solve_time,
             self.config.acceleration_interpolation,
             out.solver,
+            origin=X0,
+            lifted=states[:, :6],
         )
-        if np.linalg.norm(states[1, 3:6]) < np.pi:
+        phi1 = states[1, 3:6]
+        if phi1 @ phi1 < np.pi**2:
             hz.set_first_delta(states[1, :6])  # δ_0 = log(exp(ξ_1)) = ξ_1: no log needed
         return hz
 

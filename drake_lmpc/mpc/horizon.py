@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,17 +13,17 @@ from .. import lie
 __all__ = ["Horizon", "PositionHorizon"]
 
 
-def _lerp_index(times: np.ndarray, t: float) -> tuple[int, float]:
-    """Knot index k and α ∈ [0, 1] with t = t_k + α (t_{k+1} − t_k), clamped to the horizon."""
+def _lerp_index(times, t: float) -> tuple[int, float]:
+    """Knot index k and α ∈ [0, 1] with t = t_k + α (t_{k+1} − t_k), clamped to the horizon.
+    ``times``: a sorted sequence (a list is fastest: this runs several times per tick)."""
     if t <= times[0]:
         return 0, 0.0
     if t >= times[-1]:
         return len(times) - 2, 1.0
-    k = int(np.searchsorted(times, t, side="right")) - 1
+    k = bisect.bisect_right(times, t) - 1
     return k, (t - times[k]) / (times[k + 1] - times[k])
 
 
-@dataclass(frozen=True, eq=False)
 class Horizon:
     """A pose trajectory planned over ``h`` steps of duration ``T``.
 
@@ -30,32 +31,99 @@ class Horizon:
     end effector; ``twists`` (h+1, 6) body twists ``[v; ω]``; ``accelerations`` (h+1, 6) the
     planned spatial accelerations at the knots (the last knot holds the last input);
     ``jerks`` (h, 6) ``(v̇_{k+1} − v̇_k)/T``. ``status`` is ``"ok"`` for a solved plan.
+
+    A planner may pass, instead of ``poses``, the lifted knots ``lifted`` (h+1, 6) with
+    their ``origin`` X0: the poses ``X0 exp(ξ_k)`` (4.50) are then retracted only when
+    read. A re-planning loop samples only the first interval of each horizon, so most
+    horizons never retract more than their first knot. Instances are immutable.
     """
 
-    times: np.ndarray
-    poses: np.ndarray
-    twists: np.ndarray
-    accelerations: np.ndarray
-    jerks: np.ndarray
-    status: str = "ok"
-    solve_time: float = 0.0
-    acceleration_interpolation: str = "hold"
-    solver: str = ""
+    __slots__ = (
+        "times",
+        "twists",
+        "accelerations",
+        "jerks",
+        "status",
+        "solve_time",
+        "acceleration_interpolation",
+        "solver",
+        "_poses",
+        "_origin",
+        "_lifted",
+        "_deltas",
+        "_knots",
+    )
 
-    def __post_init__(self):
-        if self.acceleration_interpolation not in ("hold", "linear"):
+    def __init__(
+        self,
+        times: np.ndarray,
+        poses: np.ndarray | None,
+        twists: np.ndarray,
+        accelerations: np.ndarray,
+        jerks: np.ndarray,
+        status: str = "ok",
+        solve_time: float = 0.0,
+        acceleration_interpolation: str = "hold",
+        solver: str = "",
+        *,
+        origin: np.ndarray | None = None,
+        lifted: np.ndarray | None = None,
+    ):
+        if acceleration_interpolation not in ("hold", "linear"):
             raise ValueError(
                 "acceleration_interpolation must be 'hold' or 'linear', "
-                f"got {self.acceleration_interpolation!r}"
+                f"got {acceleration_interpolation!r}"
             )
-        n = self.times.shape[0]
-        if self.poses.shape != (n, 4, 4) or self.twists.shape != (n, 6):
-            raise ValueError("Horizon: poses and twists must have one row per knot time")
-        for a in (self.times, self.poses, self.twists, self.accelerations, self.jerks):
-            a.setflags(write=False)
-        # δ_k of (4.59), computed when an interval is first sampled: a re-planning loop
-        # samples only the first interval of each horizon
-        object.__setattr__(self, "_deltas", [None] * (n - 1))
+        n = times.shape[0]
+        if poses is None:
+            if origin is None or lifted is None:
+                raise ValueError("Horizon: give poses, or origin and lifted")
+            if origin.shape != (4, 4) or lifted.shape != (n, 6):
+                raise ValueError("Horizon: origin must be 4x4 and lifted (n, 6), one per knot")
+            origin = origin.copy()  # frozen below: not the caller's array
+        elif poses.shape != (n, 4, 4):
+            raise ValueError("Horizon: poses must have one row per knot time")
+        if twists.shape != (n, 6):
+            raise ValueError("Horizon: twists must have one row per knot time")
+        arrays = (times, poses, twists, accelerations, jerks, origin, lifted)
+        for a in arrays:
+            if a is not None:
+                a.setflags(write=False)
+        set_ = object.__setattr__
+        set_(self, "times", times)
+        set_(self, "twists", twists)
+        set_(self, "accelerations", accelerations)
+        set_(self, "jerks", jerks)
+        set_(self, "status", status)
+        set_(self, "solve_time", solve_time)
+        set_(self, "acceleration_interpolation", acceleration_interpolation)
+        set_(self, "solver", solver)
+        set_(self, "_poses", poses)
+        set_(self, "_origin", origin)
+        set_(self, "_lifted", lifted)
+        # δ_k of (4.59), computed when an interval is first sampled
+        set_(self, "_deltas", [None] * (n - 1))
+        set_(self, "_knots", times.tolist())
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"Horizon is immutable (cannot set {name!r})")
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(h+1, 4, 4) world poses of the knots."""
+        if self._poses is None:
+            poses = self._origin @ lie.se3_exp_batch(self._lifted)  # retract (4.50)
+            poses.setflags(write=False)
+            object.__setattr__(self, "_poses", poses)
+        return self._poses
+
+    def _pose(self, k: int) -> np.ndarray:
+        if self._poses is not None:
+            return self._poses[k]
+        xi = self._lifted[k]
+        if not xi.any():  # the first knot of a plan lifted at it: X0 itself
+            return self._origin
+        return self._origin @ lie._se3_exp(xi)
 
     def set_first_delta(self, delta: np.ndarray) -> None:
         """Give δ_0 when the planner knows it (lifted at the first knot, δ_0 = ξ_1)."""
@@ -64,7 +132,7 @@ class Horizon:
     def _delta(self, k: int) -> np.ndarray:
         d = self._deltas[k]
         if d is None:
-            d = lie._se3_log(lie._inv(self.poses[k]) @ self.poses[k + 1])
+            d = lie._se3_log(lie._inv(self._pose(k)) @ self._pose(k + 1))
             self._deltas[k] = d
         return d
 
@@ -86,18 +154,18 @@ class Horizon:
 
     def sample_pose(self, t: float) -> np.ndarray:
         """``X(t) = X_k exp(α δ_k)`` with ``δ_k = log(X_k⁻¹ X_{k+1})`` (4.59), as 4×4."""
-        k, alpha = _lerp_index(self.times, t)
-        return self.poses[k] @ lie._se3_exp(alpha * self._delta(k))
+        k, alpha = _lerp_index(self._knots, t)
+        return self._pose(k) @ lie._se3_exp(alpha * self._delta(k))
 
     def sample_twist(self, t: float) -> np.ndarray:
         """The twist of :meth:`sample` alone (4.58)."""
-        k, alpha = _lerp_index(self.times, t)
+        k, alpha = _lerp_index(self._knots, t)
         return self.twists[k] + alpha * (self.twists[k + 1] - self.twists[k])
 
     def sample_acceleration(self, t: float, interpolation: str | None = None) -> np.ndarray:
         """The acceleration of :meth:`sample` alone (``interpolation`` overrides the
         horizon's own ``"hold"``/``"linear"``)."""
-        k, alpha = _lerp_index(self.times, t)
+        k, alpha = _lerp_index(self._knots, t)
         if (interpolation or self.acceleration_interpolation) == "linear":
             return self.accelerations[k] + alpha * (
                 self.accelerations[k + 1] - self.accelerations[k]

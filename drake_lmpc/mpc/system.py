@@ -20,6 +20,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from .. import lie
 from .acceleration import AccelerationMPC
 from .constraints import ConstraintSet
 from .horizon import Horizon
@@ -57,14 +58,11 @@ def _standstill(X: np.ndarray, mpc, interpolation: str) -> Horizon:
     )
 
 
-def _valid_pose(X: RigidTransform) -> np.ndarray | None:
-    M = X.GetAsMatrix4()
-    if not np.isfinite(M).all():
-        return None
-    R = M[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6:
-        return None
-    return M
+def _valid_pose(X: RigidTransform) -> RigidTransform | None:
+    """``X`` if finite with an orthonormal rotation (release builds of Drake do not check
+    what a RigidTransform is built from), else None. The MPC reads a RigidTransform
+    without validating it again."""
+    return X if lie.is_pose_matrix(X.GetAsMatrix4()) else None
 
 
 class TangentSpaceMPC(LeafSystem):
@@ -108,9 +106,11 @@ class TangentSpaceMPC(LeafSystem):
         self._uses_acceleration = isinstance(mpc, AccelerationMPC)
         self._interp = mpc.config.acceleration_interpolation
 
-        self.DeclareAbstractInputPort("ee_pose", AbstractValue.Make(RigidTransform()))
-        self.DeclareVectorInputPort("ee_twist", 6)
-        self.DeclareAbstractInputPort("target_pose", AbstractValue.Make(RigidTransform()))
+        self._inputs = (
+            self.DeclareAbstractInputPort("ee_pose", AbstractValue.Make(RigidTransform())),
+            self.DeclareVectorInputPort("ee_twist", 6),
+            self.DeclareAbstractInputPort("target_pose", AbstractValue.Make(RigidTransform())),
+        )
         self._constraints_port = self.DeclareAbstractInputPort(
             "constraints", AbstractValue.Make(ConstraintSet())
         )
@@ -153,9 +153,10 @@ class TangentSpaceMPC(LeafSystem):
         return hz, context.get_time() - t_solve
 
     def _read_inputs(self, context):
-        X = _valid_pose(self.get_input_port(0).Eval(context))
-        v = np.asarray(self.get_input_port(1).Eval(context), dtype=float)
-        Xt = _valid_pose(self.get_input_port(2).Eval(context))
+        pose_port, twist_port, target_port = self._inputs
+        X = _valid_pose(pose_port.Eval(context))
+        v = twist_port.Eval(context)
+        Xt = _valid_pose(target_port.Eval(context))
         if X is None or Xt is None or not np.isfinite(v).all():
             return None
         constraints = None
@@ -168,7 +169,7 @@ class TangentSpaceMPC(LeafSystem):
         status = np.zeros(7)
         status[_T_SOLVE] = context.get_time()
         inputs = self._read_inputs(context)
-        X = inputs[0] if inputs is not None else np.eye(4)
+        X = inputs[0].GetAsMatrix4() if inputs is not None else np.eye(4)
         state.get_mutable_abstract_state(self._horizon_index).set_value(
             _standstill(X, self.mpc, self._interp)
         )

@@ -78,7 +78,7 @@ class VelocityMPC(CondensedMpc):
         v = finite_vector("v", v, 6)
         h = self.config.horizon_steps
         tau = self.config.step_durations
-        xi0 = lie.se3_log_near(lie.se3_inverse(Xt) @ X, self._phi_hint)
+        xi0 = lie._se3_log_near(lie._inv(Xt) @ X, self._phi_hint)  # both validated
         # a twist set of the constraint set that the measured twist breaks (a bound lowered
         # for a human): return at the rate bound
         c = self.config
@@ -117,13 +117,12 @@ class VelocityMPC(CondensedMpc):
         self._phi_hint = xi0[3:].copy()
         U = out.U.reshape(h, 6)
         xis = np.vstack((xi0, self._qp.predict(xi0, out.U)))
-        poses = Xt @ lie.se3_exp_batch(xis)  # retract (3.51)
         twists = np.vstack((U, U[-1]))
         acc = np.vstack((np.diff(twists, axis=0) / tau[:, None], np.zeros(6)))
         jerks = np.diff(acc, axis=0) / tau[:, None]
-        return Horizon(
+        return Horizon(  # retracted X_t exp(ξ_k) (3.51) when the poses are read
             times,
-            poses,
+            None,
             twists,
             acc,
             jerks,
@@ -131,4 +130,6 @@ class VelocityMPC(CondensedMpc):
             out.solve_time,
             self.config.acceleration_interpolation,
             out.solver,
+            origin=Xt,
+            lifted=xis,
         )

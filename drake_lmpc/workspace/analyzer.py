@@ -57,6 +57,9 @@ def _check_factor(name: str, value) -> float:
     return value
 
 
+_NO_CONSTRAINTS = ConstraintSet()
+
+
 def with_factors(source, factors: dict[str, float]):
     """``source`` with its ``R_q`` / ``R_qd`` dataclass fields set to ``factors`` (others as
     they are); a source without such fields is returned unchanged."""
@@ -147,6 +150,9 @@ class WorkspaceAnalyzer(LeafSystem):
         return self._specialised[key]
 
     def _calc_constraints(self, context, output):
+        if not self.sources:  # nothing to measure for
+            output.set_value(_NO_CONSTRAINTS)
+            return
         m = self.measurement(context)
         sets = ConstraintSet()
         for s in self.active_sources(context):

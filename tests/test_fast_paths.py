@@ -1,0 +1,161 @@
+"""The shortcuts the 1 kHz loop takes give the same answers as the plain computations."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
+
+from drake_lmpc import lie
+from drake_lmpc.control import TSIDController
+from drake_lmpc.control.nullspace import nullspace_projector, spd_solve
+from drake_lmpc.control.systems import TSID_STATUS_FIELDS
+from drake_lmpc.mpc import Horizon
+from drake_lmpc.qp import DaqpQp, DrakeQp, SolverSettings
+from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics
+
+
+def _random_pose(rng, angle=1.0):
+    xi = np.concatenate((rng.normal(size=3), angle * rng.normal(size=3) / np.sqrt(3)))
+    return lie.se3_exp(xi)
+
+
+def test_lazily_retracted_horizon_matches_the_retracted_poses():
+    rng = np.random.default_rng(3)
+    n = 6
+    times = np.linspace(0.0, 0.75, n)
+    origin = _random_pose(rng)
+    lifted = np.cumsum(0.05 * rng.normal(size=(n, 6)), axis=0)
+    lifted[0] = 0.0
+    twists, acc, jerks = rng.normal(size=(n, 6)), rng.normal(size=(n, 6)), np.zeros((n - 1, 6))
+    lazy = Horizon(times, None, twists, acc, jerks, origin=origin, lifted=lifted)
+    eager = Horizon(times, origin @ lie.se3_exp_batch(lifted), twists, acc, jerks)
+    for t in np.linspace(-0.1, 0.9, 23):
+        np.testing.assert_allclose(lazy.sample_pose(t), eager.sample_pose(t), atol=1e-12)
+    np.testing.assert_allclose(lazy.poses, eager.poses, atol=1e-14)
+    assert lazy.sample_pose(0.0) is not origin  # the caller's array is neither shared ...
+    assert origin.flags.writeable  # ... nor frozen
+    with pytest.raises(AttributeError, match="immutable"):
+        lazy.status = "changed"
+    with pytest.raises(ValueError, match="origin and lifted"):
+        Horizon(times, None, twists, acc, jerks)
+
+
+def test_is_pose_matrix_rejects_what_as_pose_rejects():
+    rng = np.random.default_rng(4)
+    X = _random_pose(rng)
+    assert lie.is_pose_matrix(X)
+    bad = {
+        "nan": X.copy(),
+        "scaled": X.copy(),
+        "reflection": X.copy(),
+        "last row": X.copy(),
+    }
+    bad["nan"][1, 3] = np.nan
+    bad["scaled"][:3, :3] *= 1.01
+    bad["reflection"][:3, 0] *= -1.0
+    bad["last row"][3, 0] = 1e-3
+    for name, M in bad.items():
+        assert not lie.is_pose_matrix(M), name
+        with pytest.raises(ValueError):
+            lie.as_pose(M)
+
+
+@pytest.mark.parametrize("angle", [1e-9, 1e-4, 0.3, 2.0, np.pi - 1e-6])
+def test_scalar_exp_and_log_agree_with_the_matrix_formulas(angle):
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        rho = rng.normal(size=3)
+        axis = rng.normal(size=3)
+        phi = angle * axis / np.linalg.norm(axis)
+        K = lie.hat(phi)
+        theta = np.linalg.norm(phi)
+        # Rodrigues and the left Jacobian as matrices, in long form
+        a = np.sinc(theta / np.pi)
+        b = (1 - np.cos(theta)) / theta**2 if theta > 1e-5 else 0.5 - theta**2 / 24
+        c = (theta - np.sin(theta)) / theta**3 if theta > 1e-3 else 1 / 6 - theta**2 / 120
+        R = np.eye(3) + a * K + b * K @ K
+        V = np.eye(3) + b * K + c * K @ K
+        X = lie.se3_exp(np.concatenate((rho, phi)))
+        np.testing.assert_allclose(X[:3, :3], R, atol=1e-12)
+        np.testing.assert_allclose(X[:3, 3], V @ rho, atol=1e-12)
+        np.testing.assert_allclose(lie.se3_log(X), np.concatenate((rho, phi)), atol=1e-7)
+
+
+def test_spd_solve_matches_the_general_solve_and_falls_back():
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(7, 7))
+    M = A @ A.T + 0.1 * np.eye(7)
+    B = rng.normal(size=(7, 4))
+    X, info = spd_solve(M, B)
+    assert info == 0
+    np.testing.assert_allclose(X, np.linalg.solve(M, B), rtol=1e-10)
+    S = np.diag([1.0, -2.0, 3.0])  # symmetric, not positive definite
+    X, info = spd_solve(S, np.ones(3))
+    assert info != 0
+    np.testing.assert_allclose(S @ X, np.ones(3), atol=1e-12)
+    J = rng.normal(size=(6, 7))
+    N = nullspace_projector(J)
+    np.testing.assert_allclose(J @ N, 0.0, atol=1e-6)
+    np.testing.assert_allclose(N @ N, N, atol=1e-6)
+
+
+def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change():
+    """One DAQP workspace across changing f, bounds, H and G (and a shape change) gives
+    the solutions of an independent solver on each problem."""
+    rng = np.random.default_rng(7)
+    n = 8
+    daqp_qp = DaqpQp(n, SolverSettings("daqp"))
+    reference = DrakeQp(n, SolverSettings("clarabel"))
+    A = rng.normal(size=(n, n))
+    H = A @ A.T + np.eye(n)
+    G = rng.normal(size=(12, n))
+    guess = None
+    for k in range(12):
+        f = 3.0 * rng.normal(size=n)
+        hi = 0.5 + rng.random(G.shape[0])
+        lo = np.where(rng.random(G.shape[0]) < 0.3, -np.inf, -hi)
+        if k == 4:  # new matrix values, same shapes
+            H = H + np.diag(rng.random(n))
+            G = G + 0.1 * rng.normal(size=G.shape)
+        if k == 8:  # more constraints
+            G = np.vstack((G, rng.normal(size=(3, n))))
+            hi = np.concatenate((hi, np.ones(3)))
+            lo = np.concatenate((lo, -np.ones(3)))
+        r = daqp_qp.solve(H, f, G, lo, hi, guess)
+        ref = reference.solve(H, f, G, lo, hi)
+        assert r.success and ref.success, (k, r.status, ref.status)
+        np.testing.assert_allclose(r.x, ref.x, atol=1e-5)
+        guess = r.x
+    # an infeasible problem fails cleanly and the next feasible one solves again
+    bad = daqp_qp.solve(H, f, G, np.full(G.shape[0], 1.0), np.full(G.shape[0], 0.5), guess)
+    assert not bad.success
+    r = daqp_qp.solve(H, f, G, lo, hi, guess)
+    assert r.success
+    np.testing.assert_allclose(r.x, reference.solve(H, f, G, lo, hi).x, atol=1e-5)
+
+
+def test_tsid_controller_rejects_a_non_orthonormal_desired_pose():
+    """A RigidTransform built from a non-orthonormal matrix (release Drake does not check)
+    gives the safe torque and a rejected input, not an exception mid-simulation."""
+    dyn = PandaDynamics()
+    builder = DiagramBuilder()
+    tsid = builder.AddSystem(TSIDController(dynamics=dyn))
+    X = dyn.snapshot(HOME_Q, np.zeros(7)).X.copy()
+    X[:3, :3] *= 1.05
+    state = builder.AddSystem(ConstantVectorSource(np.concatenate((HOME_Q, np.zeros(7)))))
+    pose = builder.AddSystem(ConstantValueSource(AbstractValue.Make(RigidTransform(X))))
+    zeros = builder.AddSystem(ConstantVectorSource(np.zeros(6)))
+    builder.Connect(state.get_output_port(), tsid.GetInputPort("state"))
+    builder.Connect(pose.get_output_port(), tsid.GetInputPort("desired_pose"))
+    builder.Connect(zeros.get_output_port(), tsid.GetInputPort("desired_twist"))
+    builder.Connect(zeros.get_output_port(), tsid.GetInputPort("desired_acceleration"))
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(0.0025)  # three control updates
+    sub = tsid.GetMyContextFromRoot(sim.get_context())
+    status = dict(zip(TSID_STATUS_FIELDS, tsid.GetOutputPort("status").Eval(sub), strict=True))
+    assert status["qp_ok"] == 0.0 and status["rejected_inputs"] == 3.0
+    tau = tsid.GetOutputPort("torque").Eval(sub)
+    assert np.isfinite(tau).all() and (np.abs(tau) <= FRANKA_LIMITS.tau_max).all()
