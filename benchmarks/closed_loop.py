@@ -1,21 +1,25 @@
 """Real-time factor of the ch. 4 cascade and where each tick's time goes.
 
-    python benchmarks/closed_loop.py [--duration S] [--backends daqp,osqp,...] [--json FILE]
+    python benchmarks/closed_loop.py [--duration S] [--backends daqp,osqp,...]
+                                     [--tsid-backends daqp,osqp] [--repeats N] [--json FILE]
 
-For each MPC backend (and for the MPC re-planned at 100 Hz instead of 1 kHz) the cascade
-of ``drake_lmpc.diagram.build_cascade`` runs headless from home towards a target 0.3 m and
+For each MPC backend (with the TSID on DAQP, the cascade's default), for each further TSID
+backend, and for the MPC re-planned at 100 Hz instead of 1 kHz, the cascade of
+``drake_lmpc.diagram.build_cascade`` runs headless from home towards a target 0.3 m and
 0.5 rad away; plant, MPC and TSID at 1 kHz. The blocks' Python callbacks are timed by
 wrapping their methods (before the diagram is built, since Drake binds them then). The
 plant's own step is measured in a plant-only diagram driven by a constant torque; what is
 left of the wall time is the systems framework (events, port evaluation, Python↔C++).
 A last run adds every chapter-5 constraint set (capacities, reachable set, safety box,
-wall, human modulation) to time the WorkspaceAnalyzer and the larger QP. The target of
-the closed-loop issue: real-time factor >= 1.0 with the MPC at 1 kHz.
-"""
+wall, human modulation) to time the WorkspaceAnalyzer and the larger QP. Each
+configuration runs ``--repeats`` times, interleaved with the others, and its median run
+is shown. The target of the closed-loop issue: real-time factor >= 1.0 with the MPC at
+1 kHz."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -101,10 +105,15 @@ def chapter5_sources() -> tuple:
     )
 
 
-def run_cascade(solver: str, mpc_period: float, duration: float, sources=()) -> dict:
-    config = CascadeConfig(mpc_period=mpc_period)
+def run_cascade(
+    solver: str, mpc_period: float, duration: float, sources=(), tsid_solver: str = "daqp"
+) -> dict:
+    base = CascadeConfig()
     config = CascadeConfig(
-        mpc=config.mpc.replace(solver=SolverSettings(solver=solver, fallback=None)),
+        mpc=base.mpc.replace(solver=SolverSettings(solver=solver, fallback=None)),
+        tsid=dataclasses.replace(
+            base.tsid, solver=dataclasses.replace(base.tsid.solver, solver=tsid_solver)
+        ),
         mpc_period=mpc_period,
         workspace_sources=sources,
     )
@@ -130,6 +139,7 @@ def run_cascade(solver: str, mpc_period: float, duration: float, sources=()) -> 
     medians = {name: (statistics.median(v) if v else 0.0) for name, v in calls.items()}
     return {
         "solver": solver + (" + ch5 sets" if sources else ""),
+        "tsid_solver": tsid_solver,
         "mpc_rate_hz": round(1.0 / mpc_period),
         "duration_s": duration,
         "wall_s": wall,
@@ -164,16 +174,39 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--backends", default="daqp,osqp,osqp-persistent,clarabel", help="MPC QP backends"
     )
+    ap.add_argument(
+        "--tsid-backends",
+        default="daqp,osqp",
+        help="TSID QP backends: the first with every MPC backend (daqp: the cascade's "
+        "default), the others with the first MPC backend",
+    )
+    ap.add_argument(
+        "--repeats", type=int, default=3, help="runs per configuration (the median is shown)"
+    )
     ap.add_argument("--json", help="also write the results to this file")
     args = ap.parse_args(argv)
     if not args.duration > 0:
         ap.error(f"--duration must be > 0, got {args.duration}")
+    if args.repeats < 1:
+        ap.error(f"--repeats must be >= 1, got {args.repeats}")
     backends = [b.strip() for b in args.backends.split(",") if b.strip()]
+    tsids = [b.strip() for b in args.tsid_backends.split(",") if b.strip()]
 
     plant_ms = plant_step_ms(args.duration)
-    runs = [run_cascade(b, 1e-3, args.duration) for b in backends]
-    runs.append(run_cascade(backends[0], 1e-2, args.duration))
-    runs.append(run_cascade(backends[0], 1e-3, args.duration, chapter5_sources()))
+    pairs = [(b, tsids[0], 1e-3, ()) for b in backends]
+    pairs += [(backends[0], t, 1e-3, ()) for t in tsids[1:]]
+    # the cascade's default pair with the MPC at 100 Hz and with every ch. 5 set
+    pairs.append((backends[0], tsids[0], 1e-2, ()))
+    pairs.append((backends[0], tsids[0], 1e-3, chapter5_sources()))
+    # the machines are shared and noisy: interleave the repeats, keep each median run
+    trials = [[] for _ in pairs]
+    for _ in range(args.repeats):
+        for i, (b, t, period, sources) in enumerate(pairs):
+            trials[i].append(run_cascade(b, period, args.duration, sources, tsid_solver=t))
+    runs = [
+        sorted(rs, key=lambda r: r["realtime_factor"])[len(rs) // 2] | {"repeats": len(rs)}
+        for rs in trials
+    ]
     for r in runs:
         r["per_tick_ms"]["plant"] = plant_ms
         blocks = sum(r["per_tick_ms"].values())
@@ -181,17 +214,18 @@ def main(argv=None) -> int:
 
     cols = ["mpc", "tsid", "analyzer", "sensor", "wrench", "plant", "framework"]
     print(
-        f"ch. 4 cascade, {args.duration:g} s simulated, plant/TSID at 1 kHz "
-        f"(python {sys.version.split()[0]})"
+        f"ch. 4 cascade, {args.duration:g} s simulated, plant/TSID at 1 kHz, median of "
+        f"{args.repeats} interleaved runs (python {sys.version.split()[0]})"
     )
     print("time per 1 ms tick, milliseconds (block totals / ticks; the MPC column excludes")
     print("the sensor and analyzer evaluations its update triggers):")
-    header = f"{'MPC backend':<22}{'MPC Hz':>7}{'RTF':>7}{'tick':>8}" + "".join(
+    header = f"{'MPC backend':<22}{'TSID':<7}{'MPC Hz':>7}{'RTF':>7}{'tick':>8}" + "".join(
         f"{c:>10}" for c in cols
     )
     print(header)
     for r in runs:
-        row = f"{r['solver']:<22}{r['mpc_rate_hz']:>7}{r['realtime_factor']:>7.2f}"
+        row = f"{r['solver']:<22}{r['tsid_solver']:<7}{r['mpc_rate_hz']:>7}"
+        row += f"{r['realtime_factor']:>7.2f}"
         row += f"{r['tick_ms']:>8.3f}" + "".join(f"{r['per_tick_ms'][c]:>10.3f}" for c in cols)
         if r["mpc_failures"]:
             row += f"  ({r['mpc_failures']:.0f} MPC failures)"
