@@ -2,7 +2,8 @@
 
     python diagrams/joint_velocity_modulation.py [--duration S] [--out DIR]
 
-Writes ``fig_5_13_translation.png``, ``fig_5_14_reorientation.png`` and ``metrics.json``;
+Writes ``fig_5_13_translation.png``, ``fig_5_14_reorientation.png``,
+``fig_5_16_moving_target.png`` and ``metrics.json``;
 see :mod:`drake_lmpc.scenarios.joint_velocity_modulation`.
 """
 

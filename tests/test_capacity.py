@@ -15,7 +15,12 @@ from scipy.optimize import linprog
 
 from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics
 from drake_lmpc.workspace.base import Measurement
-from drake_lmpc.workspace.capacity import AccelerationCapacity, JerkCapacity, TwistCapacity
+from drake_lmpc.workspace.capacity import (
+    AccelerationCapacity,
+    JerkCapacity,
+    NonKernelTwistLimit,
+    TwistCapacity,
+)
 from drake_lmpc.workspace.reachable import (
     ReachableSet,
     kernel_joint_velocity,
@@ -90,6 +95,48 @@ def test_twist_set_contains_every_feasible_twist(dyn, q, R_qd):
     qd[:50] = np.sign(qd[:50]) * hw  # corners: the vertices of the set
     assert (np.max(qd @ m.J.T @ P.C.T - P.d, axis=1) <= 1e-9).all()
     np.testing.assert_allclose(np.linalg.norm(P.C, axis=1), 1.0)
+
+
+@pytest.mark.parametrize("q", CONFIGS, ids=["generic", "home"])
+@pytest.mark.parametrize("R_qd", [1.0, 0.3])
+def test_nonkernel_twist_limit_bounds_the_least_squares_joint_velocity(dyn, q, R_qd):
+    """Inside the set J⁺v (the non-kernel velocity of (5.87)) is within R_q̇ q̇_M; the set
+    lies inside P_{v|Q̇'}; its support along J_i⁺ reaches the bound."""
+    m = measure(dyn, q)
+    P = NonKernelTwistLimit(R_qd=R_qd).constraints(m).twist
+    Z = TwistCapacity(R_qd=R_qd).constraints(m).twist
+    J_pinv = np.linalg.pinv(m.J)
+    hw = R_qd * L.qd_max
+    for u in directions(30):
+        res = linprog(-u, A_ub=P.C, b_ub=P.d, bounds=[(None, None)] * 6, method="highs")
+        assert res.status == 0
+        v = res.x  # a vertex of the set
+        assert (np.abs(J_pinv @ v) <= hw * (1 + 1e-6)).all()
+        assert (Z.C @ v <= Z.d + 1e-6).all()  # inside the zonotope (to the LP's accuracy)
+    i = int(np.argmax(np.abs(J_pinv).sum(axis=1)))
+    # the bound on joint i is reached: some twist in the set asks joint i for R q̇_M,i
+    assert np.isclose(lp_support_rows(P, J_pinv[i]), hw[i], rtol=1e-6)
+
+
+def test_nonkernel_twist_limit_is_what_the_metric_needs(dyn):
+    """A twist in P_{v|Q̇'} whose least-squares joint velocity leaves the box: allowed by
+    the zonotope, refused by NonKernelTwistLimit (why (5.88) can read above R_q̇)."""
+    m = measure(dyn, Q_GENERIC)
+    Z = TwistCapacity(R_qd=0.3).constraints(m).twist
+    P = NonKernelTwistLimit(R_qd=0.3).constraints(m).twist
+    hw = 0.3 * L.qd_max
+    worst = 0.0
+    for s in np.array(list(np.ndindex(*(2,) * 7))) * 2 - 1:  # the box's corners
+        v = m.J @ (s * hw)
+        assert (Z.C @ v <= Z.d + 1e-9).all()
+        worst = max(worst, float(np.max(np.abs(np.linalg.pinv(m.J) @ v) / L.qd_max)))
+    assert worst > 0.3 + 1e-3
+    assert any(
+        (P.C @ (m.J @ (s * hw)) > P.d + 1e-9).any()
+        for s in np.array(list(np.ndindex(*(2,) * 7))) * 2 - 1
+    )
+    with pytest.raises(ValueError, match=r"NonKernelTwistLimit.R_qd must be a number in \[0"):
+        NonKernelTwistLimit(R_qd=1.5)
 
 
 @pytest.mark.parametrize("q", CONFIGS, ids=["generic", "home"])

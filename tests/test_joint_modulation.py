@@ -42,12 +42,8 @@ def test_joint_velocities_keep_to_the_factor(rqd_03_run):
     assert np.abs(rqd_03_run.qd).max() > 0.05  # it did move
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured 0.41 with every joint velocity within 0.3 q̇_M: the non-kernel part "
-    "J⁺J q̇ of (5.87–5.88) can exceed a bounded q̇ joint by joint",
-)
 def test_velocity_modulation_keeps_nonkernel_velocity_under_the_factor(rqd_03_run):
+    """With NonKernelTwistLimit the plan bounds J⁺v itself, so (5.88) stays near R_q̇."""
     _, nonker = _velocities(rqd_03_run)
     assert nonker.max() <= 0.35
 
@@ -95,3 +91,15 @@ def test_cli_registers_the_workspace_experiments():
     for name in ("velocity-modulation", "joint-bounds", "joint-velocity-modulation"):
         args = build_parser().parse_args(["run", name, "--out", "unused", "--duration", "1"])
         assert callable(getattr(importlib.import_module(args.experiment_module), args.function))
+
+
+def test_moving_target_variant_follows_the_path_within_the_factor():
+    """§5.4.7's interactive variant: a target on a closed path, R_q̇ = 0.3 throughout."""
+    s = VelocityModulationScenario(factors=(0.3,), segment_s=2.5, variants=("moving-target",))
+    log, _, _ = run_variant(s, "moving-target", 2.5)
+    raw, nonker = _velocities(log)
+    assert raw.max() <= 0.3 + 1e-4 and nonker.max() <= 0.35
+    el, _ = log.target_error()
+    travelled = np.linalg.norm(log.X[-1][:3, 3] - log.X[0][:3, 3])
+    assert travelled > 0.05  # it followed the target ...
+    assert el[-1] < 0.1  # ... and stayed near it

@@ -54,13 +54,6 @@ def test_short_run_writes_metrics_and_figure(short_run):
     assert m["max_speed_while_human_within_dm"]["within_dm_windows_s"]  # an approach
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the planned twist exceeds the modulated bound by up to 0.06 % outside what the "
-    "transient rule counts as the return at full deceleration, while the bound falls "
-    "continuously as the human walks in (a one-tick lag of the measured twist behind a "
-    "moving bound, to be separated from a real excess)",
-)
 def test_planned_and_actual_twists_stay_under_the_modulated_bound(short_run):
     _, m = short_run
     r = m["max_twist_to_bound_ratio"]

@@ -2,16 +2,28 @@
 (5.91)–(5.92)).
 
 The chapter-4 cascade with ``TwistCapacity`` (P_{v|Q̇'}, (5.91)) and ``AccelerationCapacity``
-as workspace sources moves back and forth between two poses (every ``hold_s`` seconds) while
+as workspace sources — and, unless ``nonkernel_limit=False``, ``NonKernelTwistLimit``, the
+twists whose non-kernel joint velocity J⁺v (5.87) keeps within R_q̇ — moves back and forth
+between two poses (every ``hold_s`` seconds) while
 the velocity factor R_q̇ (5.92), written to the cascade's ``R_qd`` input, steps through
-``factors`` (1 → 0.5 → 0.25 → 1 by default), each for ``segment_s`` seconds. Two variants:
-``translation`` (the poses differ by ``displacement``, Fig 5.13) and ``reorientation`` (the
-second pose is also turned by ``rotation``, Fig 5.14).
+``factors`` (1 → 0.5 → 0.25 → 1 by default), each for ``segment_s`` seconds. Three variants:
+``translation`` (the poses differ by ``displacement``, Fig 5.13), ``reorientation`` (the
+second pose is also turned by ``rotation``, Fig 5.14) and ``moving-target`` (the target
+follows a smooth closed path — an ellipse of semi-axes ``path_radii`` around home at
+``path_period_s`` per lap, turning back and forth by ``path_yaw`` about the vertical —
+standing in for the piece an operator moves in the interactive experiment, Figs 5.10,
+5.16).
 
 The MPC uses the Cartesian limits of Table 5.3 (as the thesis's ch. 5 experiments, §5.4.1)
 rather than Table 4.2's 0.2 m/s, which would cap the joint velocities far below any R_q̇ of
-interest; horizon h = 5 of T = 100 ms (Table 5.2). As in the thesis, the TSID keeps the full
-joint limits (it does not know R_q̇): only the plan is modulated.
+interest; horizon h = 5 of T = 100 ms (Table 5.2). Unlike the thesis's tracker, which kept
+the full joint limits (§5.4.7), the TSID receives R_q̇ too (its joint-velocity bound
+(4.19) becomes R_q̇ q̇_M), so the joints themselves never exceed the modulated limit.
+
+Why the non-kernel velocity (5.88) can still read above R_q̇ with P_{v|Q̇'} alone: that set
+holds the twists some q̇ in the box produces, while (5.88) measures J⁺v, the least-squares
+(least 2-norm) joint velocity of the twist, which can leave the box joint by joint while a
+kernel motion keeps the actual q̇ inside. ``NonKernelTwistLimit`` bounds J⁺v itself.
 
 Metrics per variant and segment: the peak normalised joint velocity (5.86) and the peak
 non-kernel normalised joint velocity (5.88) (q̇ − q̇_ker with q̇_ker = (I − J⁺J) q̇ (5.87), J the
@@ -45,7 +57,7 @@ __all__ = [
     "segment_metrics",
 ]
 
-VARIANTS = ("translation", "reorientation")
+VARIANTS = ("translation", "reorientation", "moving-target")
 AIM_MARGIN = 0.1  # the non-kernel peak may exceed R_q̇ by this much
 
 
@@ -58,8 +70,20 @@ class VelocityModulationScenario:
     rotation: tuple = (0.0, 0.0, 0.6)  # rad, world rotation vector (reorientation only)
     transient_s: float = 0.3
     variants: tuple = VARIANTS
+    nonkernel_limit: bool = True
+    path_radii: tuple = (0.2, 0.12)  # m: world y and z semi-axes (moving-target only)
+    path_period_s: float = 2.0
+    path_yaw: float = 0.6  # rad: amplitude of the target's turn about world z
 
     def __post_init__(self):
+        if not (math.isfinite(self.path_period_s) and self.path_period_s > 0):
+            raise ValueError(f"path_period_s must be finite and > 0, got {self.path_period_s!r}")
+        if len(self.path_radii) != 2 or not all(0 <= r <= 0.3 for r in self.path_radii):
+            raise ValueError(
+                f"path_radii must be two values in [0, 0.3] m, got {self.path_radii!r}"
+            )
+        if not (math.isfinite(self.path_yaw) and abs(self.path_yaw) <= math.pi / 2):
+            raise ValueError(f"path_yaw must be in [-pi/2, pi/2] rad, got {self.path_yaw!r}")
         for name in ("segment_s", "hold_s", "transient_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -69,6 +93,8 @@ class VelocityModulationScenario:
         for v in self.variants:
             if v not in VARIANTS:
                 raise ValueError(f"variants must be among {VARIANTS}, got {v!r}")
+        if not isinstance(self.nonkernel_limit, bool):
+            raise ValueError(f"nonkernel_limit must be True or False, got {self.nonkernel_limit!r}")
 
     @property
     def duration_s(self) -> float:
@@ -100,6 +126,26 @@ def _poses(s: VelocityModulationScenario, variant: str):
     return A, B
 
 
+def _moving_target(s: VelocityModulationScenario, X_home: np.ndarray):
+    """t ↦ the moving target's pose: the ellipse starts at home with zero speed (the
+    phase ramps in over the first lap) so the first request is not a jump."""
+    from drake_lmpc import lie
+
+    ry, rz = s.path_radii
+    w = 2.0 * math.pi / s.path_period_s
+
+    def pose(t: float) -> np.ndarray:
+        # phase φ(t) with φ̇ ramping 0 → ω over one lap (smooth start)
+        T = s.path_period_s
+        phi = w * (t * t / (2 * T) if t < T else t - T / 2)
+        X = X_home.copy()
+        X[:3, 3] += [0.0, ry * math.sin(phi), rz * (1.0 - math.cos(phi))]
+        X[:3, :3] = lie.so3_exp(np.array([0.0, 0.0, s.path_yaw * math.sin(phi)])) @ X[:3, :3]
+        return X
+
+    return pose
+
+
 def run_variant(
     s: VelocityModulationScenario,
     variant: str,
@@ -113,18 +159,29 @@ def run_variant(
 
     from drake_lmpc.diagram import CascadeConfig, build_cascade
     from drake_lmpc.runs import simulate
-    from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
+    from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
 
     A, B = (RigidTransform(X) for X in _poses(s, variant))
+    sources = (TwistCapacity(), AccelerationCapacity())
+    if s.nonkernel_limit:
+        sources += (NonKernelTwistLimit(),)
     cfg = CascadeConfig(
         mpc=mpc if mpc is not None else chapter5_mpc(),
-        workspace_sources=(TwistCapacity(), AccelerationCapacity()),
+        workspace_sources=sources,
     )
     diagram = build_cascade(cfg)
     sim = Simulator(diagram)
 
-    def target(t):
-        return B if int(t / s.hold_s) % 2 == 0 else A
+    if variant == "moving-target":
+        path = _moving_target(s, A.GetAsMatrix4())
+
+        def target(t):
+            return RigidTransform(path(t))
+
+    else:
+
+        def target(t):
+            return B if int(t / s.hold_s) % 2 == 0 else A
 
     driver = factor_driver(
         diagram, sim.get_mutable_context(), target, lambda t: {"R_qd": s.factor(t)}
@@ -210,6 +267,7 @@ def run_joint_velocity_modulation(
     names = {
         "translation": "fig_5_13_translation.png",
         "reorientation": "fig_5_14_reorientation.png",
+        "moving-target": "fig_5_16_moving_target.png",
     }
     for k, variant in enumerate(s.variants):
         prog = None if progress is None else (lambda t, k=k: progress(k * total + t))
@@ -237,7 +295,7 @@ def run_joint_velocity_modulation(
             "limits_source": "Table 5.3",
         },
         "workspace_sources": [type(x).__name__ for x in cfg.workspace_sources],
-        "tsid_joint_velocity_limits": "full Table 5.4 (does not know R_qd)",
+        "tsid_joint_velocity_limits": "R_qd times Table 5.4 (the TSID receives R_qd)",
     }
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
@@ -273,8 +331,10 @@ def _plot(path: Path, log, s: VelocityModulationScenario, variant: str) -> None:
             if i * s.segment_s < t[-1]:
                 a.axvline(i * s.segment_s, color="k", ls="--", lw=0.8)
     ax[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
-    fig.suptitle(
-        f"Joint-velocity modulation, back and forth ({variant}), §5.4.7 "
-        f"(Fig {'5.13' if variant == 'translation' else '5.14'})"
-    )
+    what, fig_no = {
+        "translation": ("back and forth (translation)", "5.13"),
+        "reorientation": ("back and forth (reorientation)", "5.14"),
+        "moving-target": ("tracking a moving target", "5.16"),
+    }[variant]
+    fig.suptitle(f"Joint-velocity modulation, {what}, §5.4.7 (Fig {fig_no})")
     fig.savefig(path, dpi=90)

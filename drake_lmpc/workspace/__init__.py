@@ -2,7 +2,7 @@
 
 from .analyzer import ANALYZER_STATUS_FIELDS, SCALING_FACTORS, WorkspaceAnalyzer, with_factors
 from .base import ConstraintSource, Measurement
-from .capacity import AccelerationCapacity, JerkCapacity, TwistCapacity
+from .capacity import AccelerationCapacity, JerkCapacity, NonKernelTwistLimit, TwistCapacity
 from .cartesian_limits import CartesianLimits
 from .human import HumanVelocityModulation, modulated_velocity_bound, nearest_human_distance
 from .polytopes import zonotope_generators, zonotope_hrep, zonotope_support, zonotope_vertices
@@ -25,6 +25,7 @@ __all__ = [
     "HumanVelocityModulation",
     "JerkCapacity",
     "Measurement",
+    "NonKernelTwistLimit",
     "ReachableSet",
     "SafetyBox",
     "TwistCapacity",

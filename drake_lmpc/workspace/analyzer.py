@@ -10,11 +10,14 @@ Inputs
   or ``R_qd`` field (the ReachableSet, the capacity polytopes) is evaluated with the
   current value, so the scaling lives in the source and the analyzer only forwards it.
 
-Unconnected optional inputs keep their last value (initially: humans far away, the
-factors given to the constructor). Every update (at initialisation and each simulator
-step) latches the inputs into discrete state: a human position or factor that is not
-finite is rejected (the last valid value is kept and the rejection counted); a factor
-outside [0, 1] is clipped into it and counted.
+The constraints use the inputs' values at the time they are computed (a sensor sample is
+used in the tick it arrives: a value held from the previous step would let a plan follow a
+bound that has fallen since). Every update (at initialisation and each simulator step)
+also latches the valid inputs into discrete state, which is what an input that is not
+finite, or unconnected, is replaced by: a human position or factor that is not finite is
+rejected (the last valid value is used and the rejection counted); a factor outside
+[0, 1] is clipped into it and counted. Initially humans are far away and the factors are
+those given to the constructor.
 
 Outputs ``constraints`` (the ConstraintSet, computed when the MPC reads it) and
 ``status``, a vector named by :data:`ANALYZER_STATUS_FIELDS`.
@@ -128,16 +131,30 @@ class WorkspaceAnalyzer(LeafSystem):
         discrete_state.set_value(self._counts, counts)
 
     def factors(self, context) -> dict[str, float]:
-        """The latched ``{"R_q": ..., "R_qd": ...}``."""
-        values = context.get_discrete_state(self._factors).get_value()
-        return dict(zip(SCALING_FACTORS, map(float, values), strict=True))
+        """``{"R_q": ..., "R_qd": ...}`` in use: each input's current value clipped to
+        [0, 1], or the last valid one when it is not finite or not connected."""
+        values = [float(v) for v in context.get_discrete_state(self._factors).get_value()]
+        for i, port in enumerate(self._factor_ports):
+            if port.HasValue(context):
+                r = float(port.Eval(context)[0])
+                if math.isfinite(r):
+                    values[i] = min(max(r, 0.0), 1.0)
+        return dict(zip(SCALING_FACTORS, values, strict=True))
+
+    def humans(self, context) -> np.ndarray:
+        """(k, 3) human positions in use: the input's current value, or the last valid one
+        when it is not finite or not connected."""
+        if self.max_humans and self._humans_port.HasValue(context):
+            h = self._humans_port.Eval(context)
+            if np.isfinite(h).all():
+                return np.array(h, dtype=float).reshape(-1, 3)
+        return context.get_discrete_state(self._humans).get_value().reshape(-1, 3)
 
     def measurement(self, context) -> Measurement:
         x = np.asarray(self._state_port.Eval(context), dtype=float)
         q, qd = x[:NQ], x[NQ:]
         X, J = self.kin.ee_pose_and_jacobian(q)
-        humans = context.get_discrete_state(self._humans).get_value().reshape(-1, 3)
-        return Measurement(context.get_time(), q, qd, X, J @ qd, J, humans)
+        return Measurement(context.get_time(), q, qd, X, J @ qd, J, self.humans(context))
 
     def active_sources(self, context) -> tuple:
         """The sources with the current factors applied (``with_factors``)."""

@@ -43,6 +43,7 @@ from .polytopes import zonotope_hrep
 __all__ = [
     "AccelerationCapacity",
     "JerkCapacity",
+    "NonKernelTwistLimit",
     "TwistCapacity",
     "capacity_hrep",
     "points_hrep",
@@ -225,6 +226,47 @@ class TwistCapacity:
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self._hi
         return ConstraintSet(twist=_hrep(self.translation_only, m.J, -hi, hi, None, self.tol))
+
+
+@dataclass(frozen=True, eq=False)
+class NonKernelTwistLimit:
+    """Twists whose non-kernel joint velocity is in the modulated box → ``ConstraintSet(twist)``.
+
+    P_{v|Q̇'} (5.91) holds the twists that *some* q̇ ∈ Q̇' produces. The joint velocity
+    that (5.87)–(5.88) measure is another one: the part of q̇ outside the Jacobian's
+    kernel, J⁺J q̇ = J⁺v, the least-squares joint velocity of the twist. Being the least
+    2-norm solution, it can leave the box joint by joint while a kernel motion keeps the
+    actual q̇ inside, so a plan within P_{v|Q̇'} can read above R_q̇ in (5.88). This set,
+
+        {v : R_q̇ q̇_m <= J⁺ v <= R_q̇ q̇_M},   J⁺ = Jᵀ(JJᵀ + λI)⁻¹              (5.87)
+
+    is the part of P_{v|Q̇'} (J J⁺ = I away from singularities) whose non-kernel joint
+    velocity is within R_q̇ of the limits: 2n half-spaces, fewer than the zonotope's 42.
+    Near a singularity J⁺ grows and the set shrinks towards the directions the arm can
+    still follow: it errs on the slow side. ``damping`` is λ (m², rad²).
+    """
+
+    limits: FrankaLimits = FRANKA_LIMITS
+    R_qd: float = 1.0
+    damping: float = 1e-8
+    name: str = "nonkernel_twist_limit"
+
+    def __post_init__(self):
+        cls = "NonKernelTwistLimit"
+        _check_limits(cls, self.limits)
+        R = _check_unit(cls, "R_qd", self.R_qd, 0.0, 1.0, True)
+        object.__setattr__(self, "R_qd", R)
+        lam = _check_unit(cls, "damping", self.damping, 0.0, 1.0, False)
+        object.__setattr__(self, "damping", lam)
+        hi = R * self.limits.qd_max
+        object.__setattr__(self, "_d", np.concatenate((hi, hi)))
+
+    def constraints(self, m: Measurement) -> ConstraintSet:
+        J = m.J
+        JJt = J @ J.T
+        JJt.flat[:: JJt.shape[0] + 1] += self.damping
+        J_pinv = np.linalg.solve(JJt, J).T  # Jᵀ(JJᵀ + λI)⁻¹, JJᵀ symmetric
+        return ConstraintSet(twist=Polyhedron(np.vstack((J_pinv, -J_pinv)), self._d))
 
 
 @dataclass(frozen=True, eq=False)
