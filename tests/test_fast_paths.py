@@ -159,3 +159,34 @@ def test_tsid_controller_rejects_a_non_orthonormal_desired_pose():
     assert status["qp_ok"] == 0.0 and status["rejected_inputs"] == 3.0
     tau = tsid.GetOutputPort("torque").Eval(sub)
     assert np.isfinite(tau).all() and (np.abs(tau) <= FRANKA_LIMITS.tau_max).all()
+
+
+def test_pruning_rows_the_boxes_imply_leaves_the_plan_unchanged(monkeypatch):
+    """Capacity rows implied by the Cartesian boxes are dropped before the QP; the plan
+    is the one of the full constraint set, and rows are really dropped."""
+    from drake_lmpc.mpc import AccelerationMPC, MpcConfig
+    from drake_lmpc.mpc import base as mpc_base
+    from drake_lmpc.workspace import AccelerationCapacity, JerkCapacity, TwistCapacity
+    from drake_lmpc.workspace.base import Measurement
+
+    dyn = PandaDynamics()
+    q = np.array([0.3, -0.5, -0.4, -2.0, 0.5, 1.8, 0.9])
+    X, J = dyn.ee_pose_and_jacobian(q)
+    m = Measurement(0.0, q, np.zeros(7), X.copy(), np.zeros(6), J.copy(), np.zeros((0, 3)))
+    sets = TwistCapacity(R_qd=0.3).constraints(m)
+    for s in (AccelerationCapacity(), JerkCapacity()):
+        sets = sets.intersect(s.constraints(m))
+    config = MpcConfig(solver=SolverSettings("daqp", fallback=None))
+    Xt = X @ lie.se3_exp(np.array([0.2, -0.1, 0.15, 0.3, -0.2, 0.4]))
+    v = np.array([0.05, 0.0, -0.02, 0.0, 0.1, 0.0])
+    pruned = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
+    boxes = AccelerationMPC(config)._box_sets()
+    dropped = 0
+    for name, P in sets.items():
+        kept = mpc_base._prune(P, getattr(boxes, name))
+        dropped += P.num_facets - (0 if kept is None else kept.num_facets)
+    assert dropped > 0, "no row was implied by the boxes"
+    monkeypatch.setattr(mpc_base, "_prune", lambda sets, box: sets)
+    full = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
+    assert pruned.ok and full.ok
+    np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)

@@ -446,3 +446,28 @@ def test_support_and_vertex_errors():
         zonotope_support(A, -1, 1, [np.nan, 0, 0])
     with pytest.raises(ValueError, match="13 nonzero generators"):
         zonotope_vertices(np.random.default_rng(0).standard_normal((3, 13)), -1, 1)
+
+
+def test_zonotope_family_matches_zonotope_hrep_for_any_box():
+    """One A, several boxes (the twist/acceleration/jerk capacities of one Jacobian): the
+    shared normals give the same sets as computing each from scratch."""
+
+    from drake_lmpc.workspace.polytopes import ZonotopeFamily, zonotope_support
+
+    rng = np.random.default_rng(11)
+    for m, n in [(6, 7), (3, 7), (4, 4), (2, 5)]:
+        A = rng.normal(size=(m, n))
+        family = ZonotopeFamily(A)
+        for _ in range(3):
+            hi = rng.uniform(0.1, 5.0, n)
+            lo = -rng.uniform(0.1, 5.0, n)
+            b = rng.normal(size=m)
+            C, d = family.hrep(lo, hi, b)
+            C0, d0 = zonotope_hrep(A, lo, hi, b)
+            assert C.shape == C0.shape
+            for u in rng.normal(size=(10, m)):
+                res = linprog(-u, A_ub=C, b_ub=d, bounds=[(None, None)] * m, method="highs")
+                assert res.status == 0
+                assert -res.fun == pytest.approx(zonotope_support(A, lo, hi, u, b), rel=1e-7)
+    with pytest.raises(ValueError, match="lo < hi"):
+        ZonotopeFamily(np.eye(2)).hrep(np.zeros(2), np.array([1.0, 0.0]))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 
 from .condensed import Channel, CondensedQp
@@ -133,10 +135,14 @@ class CondensedMpc:
         H, f = self._cost(x0, X_target)
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
-        items = list(self._box_sets().items())
+        boxes = self._box_sets()
+        items = list(boxes.items())
         if constraints is not None:
             self._validate(constraints)
-            items += list(constraints.items())
+            for name, sets in constraints.items():
+                sets = _prune(sets, getattr(boxes, name))
+                if sets is not None:
+                    items.append((name, sets))
         G, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
         lo = np.full(hi.shape, -np.inf)
         guess = self._warm_start(elapsed)
@@ -174,6 +180,43 @@ class CondensedMpc:
         if violation > self.config.solver.feasibility_tol:
             return SolveOutcome(None, "constraint_violation", result.solve_time, violation, name)
         return SolveOutcome(U, "ok", result.solve_time, violation, name)
+
+
+def _prune(sets, box: Polyhedron | None):
+    """``sets`` without the rows that the configuration's box on the same variable already
+    implies: a row c·y <= d holds on all of {l <= y <= u} when Σ_j max(c_j u_j, c_j l_j)
+    <= d. The box is always in the QP, so the feasible set is unchanged; capacity polytopes
+    larger than the Cartesian limits (the jerk set, most of the acceleration set) lose
+    most of their rows. ``None`` when every row goes."""
+    if box is None or sets is None:
+        return sets
+    n = box.dim
+    if box.num_facets != 2 * n or not np.array_equal(box.C, _box_rows(n)):
+        return sets
+    if isinstance(sets, tuple):  # per step: keep the tuple's length
+        return tuple(_prune(P, box) or _one_row(P) for P in sets)
+    u, lo = box.d[:n], -box.d[n:]
+    with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
+        reach = np.nan_to_num(np.maximum(sets.C * u, sets.C * lo), nan=0.0).sum(axis=1)
+    keep = reach > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
+    if keep.all():
+        return sets
+    if not keep.any():
+        return None
+    return Polyhedron(sets.C[keep], sets.d[keep])
+
+
+def _one_row(P: Polyhedron) -> Polyhedron:
+    """A step whose whole set the box implies keeps its first row (redundant, harmless)."""
+    return Polyhedron(P.C[:1], P.d[:1])
+
+
+@cache
+def _box_rows(n: int) -> np.ndarray:
+    eye = np.eye(n)
+    rows = np.vstack((eye, -eye))
+    rows.setflags(write=False)
+    return rows
 
 
 def symmetric_box(bound: np.ndarray | None) -> Polyhedron | None:

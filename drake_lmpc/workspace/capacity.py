@@ -38,7 +38,7 @@ from scipy.spatial import ConvexHull
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from ..robot import FRANKA_LIMITS, FrankaLimits, PandaDynamics
 from .base import Measurement
-from .polytopes import zonotope_hrep
+from .polytopes import ZonotopeFamily, zonotope_hrep
 
 __all__ = [
     "AccelerationCapacity",
@@ -60,8 +60,24 @@ DEFAULT_TOL = 1e-6
 
 
 def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
-    """``(C, d)`` of {J x + bias : lo <= x <= hi} (5.15–5.17), unit rows, exact (5.2)."""
-    return zonotope_hrep(J, lo, hi, bias, tol=tol)
+    """``(C, d)`` of {J x + bias : lo <= x <= hi} (5.15–5.17), unit rows, exact (5.2).
+
+    The facet normals depend on J alone (:class:`ZonotopeFamily`): the twist,
+    acceleration and jerk capacities of one measured Jacobian compute them once."""
+    J = np.asarray(J, dtype=float)
+    lo_b, hi_b = np.broadcast_arrays(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+    if J.ndim != 2 or not (hi_b > lo_b).all():
+        return zonotope_hrep(J, lo, hi, bias, tol=tol)
+    key = (J.shape, J.tobytes(), tol)
+    family = _FAMILIES.get(key)
+    if family is None:
+        if len(_FAMILIES) >= 4:  # a few recent Jacobians: one tick asks about one
+            _FAMILIES.pop(next(iter(_FAMILIES)))
+        family = _FAMILIES[key] = ZonotopeFamily(J, tol=tol)
+    return family.hrep(lo, hi, bias)
+
+
+_FAMILIES: dict = {}
 
 
 @cache

@@ -89,7 +89,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["zonotope_generators", "zonotope_hrep", "zonotope_support", "zonotope_vertices"]
+__all__ = [
+    "ZonotopeFamily",
+    "zonotope_generators",
+    "zonotope_hrep",
+    "zonotope_support",
+    "zonotope_vertices",
+]
 
 _METHODS = ("auto", "cofactor", "svd")
 
@@ -348,13 +354,46 @@ def zonotope_hrep(A, lo, hi, b=None, *, tol: float = 1e-9, method: str = "auto")
     - ``"svd"``: always the subsets' generators, batched SVD.
     """
     z = _reduce(A, lo, hi, b, tol, method)
-    F, N = z.F, z.N.T
-    width = np.abs(F @ z.G).sum(axis=1)  # Σ_i |u·g_i|, over every generator: Z ⊆ the result
-    u_c = F @ z.c
-    n_c = N @ z.c
+    return _rows(z.F, z.N.T, z.G, z.c)
+
+
+def _rows(F, N, G, c):
+    width = np.abs(F @ G).sum(axis=1)  # Σ_i |u·g_i|, over every generator: Z ⊆ the result
+    u_c = F @ c
+    n_c = N @ c
     C = np.concatenate((F, -F, N, -N))
     d = np.concatenate((u_c + width, width - u_c, n_c, -n_c))
     return C, d
+
+
+class ZonotopeFamily:
+    """The zonotopes {A x + b : lo <= x <= hi} of one ``A`` for any boxes of positive widths.
+
+    A facet normal is orthogonal to a spanning subset of generators, and scaling a
+    generator (a column of A by its half-width) changes neither which subsets span nor
+    their normal: the normals depend on A alone. This computes them once (with unit
+    widths) and gives each box its rows with one product, so the twist, acceleration and
+    jerk capacities of one Jacobian (5.15–5.17) share the expensive part. ``hrep`` equals
+    :func:`zonotope_hrep` for any ``lo < hi`` up to the rank decisions of ``tol``, which
+    are taken on the columns of A rather than on the scaled generators.
+    """
+
+    def __init__(self, A, *, tol: float = 1e-9, method: str = "auto"):
+        A = _as_array(A, "A", 2)
+        n = A.shape[1]
+        z = _reduce(A, -np.ones(n), np.ones(n), None, tol, method)
+        self.A = A
+        self._F, self._N = z.F, z.N.T
+
+    def hrep(self, lo, hi, b=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(C, d)`` of {A x + b : lo <= x <= hi}; every interval must have width > 0."""
+        c, G = zonotope_generators(self.A, lo, hi, b)
+        if not (np.asarray(hi) > np.asarray(lo)).all():
+            raise ValueError(
+                "ZonotopeFamily.hrep: every interval needs lo < hi (zero widths "
+                "drop generators: use zonotope_hrep)"
+            )
+        return _rows(self._F, self._N, G, c)
 
 
 def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:
