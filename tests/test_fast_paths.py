@@ -190,3 +190,33 @@ def test_pruning_rows_the_boxes_imply_leaves_the_plan_unchanged(monkeypatch):
     full = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
     assert pruned.ok and full.ok
     np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)
+
+
+def test_intersection_stacks_what_pairwise_intersect_stacks():
+    from drake_lmpc.mpc import ConstraintSet, Polyhedron
+    from drake_lmpc.mpc.constraints import intersection
+
+    rng = np.random.default_rng(12)
+
+    def poly(n, m=4):
+        return Polyhedron(rng.normal(size=(m, n)), rng.random(m) + 0.1)
+
+    steps = tuple(poly(6) for _ in range(5))
+    sets = [
+        ConstraintSet(twist=poly(6), pose=poly(6)),
+        ConstraintSet(twist=poly(6), acceleration=poly(6)),
+        ConstraintSet(jerk=steps, twist=poly(6)),
+        ConstraintSet(jerk=poly(6)),
+    ]
+    pairwise = ConstraintSet()
+    for c in sets:
+        pairwise = pairwise.intersect(c)
+    stacked = intersection(sets)
+    for name, P in pairwise.items():
+        Q = getattr(stacked, name)
+        for a, b in zip(P if isinstance(P, tuple) else (P,), Q if isinstance(Q, tuple) else (Q,)):
+            # the same rows (the order within a variable does not matter)
+            rows_a = np.column_stack((a.C, a.d))
+            rows_b = np.column_stack((b.C, b.d))
+            np.testing.assert_allclose(np.sort(rows_a, axis=0), np.sort(rows_b, axis=0))
+    assert stacked.velocity is None and intersection([]) == ConstraintSet()

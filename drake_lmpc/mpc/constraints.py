@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-__all__ = ["ConstraintSet", "Polyhedron", "recoverable"]
+__all__ = ["ConstraintSet", "Polyhedron", "intersection", "recoverable"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -143,6 +143,30 @@ class ConstraintSet:
                     for k in range(n)
                 )
         return ConstraintSet(**merged)
+
+
+def intersection(sets) -> ConstraintSet:
+    """The variable-wise intersection of several constraint sets (5.73–5.76): the rows of
+    each variable stacked once (per-step tuples are intersected pairwise)."""
+    sets = list(sets)
+    if not sets:
+        return ConstraintSet()
+    merged = {}
+    tupled = []
+    for f in fields(ConstraintSet):
+        values = [v for v in (getattr(c, f.name) for c in sets) if v is not None]
+        if len(values) <= 1:
+            merged[f.name] = values[0] if values else None
+        elif all(isinstance(v, Polyhedron) for v in values):
+            merged[f.name] = values[0].intersect(*values[1:])
+        else:
+            tupled.append(f.name)
+    out = ConstraintSet(**merged)
+    for name in tupled:  # rare (a relaxed per-step set): the pairwise rule
+        for c in sets:
+            if getattr(c, name) is not None:
+                out = out.intersect(ConstraintSet(**{name: getattr(c, name)}))
+    return out
 
 
 def recoverable(P: Polyhedron, y0: np.ndarray, decrease: np.ndarray):

@@ -32,7 +32,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ..mpc.constraints import ConstraintSet
+from ..mpc.constraints import ConstraintSet, intersection
 from ..robot import NQ, PandaDynamics
 from .base import ConstraintSource, Measurement
 from .human import nearest_human_distance
@@ -171,10 +171,7 @@ class WorkspaceAnalyzer(LeafSystem):
             output.set_value(_NO_CONSTRAINTS)
             return
         m = self.measurement(context)
-        sets = ConstraintSet()
-        for s in self.active_sources(context):
-            sets = sets.intersect(s.constraints(m))
-        output.set_value(sets)
+        output.set_value(intersection(s.constraints(m) for s in self.active_sources(context)))
 
     def _calc_status(self, context, output: BasicVector):
         counts = context.get_discrete_state(self._counts).get_value()

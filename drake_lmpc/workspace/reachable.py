@@ -37,7 +37,7 @@ import numpy as np
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from ..robot import FRANKA_LIMITS, KEPT_LOWER, KEPT_UPPER, FrankaLimits, shrunk_joint_bounds
 from .base import Measurement
-from .polytopes import zonotope_hrep
+from .capacity import capacity_hrep
 
 __all__ = [
     "KEPT_LOWER",
@@ -142,5 +142,6 @@ class ReachableSet:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         lo, hi = reachable_interval(m.q, self.q_lo, self.q_hi)
-        # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias.
-        return ConstraintSet(pose=Polyhedron(*zonotope_hrep(m.J, lo, hi, tol=self.tol)))
+        # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias; its facet normals are those
+        # of the twist capacity of the same J (computed once per tick, capacity_hrep)
+        return ConstraintSet(pose=Polyhedron(*capacity_hrep(m.J, lo, hi, tol=self.tol)))
