@@ -196,14 +196,17 @@ def _prune(sets, box: Polyhedron | None):
     if isinstance(sets, tuple):  # per step: keep the tuple's length
         return tuple(_prune(P, box) or _one_row(P) for P in sets)
     u, lo = box.d[:n], -box.d[n:]
-    with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
-        reach = np.nan_to_num(np.maximum(sets.C * u, sets.C * lo), nan=0.0).sum(axis=1)
+    if np.isfinite(u).all() and np.isfinite(lo).all():
+        reach = np.maximum(sets.C * u, sets.C * lo).sum(axis=1)
+    else:
+        with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
+            reach = np.nan_to_num(np.maximum(sets.C * u, sets.C * lo), nan=0.0).sum(axis=1)
     keep = reach > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
     if keep.all():
         return sets
     if not keep.any():
         return None
-    return Polyhedron(sets.C[keep], sets.d[keep])
+    return Polyhedron._of_valid(sets.C[keep], sets.d[keep])
 
 
 def _one_row(P: Polyhedron) -> Polyhedron:

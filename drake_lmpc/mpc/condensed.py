@@ -259,7 +259,7 @@ class CondensedQp:
                 Gs.append(P.C[keep] @ M[k])
                 ds.append(P.d[keep] - P.C[keep] @ c[k])
             G, hi = np.vstack(Gs), np.concatenate(ds)
-            scale = np.linalg.norm(G, axis=1)
+            scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
             scale[scale == 0.0] = 1.0
             return G / scale[:, None], hi / scale, scale
         P: Polyhedron = sets
@@ -271,7 +271,7 @@ class CondensedQp:
             keep = np.isfinite(P.d)
             C = P.C[keep]
             G = np.matmul(C, M).reshape(-1, self.h * self.nu)
-            scale = np.linalg.norm(G, axis=1)
+            scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
             scale[scale == 0.0] = 1.0
             hit = (P, C, P.d[keep], G / scale[:, None], scale)
             if len(self._row_cache) > 64:

@@ -41,6 +41,16 @@ class Polyhedron:
         object.__setattr__(self, "C", C)
         object.__setattr__(self, "d", d)
 
+    @classmethod
+    def _of_valid(cls, C: np.ndarray, d: np.ndarray) -> Polyhedron:
+        """Rows taken from polyhedra already validated (stacked, selected): no checks."""
+        P = object.__new__(cls)
+        C.setflags(write=False)
+        d.setflags(write=False)
+        object.__setattr__(P, "C", C)
+        object.__setattr__(P, "d", d)
+        return P
+
     @property
     def dim(self) -> int:
         return self.C.shape[1]
@@ -72,7 +82,7 @@ class Polyhedron:
         for o in others:
             if o.dim != self.dim:
                 raise ValueError(f"cannot intersect polyhedra of dimension {self.dim} and {o.dim}")
-        return Polyhedron(
+        return Polyhedron._of_valid(
             np.vstack([self.C, *(o.C for o in others)]),
             np.concatenate([self.d, *(o.d for o in others)]),
         )
