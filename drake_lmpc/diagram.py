@@ -214,6 +214,23 @@ def _common(builder, plant, model, mpc_system, sources, max_humans, dyn):
     return sensor, analyzer
 
 
+def _add_scene(builder, meshcat, mpc, sensor, analyzer, c):
+    """The target, horizon, humans and polytopes drawn next to the robot."""
+    from .viz import add_scene  # viz sits on top of the library: imported only to draw
+
+    add_scene(
+        builder,
+        meshcat,
+        target_pose="target_pose",
+        ee_pose=sensor.GetOutputPort("ee_pose"),
+        horizon=mpc.GetOutputPort("horizon"),
+        constraints=analyzer.GetOutputPort("constraints"),
+        human_positions="human_positions",
+        max_humans=c.max_humans,
+        sources=c.workspace_sources,
+    )
+
+
 def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
     """The ch. 4–5 cascade: TangentSpaceMPC → TSIDController → Panda, at 1 kHz."""
     c = config if config is not None else CascadeConfig()
@@ -224,7 +241,9 @@ def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
     )
     dyn = PandaDynamics()
     tsid = builder.AddNamedSystem("TSIDController", TSIDController(c.tsid, dynamics=dyn))
-    _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
+    sensor, analyzer = _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
+    if meshcat is not None:
+        _add_scene(builder, meshcat, mpc, sensor, analyzer, c)
     state = plant.get_state_output_port(model.model_instance)
     builder.Connect(state, tsid.GetInputPort("state"))
     for name in ("desired_pose", "desired_twist", "desired_acceleration"):
@@ -253,7 +272,9 @@ def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=
     )
     dyn = PandaDynamics()
     ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik, dynamics=dyn))
-    _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
+    sensor, analyzer = _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
+    if meshcat is not None:
+        _add_scene(builder, meshcat, mpc, sensor, analyzer, c)
     # the joint loop's model: a continuous copy of the Panda
     ctrl_plant, _ = make_panda_plant(0.0)
     kp = np.full(NQ, c.joint_kp)
