@@ -234,37 +234,20 @@ def _add_study(commands) -> None:
     poly.set_defaults(handler=_run_study_position_polytopes)
 
 
-def _run_moving_target(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from drake_lmpc.scenarios.moving_target import (
-        MovingTargetScenario,
-        run_moving_target,
-        text_progress,
-    )
+# --------------------------------------------------------------------------- run
 
-    out = _output_dir(args, parser)
-    full = MovingTargetScenario().duration_s
-    duration = args.duration
-    if duration is not None and duration > full:
-        print(
-            f"--duration {duration:g} s is longer than the experiment; running its {full:g} s",
-            file=sys.stderr,
-        )
-        duration = None
-    total = full if duration is None else duration
-    metrics = run_moving_target(
-        out,
-        duration=duration,
-        seed=args.seed,
-        progress=text_progress(total, sys.stderr),
-        scenario=MovingTargetScenario(hold_model=args.hold),
-    )
-    print(
-        f"moving-target experiment ({metrics['duration_s']:g} s simulated, seed "
-        f"{metrics['seed']}, hold model {args.hold}, realtime factor "
-        f"{metrics['realtime_factor']:.2f}, {metrics['runtime_s']:.0f} s wall) written to {out}:"
-    )
-    for name in ("metrics.json", "fig_4_5.png", "fig_4_5_static.png"):
-        print(f"  {out / name}")
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    return value
+
+
+def _print_moving_target(metrics: dict) -> None:
     for p in metrics["phases"]:
         tr = p.get("tracking_error_mm_outside_hold", p["tracking_error_mm"])
         where = " outside the hold" if "tracking_error_mm_outside_hold" in p else ""
@@ -275,111 +258,323 @@ def _run_moving_target(args: argparse.Namespace, parser: argparse.ArgumentParser
             f"planned-limit excess {p['planned_limit_violation']:.1e}, torque ratio "
             f"{p['max_torque_ratio']:.2f}, MPC failures {p['mpc_failures']}"
         )
-    aims = metrics["aims"]
-    missed = [k for k, v in aims.items() if k != "all_met" and not v["met"]]
-    print("  aims: " + ("all met" if not missed else "missed: " + ", ".join(missed)))
+
+
+def _print_requests(name: str, summary: dict) -> None:
+    def fmt(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    print(
+        f"  {name}: reached {summary['reached']}/{summary['requests']} targets, slowest in "
+        f"{fmt(summary['max_reach_time_s'], '.3g')} s, worst final error "
+        f"{fmt(summary['max_final_error_mm'], '.3g')} mm / "
+        f"{fmt(summary['max_final_error_rad'], '.3g')} rad, peak twist / bound "
+        f"{fmt(summary['peak_twist_ratio'], '.3f')} (planned "
+        f"{fmt(summary['peak_planned_twist_ratio'], '.3f')})"
+    )
+
+
+def _print_summary(name: str, metrics: dict) -> None:
+    if name == "moving-target":
+        _print_moving_target(metrics)
+    elif name == "back-and-forth":
+        for variant, v in metrics["variants"].items():
+            _print_requests(variant, v["summary"])
+    elif name == "velocity-cascade":
+        _print_requests("targets", metrics["summary"])
+    aims = metrics.get("aims")
+    if isinstance(aims, dict):
+        missed = [k for k, v in aims.items() if k != "all_met" and not _met(v)]
+        print("  aims: " + ("all met" if not missed else "missed: " + ", ".join(missed)))
+
+
+def _met(v) -> bool:
+    return bool(v.get("met", True)) if isinstance(v, dict) else bool(v)
+
+
+def _wait_for_viewer(meshcat) -> None:
+    """Keep a live Meshcat open after the run until the user presses Enter (on a terminal)."""
+    if not sys.stdin.isatty():
+        return
+    try:
+        input(f"Meshcat still at {meshcat.web_url()}; press Enter to quit. ")
+    except (EOFError, KeyboardInterrupt):
+        pass
+
+
+def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.config import ConfigError
+    from drake_lmpc.runner import SCENARIOS, run_scenario, scenario_defaults
+
+    name = args.scenario
+    spec = SCENARIOS[name]
+    out = Path(args.out if args.out is not None else Path("results") / name).resolve()
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out {args.out}: exists and is not a directory")
+    try:
+        scenario = scenario_defaults(name, args.config)
+    except ConfigError as e:
+        print(f"drake-lmpc run {name}: --config {e}", file=sys.stderr)
+        return 2
+    options = {k: getattr(args, k) for k in spec.options if getattr(args, k, None) is not None}
+    meshcat = None
+    if args.meshcat or name == "interactive":
+        from drake_lmpc.viz import make_meshcat
+
+        meshcat = make_meshcat()
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    if name == "moving-target" and args.duration is not None:
+        if args.duration > scenario.duration_s:
+            print(
+                f"--duration {args.duration:g} s is longer than the experiment; running its "
+                f"{scenario.duration_s:g} s",
+                file=sys.stderr,
+            )
+    result = run_scenario(
+        name,
+        out,
+        scenario=scenario,
+        config_file=args.config,
+        duration=args.duration,
+        meshcat=meshcat,
+        realtime=args.realtime,
+        options=options,
+    )
+    m = result.metrics
+    extra = ""
+    if m.get("realtime_factor") is not None:
+        extra = f", realtime factor {m['realtime_factor']:.2f}"
+    print(
+        f"{name} ({spec.figure}; {m['run']['wall_time_s']:.0f} s wall{extra}) written to "
+        f"{result.out}:"
+    )
+    for path in result.files:
+        print(f"  {path}")
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    _print_summary(name, m)
+    if args.meshcat and meshcat is not None:
+        _wait_for_viewer(meshcat)
     return 0
 
 
 def _add_run(commands) -> None:
+    from drake_lmpc.runner import SCENARIOS
+
     run = commands.add_parser(
         "run",
-        help="run a closed-loop experiment of the thesis in simulation",
-        description="Simulate a closed-loop experiment of the thesis (headless) and write "
-        "its results.",
+        help="run a scenario of the thesis in simulation",
+        description="Simulate a scenario of the thesis (headless unless --meshcat) and write "
+        "metrics.json, its figures, diagram.svg and replay.html into --out.",
     )
-    experiments = run.add_subparsers(dest="experiment", metavar="EXPERIMENT", required=True)
-    moving = experiments.add_parser(
-        "moving-target",
-        help="reach a static, a slowly moving and an operator-held brick (section 4.4, Fig 4.5)",
-        description=(
-            "The chapter-4 experiment: the cascade (MPC h = 5, T = 150 ms, Table 4.2; TSID, "
-            "Table 4.1) drives the simulated Panda from home to a static brick, a slowly "
-            "moving brick, and a brick moved by an operator who holds the robot for 2 s; "
-            "write metrics.json, fig_4_5.png and fig_4_5_static.png."
-        ),
-    )
-    moving.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
-    moving.add_argument(
-        "--duration",
-        type=_positive_float,
-        default=None,
-        metavar="S",
-        help="simulate only the first S seconds, cutting the phases in order (default: all 24 s)",
-    )
-    moving.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        metavar="N",
-        help="seed of the operator's random path (default: 0)",
-    )
-    moving.add_argument(
-        "--hold",
-        choices=("force", "grip"),
-        default="force",
-        help="how the operator holds the robot for 2 s: a prescribed 15 N force, ramped "
-        "(default), or a hand gripping the end effector where it is (spring-damper, at most "
-        "20 N)",
-    )
-    moving.set_defaults(handler=_run_moving_target)
-    for name, (module, function, helptext) in _CH5_EXPERIMENTS.items():
-        sub = experiments.add_parser(name, help=helptext, description=helptext)
-        sub.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    experiments = run.add_subparsers(dest="scenario", metavar="SCENARIO", required=True)
+    for name, spec in SCENARIOS.items():
+        sub = experiments.add_parser(
+            name,
+            help=f"{spec.summary} ({spec.figure})",
+            description=f"{spec.summary} ({spec.figure}). Configure it with --config FILE: a "
+            f"YAML mapping of {spec.dataclass.rpartition(':')[2]} fields.",
+        )
+        sub.add_argument(
+            "--out",
+            type=Path,
+            default=None,
+            metavar="DIR",
+            help=f"output directory (default: results/{name})",
+        )
         sub.add_argument(
             "--duration",
             type=_positive_float,
             default=None,
             metavar="S",
-            help="simulate only the first S seconds (default: the whole experiment)",
+            help="simulate only the first S seconds (default: the whole scenario)",
         )
-        sub.set_defaults(handler=_run_experiment, experiment_module=module, function=function)
+        sub.add_argument(
+            "--config",
+            type=Path,
+            default=None,
+            metavar="FILE",
+            help="YAML file of scenario fields; unknown keys, wrong types and out-of-range "
+            "values are refused",
+        )
+        sub.add_argument(
+            "--meshcat",
+            action="store_true",
+            help="draw into a live Meshcat (its URL is printed) and keep it open at the end",
+        )
+        sub.add_argument(
+            "--realtime",
+            type=_nonnegative_float,
+            default=None,
+            metavar="R",
+            help="pace the simulation at R x real time (default: as fast as possible; "
+            "interactive: 1)",
+        )
+        if "seed" in spec.options:
+            sub.add_argument(
+                "--seed",
+                type=int,
+                default=None,
+                metavar="N",
+                help="seed of the operator's random path (default: 0)",
+            )
+        if "hold" in spec.options:
+            sub.add_argument(
+                "--hold",
+                choices=("force", "grip"),
+                default=None,
+                help="how the operator holds the robot for 2 s: a prescribed 15 N force, "
+                "ramped (the default), or a hand gripping the end effector where it is "
+                "(spring-damper, at most 20 N); overrides hold_model of --config",
+            )
+        if "cascade" in spec.options:
+            sub.add_argument(
+                "--cascade",
+                choices=("ch4", "ch3"),
+                default=None,
+                help="ch4: acceleration MPC + TSID at 1 kHz (default); ch3: velocity MPC at "
+                "50 Hz + IK",
+            )
+        module, function = spec.entry_point
+        sub.set_defaults(handler=_run_scenario, experiment_module=module, function=function)
 
 
-# name -> (module, function, help): the chapter-3 and chapter-5 workspace experiments
-_CH5_EXPERIMENTS = {
-    "velocity-modulation": (
-        "drake_lmpc.scenarios.velocity_modulation",
-        "run_velocity_modulation",
-        "cycle through four poses while a human walks up to the robot and away; the twist "
-        "bound follows (3.52) (section 3.4, Fig 3.9)",
-    ),
-    "joint-bounds": (
-        "drake_lmpc.scenarios.joint_bounds",
-        "run_joint_bounds",
-        "motionless planning near the joint limits with and without the reachable set, and "
-        "back and forth with R_q = 0.6 then 1 (section 5.4.6, Figs 5.11-5.12)",
-    ),
-    "joint-velocity-modulation": (
-        "drake_lmpc.scenarios.joint_velocity_modulation",
-        "run_joint_velocity_modulation",
-        "back and forth with and without re-orientation while R_qd steps 1, 0.5, 0.25, 1 "
-        "(section 5.4.7, Figs 5.13-5.14)",
-    ),
-}
+# --------------------------------------------------------------------------- list, graph
 
 
-def _run_experiment(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    import importlib
-    import json
+def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.runner import SCENARIOS
 
-    out = _output_dir(args, parser)
-    run = getattr(importlib.import_module(args.experiment_module), args.function)
-    metrics = run(out, duration=args.duration)
-    print(f"{args.experiment} experiment written to {out}:")
-    for path in sorted(out.glob("*")):
-        print(f"  {path}")
-    aims = metrics.get("aims")
-    if isinstance(aims, dict):
-        missed = [k for k, v in aims.items() if k != "all_met" and not _met(v)]
-        print("  aims: " + ("all met" if not missed else "missed: " + ", ".join(missed)))
-    else:
-        print("  metrics: " + json.dumps({k: metrics[k] for k in list(metrics)[:4]}, default=str))
+    width = max(len(n) for n in SCENARIOS)
+    for name, spec in SCENARIOS.items():
+        print(f"{name:<{width}}  {spec.summary} [{spec.figure}]")
     return 0
 
 
-def _met(v) -> bool:
-    return bool(v.get("met", True)) if isinstance(v, dict) else bool(v)
+def _add_list(commands) -> None:
+    p = commands.add_parser(
+        "list",
+        help="list the scenarios of 'run' and 'graph'",
+        description="List every scenario, one a line: name, what it shows, thesis figure.",
+    )
+    p.set_defaults(handler=_list)
+
+
+def _graph(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.config import ConfigError
+    from drake_lmpc.runner import GraphvizError, build_diagram, scenario_defaults, write_graph
+
+    try:
+        scenario = scenario_defaults(args.scenario, args.config)
+    except ConfigError as e:
+        print(f"drake-lmpc graph {args.scenario}: --config {e}", file=sys.stderr)
+        return 2
+    try:
+        path = write_graph(build_diagram(args.scenario, scenario), args.out, args.format)
+    except GraphvizError as e:
+        print(f"drake-lmpc graph: {e}", file=sys.stderr)
+        return 1
+    print(f"{args.scenario} diagram ({args.format or path.suffix.lstrip('.')}) written to {path}")
+    return 0
+
+
+def _add_graph(commands) -> None:
+    from drake_lmpc.runner import GRAPH_FORMATS, SCENARIOS
+
+    p = commands.add_parser(
+        "graph",
+        help="write a scenario's Drake diagram as Graphviz dot, SVG or PNG",
+        description="Build the diagram that a scenario simulates and write "
+        "Diagram.GetGraphvizString(), as dot text or rendered by Graphviz's dot.",
+    )
+    p.add_argument("scenario", choices=list(SCENARIOS), metavar="SCENARIO")
+    p.add_argument(
+        "--format",
+        choices=GRAPH_FORMATS,
+        default=None,
+        help="dot (text), svg or png (need Graphviz's dot); default: from --out's suffix",
+    )
+    p.add_argument("--out", required=True, type=Path, metavar="FILE", help="output file")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE", help="scenario YAML")
+    p.set_defaults(handler=_graph)
+
+
+# --------------------------------------------------------------------------- bench
+
+# name -> the quick settings `drake-lmpc bench NAME` passes (--full: the script's defaults)
+BENCHMARKS = {
+    "mpc_solve": ["--quick"],
+    "closed_loop": [
+        "--duration",
+        "0.5",
+        "--repeats",
+        "1",
+        "--backends",
+        "daqp",
+        "--tsid-backends",
+        "daqp",
+    ],
+    "polytopes": ["--calls", "300"],
+}
+
+
+def _benchmarks_dir() -> Path | None:
+    """``benchmarks/`` of the source checkout: next to the package, or in the current
+    directory (it is not installed with the wheel)."""
+    here = Path(__file__).resolve().parent.parent / "benchmarks"
+    for d in (here, Path.cwd() / "benchmarks"):
+        if all((d / f"{n}.py").is_file() for n in BENCHMARKS):
+            return d
+    return None
+
+
+def _doc_line(path: Path) -> str:
+    import ast
+
+    doc = ast.get_docstring(ast.parse(path.read_text())) or ""
+    return doc.strip().splitlines()[0] if doc.strip() else ""
+
+
+def _bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import subprocess
+
+    d = _benchmarks_dir()
+    if d is None:
+        print(
+            "drake-lmpc bench: benchmarks/ not found; it ships with the source checkout, not "
+            "the installed package: run from a clone of the repository (its root or with the "
+            "package installed from it in editable mode, pip install -e .)",
+            file=sys.stderr,
+        )
+        return 2
+    if args.name is None:
+        width = max(len(n) for n in BENCHMARKS)
+        for name in BENCHMARKS:
+            print(f"{name:<{width}}  {_doc_line(d / f'{name}.py')}")
+        print(f"(scripts in {d}; drake-lmpc bench NAME runs one with quick settings)")
+        return 0
+    extra = list(args.extra)
+    if extra[:1] == ["--"]:
+        extra = extra[1:]
+    cmd = [sys.executable, str(d / f"{args.name}.py")]
+    cmd += extra if args.full or extra else BENCHMARKS[args.name]
+    print("running " + " ".join(cmd), file=sys.stderr, flush=True)
+    return subprocess.run(cmd).returncode
+
+
+def _add_bench(commands) -> None:
+    p = commands.add_parser(
+        "bench",
+        help="list the benchmarks, or run one (quick settings by default)",
+        description="Run benchmarks/NAME.py from the source checkout with quick settings "
+        f"({'; '.join(f'{n}: ' + ' '.join(a) for n, a in BENCHMARKS.items())}); --full uses "
+        "the script's own defaults and arguments after NAME are passed to it instead. "
+        "Without NAME, list them.",
+    )
+    p.add_argument("name", nargs="?", choices=list(BENCHMARKS), metavar="NAME")
+    p.add_argument("--full", action="store_true", help="the benchmark's full default run")
+    p.add_argument("extra", nargs=argparse.REMAINDER, help="arguments for the benchmark")
+    p.set_defaults(handler=_bench)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -389,8 +584,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Linear MPC on SE(3) for collaborative robots, on Drake.",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    _add_study(commands)
+    _add_list(commands)
     _add_run(commands)
+    _add_graph(commands)
+    _add_bench(commands)
+    _add_study(commands)
     return parser
 
 

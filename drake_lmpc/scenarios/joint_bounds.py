@@ -256,7 +256,7 @@ def _motionless_metrics(log, X_t) -> dict:
 # --------------------------------------------------------------------------- part (b)
 
 
-def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None):
+def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, meshcat=None):
     from dataclasses import replace
 
     from pydrake.math import RigidTransform
@@ -274,7 +274,7 @@ def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None):
     q0 = mid_range_q()
     sources = (ReachableSet(), TwistCapacity(), AccelerationCapacity())
     cfg = CascadeConfig(q0=q0, tsid=replace(_chapter4_tsid(), q_reg=q0), workspace_sources=sources)
-    diagram = build_cascade(cfg)
+    diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 
     def target(t):
@@ -305,10 +305,12 @@ def run_joint_bounds(
     duration: float | None = None,
     progress: Callable[[float], None] | None = None,
     scenario: JointBoundsScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Run parts (a) and (b) of §5.4.6, write ``metrics.json`` and the two figures to
     ``out_dir``; return the metrics. ``duration`` shortens part (b) (and part (a) to at
-    most that long); ``progress`` is called with part (b)'s simulated time."""
+    most that long); ``progress`` is called with part (b)'s simulated time; ``meshcat``
+    draws part (b)."""
     from drake_lmpc.robot import FRANKA_LIMITS
 
     started = time.perf_counter()
@@ -326,7 +328,7 @@ def run_joint_bounds(
         log_a, X_t, cfg_a = _motionless(s, plan_s, with_rs)
         runs_a[key] = (log_a, _motionless_metrics(log_a, X_t))
     # (b) back and forth with R_q = 0.6 then 1
-    log, poses, cfg, R_q = _back_and_forth(s, total, progress)
+    log, poses, cfg, R_q = _back_and_forth(s, total, progress, meshcat)
     low = log.t < s.switch_s
     exc = shrunk_range_excursion(log.q[low], s.R_q_low)
     worst = float(exc.max()) if exc.size else 0.0

@@ -106,6 +106,7 @@ def run_variant(
     duration: float,
     progress=None,
     mpc=None,
+    meshcat=None,
 ):
     """Simulate one variant for ``duration`` s; return ``(log, R_qd(t), config)``."""
     from pydrake.math import RigidTransform
@@ -120,7 +121,7 @@ def run_variant(
         mpc=mpc if mpc is not None else chapter5_mpc(),
         workspace_sources=(TwistCapacity(), AccelerationCapacity()),
     )
-    diagram = build_cascade(cfg)
+    diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 
     def target(t):
@@ -188,10 +189,11 @@ def run_joint_velocity_modulation(
     duration: float | None = None,
     progress: Callable[[float], None] | None = None,
     scenario: VelocityModulationScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Run each variant, write ``metrics.json`` and one figure per variant to ``out_dir``;
     return the metrics. ``duration`` shortens each variant; ``progress`` gets the
-    simulated time summed over the variants."""
+    simulated time summed over the variants; ``meshcat`` draws the first variant."""
     started = time.perf_counter()
     s = scenario if scenario is not None else VelocityModulationScenario()
     if duration is not None and not (math.isfinite(duration) and duration > 0):
@@ -213,7 +215,7 @@ def run_joint_velocity_modulation(
     }
     for k, variant in enumerate(s.variants):
         prog = None if progress is None else (lambda t, k=k: progress(k * total + t))
-        log, R_qd, cfg = run_variant(s, variant, total, prog)
+        log, R_qd, cfg = run_variant(s, variant, total, prog, meshcat=meshcat if k == 0 else None)
         segs = segment_metrics(log, s)
         el, ea = log.target_error()
         metrics["variants"][variant] = {

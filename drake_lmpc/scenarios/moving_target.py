@@ -706,6 +706,7 @@ def run_moving_target(
     config=None,
     progress: Callable[[float], None] | None = None,
     scenario: MovingTargetScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Simulate the §4.4 experiment and write ``metrics.json``, ``fig_4_5.png`` and
     ``fig_4_5_static.png`` to ``out_dir``; return the metrics.
@@ -713,7 +714,7 @@ def run_moving_target(
     ``duration`` shortens the run (:func:`phases_for`); ``seed`` draws the operator's
     path; ``config`` is a :class:`~drake_lmpc.diagram.CascadeConfig` (default: the
     chapter-4 cascade); ``progress`` is called with the simulated time (see
-    :func:`text_progress`).
+    :func:`text_progress`); ``meshcat`` (a ``pydrake.geometry.Meshcat``) draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -733,7 +734,7 @@ def run_moving_target(
     # the target before the switch, and the orientation the brick's are placed from
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     brick = BrickTrajectory(X_home, s, seed)
-    diagram = build_cascade(cfg)
+    diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
     if s.hold_model == "grip":
         operator = OperatorGrip(s, diagram, sim.get_mutable_context())

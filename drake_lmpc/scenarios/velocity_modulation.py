@@ -218,7 +218,7 @@ def _modulation(s: VelocityModulationScenario, v_max):
     return HumanVelocityModulation(d_m=s.d_m, d_M=s.d_M, V_m=s.V_m, V_M=V_M)
 
 
-def _build(cascade: str, modulation):
+def _build(cascade: str, modulation, meshcat=None):
     from drake_lmpc.diagram import (
         CascadeConfig,
         VelocityCascadeConfig,
@@ -228,9 +228,9 @@ def _build(cascade: str, modulation):
 
     if cascade == "ch4":
         cfg = CascadeConfig(workspace_sources=(modulation,), max_humans=1)
-        return cfg, build_cascade(cfg)
+        return cfg, build_cascade(cfg, meshcat=meshcat)
     cfg = VelocityCascadeConfig(workspace_sources=(modulation,), max_humans=1)
-    return cfg, build_velocity_cascade(cfg)
+    return cfg, build_velocity_cascade(cfg, meshcat=meshcat)
 
 
 # --------------------------------------------------------------------------- metrics
@@ -388,6 +388,7 @@ def run_velocity_modulation(
     cascade: str = "ch4",
     progress: Callable[[float], None] | None = None,
     scenario: VelocityModulationScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Simulate the §3.4 experiment and write ``metrics.json`` and ``fig_3_9.png`` to
     ``out_dir``; return the metrics.
@@ -395,7 +396,8 @@ def run_velocity_modulation(
     ``duration`` (s) shortens the run (default: the whole scenario, two approaches);
     ``seed`` is recorded only (the scenario is deterministic); ``cascade``: ``"ch4"``
     (acceleration MPC + TSID at 1 kHz, default) or ``"ch3"`` (velocity MPC at 50 Hz + IK);
-    ``progress`` is called with the simulated time (see :func:`text_progress`).
+    ``progress`` is called with the simulated time (see :func:`text_progress`);
+    ``meshcat`` (a ``pydrake.geometry.Meshcat``) draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -417,7 +419,7 @@ def run_velocity_modulation(
     out.mkdir(parents=True, exist_ok=True)
 
     modulation = _modulation(s, MpcConfig().v_max)
-    cfg, diagram = _build(cascade, modulation)
+    cfg, diagram = _build(cascade, modulation, meshcat)
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     targets = TargetCycle(X_home, s)
     sim = Simulator(diagram)

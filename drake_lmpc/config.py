@@ -1,0 +1,193 @@
+"""Scenario configuration files: YAML mappings loaded into the typed scenario dataclasses.
+
+A configuration file is one YAML mapping whose keys are fields of a scenario dataclass
+(e.g. :class:`~drake_lmpc.scenarios.moving_target.MovingTargetScenario`); keys left out
+keep their defaults::
+
+    # moving-target.yaml
+    static_s: 3.0
+    hold_model: grip
+    static_position: [0.45, 0.17, 0.30]
+
+:func:`load_scenario` reads the file with Drake's YAML reader
+(``pydrake.common.yaml.yaml_load_file``, untyped) and converts each value by the field's
+type hint (``float``, ``int``, ``str``, ``bool``, ``tuple``, ``X | None``). A tuple-typed
+field takes a YAML sequence shaped like its default: the same element kinds (numbers,
+strings, nested sequences) and, for fixed-size vectors such as positions, the same
+length; fields listed in ``variable_length`` may have any length. The range checks are
+those of the dataclass's own ``__post_init__``. Every refusal is a :class:`ConfigError`
+that names the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from pathlib import Path
+
+__all__ = ["ConfigError", "load_scenario", "scenario_from_mapping"]
+
+
+class ConfigError(ValueError):
+    """A configuration file or value that cannot become the scenario dataclass."""
+
+
+def _kind(value) -> str:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, (int, float)):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, (list, tuple)):
+        return "sequence"
+    if value is None:
+        return "null"
+    return type(value).__name__
+
+
+def _describe(default) -> str:
+    """A human description of the shape of ``default`` (a tuple field's default)."""
+    if isinstance(default, tuple):
+        if not default:
+            return "a sequence"
+        inner = _describe(default[0])
+        return f"a sequence of {len(default)} × {inner}"
+    return {"number": "number", "string": "string", "bool": "boolean"}.get(
+        _kind(default), _kind(default)
+    )
+
+
+def _to_tuple(key: str, value, default, fixed_length: bool):
+    """``value`` (a YAML sequence) as a tuple shaped like ``default``."""
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{key}: expected a sequence, got {_kind(value)} {value!r}")
+    if fixed_length and default and len(value) != len(default):
+        raise ConfigError(
+            f"{key}: expected {len(default)} elements ({_describe(default)}), got {len(value)}"
+        )
+    # the element shape: the default's first element (a variable-length field keeps its kind)
+    proto = default[0] if default else None
+    out = []
+    for i, item in enumerate(value):
+        where = f"{key}[{i}]"
+        like = default[i] if (fixed_length and default and i < len(default)) else proto
+        if like is None:
+            out.append(_plain(where, item))
+        elif isinstance(like, tuple):
+            out.append(_to_tuple(where, item, like, fixed_length=True))
+        elif isinstance(like, bool):
+            out.append(_scalar(where, item, bool))
+        elif isinstance(like, (int, float)):
+            out.append(_scalar(where, item, float))
+        elif isinstance(like, str):
+            out.append(_scalar(where, item, str))
+        else:
+            out.append(_plain(where, item))
+    return tuple(out)
+
+
+def _plain(key: str, value):
+    if isinstance(value, list):
+        return tuple(_plain(f"{key}[{i}]", v) for i, v in enumerate(value))
+    if isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a value or a sequence, got a mapping")
+    return value
+
+
+def _scalar(key: str, value, typ):
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key}: expected a boolean (true/false), got {value!r}")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key}: expected an integer, got {_kind(value)} {value!r}")
+        return value
+    if typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}: expected a number, got {_kind(value)} {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+        return float(value)
+    if typ is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key}: expected a string, got {_kind(value)} {value!r}")
+        return value
+    raise ConfigError(f"{key}: fields of type {typ!r} cannot be set from a file")
+
+
+def _convert(key: str, value, hint, default, variable_length: frozenset):
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        if value is None:
+            if type(None) in args:
+                return None
+            raise ConfigError(f"{key}: may not be null")
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1:
+            return _convert(key, value, rest[0], default, variable_length)
+        errors = []
+        for a in rest:
+            try:
+                return _convert(key, value, a, default, variable_length)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError("; ".join(errors))
+    if hint is tuple or origin is tuple:
+        proto = default if isinstance(default, tuple) else ()
+        return _to_tuple(key, value, proto, fixed_length=key not in variable_length)
+    if value is None:
+        raise ConfigError(f"{key}: may not be null (expected {_describe(default)})")
+    if hint in (bool, int, float, str):
+        return _scalar(key, value, hint)
+    raise ConfigError(f"{key}: fields of type {hint!r} cannot be set from a file")
+
+
+def scenario_from_mapping(cls, data, *, variable_length=(), source: str = "configuration"):
+    """An instance of the dataclass ``cls`` from ``data`` (a mapping of field names)."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(
+            f"{source}: expected a mapping of {cls.__name__} fields, got {_kind(data)}"
+        )
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = typing.get_type_hints(cls)
+    var = frozenset(variable_length)
+    values = {}
+    for key, value in data.items():
+        if key not in fields:
+            allowed = ", ".join(sorted(fields))
+            raise ConfigError(
+                f"{source}: unknown key {key!r} for {cls.__name__}; allowed keys: {allowed}"
+            )
+        f = fields[key]
+        default = f.default if f.default is not dataclasses.MISSING else None
+        if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            default = f.default_factory()  # type: ignore[misc]
+        try:
+            values[key] = _convert(key, value, hints[key], default, var)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as e:  # the dataclass's own range checks
+        raise ConfigError(f"{source}: {e}") from None
+
+
+def load_scenario(cls, path, *, variable_length=()):
+    """Load the YAML file ``path`` into the scenario dataclass ``cls`` (see the module doc)."""
+    from pydrake.common.yaml import yaml_load_file
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{path}: no such configuration file")
+    try:
+        data = yaml_load_file(str(p))
+    except Exception as e:  # YAML syntax errors come from PyYAML under different types
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    return scenario_from_mapping(cls, data, variable_length=variable_length, source=str(path))

@@ -1,0 +1,212 @@
+"""Back and forth between two poses on the chapter-4 cascade (thesis §5.4.7, Fig 5.13).
+
+The motion of the joint-velocity experiments of §5.4.7 without the modulation: the Panda
+starts at home (pose ``A``, the home TCP pose) and the target alternates ``B, A, B, …``,
+each held ``hold_s`` seconds, for ``moves`` requests. Two variants, as in the thesis:
+``translation`` (``B`` is ``A`` moved by ``displacement``, Fig 5.13) and
+``reorientation`` (``B`` is also turned by the world rotation vector ``rotation``,
+Fig 5.14's motion). The cascade is :func:`drake_lmpc.diagram.build_cascade` with the
+MPC's Cartesian limits from Table 5.3 and T = 100 ms (Table 5.2), as the thesis's ch. 5
+experiments (``limits="table_5_3"``, default) or Table 4.2's (``"table_4_2"``); with
+``capacity_sets`` the analyzer also feeds the twist and acceleration capacity polytopes
+(5.15, 5.91).
+
+Metrics per variant (:mod:`drake_lmpc.scenarios.target_sequence`): per request the reach
+time (within ``reach_tol_m`` and ``reach_tol_rad``), the final errors and the peak
+measured and planned twist over the MPC's bounds; their worst values; MPC failures.
+
+Figures: ``fig_5_13_back_and_forth_translation.png`` and
+``fig_5_13_back_and_forth_reorientation.png``: target errors and twists against bounds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
+
+__all__ = [
+    "LIMITS",
+    "VARIANTS",
+    "BackAndForthScenario",
+    "cascade_config",
+    "poses",
+    "run_back_and_forth",
+]
+
+VARIANTS = ("translation", "reorientation")
+LIMITS = ("table_5_3", "table_4_2")
+
+
+@dataclass(frozen=True)
+class BackAndForthScenario:
+    """Two poses, how long each is requested and how often (see the module doc).
+
+    ``displacement`` (m) and ``rotation`` (rad, a world rotation vector applied to the
+    home orientation, reorientation variant only) define ``B`` from the home pose ``A``.
+    """
+
+    hold_s: float = 2.0
+    moves: int = 4
+    displacement: tuple = (0.0, 0.3, -0.1)
+    rotation: tuple = (0.0, 0.0, 0.6)
+    variants: tuple = VARIANTS
+    limits: str = "table_5_3"
+    capacity_sets: bool = False
+    reach_tol_m: float = 2e-3
+    reach_tol_rad: float = 0.01
+
+    def __post_init__(self):
+        for name in ("hold_s", "reach_tol_m", "reach_tol_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if isinstance(self.moves, bool) or not isinstance(self.moves, int) or self.moves < 1:
+            raise ValueError(f"moves must be an integer >= 1, got {self.moves!r}")
+        for name in ("displacement", "rotation"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f"{name} must be a finite 3-vector, got {getattr(self, name)!r}")
+        if float(np.linalg.norm(self.displacement)) > 0.5:
+            raise ValueError(
+                f"displacement must be at most 0.5 m long (within reach), got {self.displacement!r}"
+            )
+        if float(np.linalg.norm(self.rotation)) > math.pi / 2:
+            raise ValueError(f"rotation must be at most pi/2 rad, got {self.rotation!r}")
+        if not self.variants or any(v not in VARIANTS for v in self.variants):
+            raise ValueError(f"variants must be a non-empty subset of {VARIANTS}")
+        if self.limits not in LIMITS:
+            raise ValueError(f"limits must be one of {LIMITS}, got {self.limits!r}")
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated seconds per variant."""
+        return self.hold_s * self.moves
+
+    def requests(self, variant: str, duration: float | None = None) -> list[Request]:
+        end = self.duration_s if duration is None else min(duration, self.duration_s)
+        A, B = poses(self, variant)
+        out = []
+        for k in range(self.moves):
+            a = k * self.hold_s
+            if a >= end:
+                break
+            label, X = ("B", B) if k % 2 == 0 else ("A", A)
+            out.append(Request(label, a, min(a + self.hold_s, end), X))
+        return out
+
+
+def poses(s: BackAndForthScenario, variant: str) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (the home TCP pose) and ``B`` as 4×4 arrays."""
+    from drake_lmpc import lie
+    from drake_lmpc.robot import HOME_Q, PandaKinematics
+
+    A = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
+    B = A.copy()
+    B[:3, 3] += np.asarray(s.displacement, dtype=float)
+    if variant == "reorientation":
+        B[:3, :3] = lie.so3_exp(np.asarray(s.rotation, dtype=float)) @ A[:3, :3]
+    return A, B
+
+
+def cascade_config(s: BackAndForthScenario):
+    """The :class:`~drake_lmpc.diagram.CascadeConfig` of this scenario."""
+    from drake_lmpc.diagram import CascadeConfig, _chapter4_mpc
+    from drake_lmpc.robot import FRANKA_LIMITS as L
+    from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
+
+    mpc = _chapter4_mpc()
+    if s.limits == "table_5_3":
+        mpc = replace(mpc, step_duration=0.1, v_max=L.v_max6, a_max=L.a_max6, j_max=L.j_max6)
+    sources = (TwistCapacity(), AccelerationCapacity()) if s.capacity_sets else ()
+    return CascadeConfig(mpc=mpc, workspace_sources=sources)
+
+
+def _run_variant(s, variant, duration, progress, meshcat):
+    from pydrake.math import RigidTransform
+    from pydrake.systems.analysis import Simulator
+
+    from drake_lmpc.diagram import build_cascade
+    from drake_lmpc.runs import simulate
+
+    A, B = (RigidTransform(X) for X in poses(s, variant))
+    cfg = cascade_config(s)
+    diagram = build_cascade(cfg, meshcat=meshcat)
+
+    def target(t):
+        return B if int(t / s.hold_s) % 2 == 0 else A
+
+    log = simulate(diagram, duration, target, simulator=Simulator(diagram), progress=progress)
+    return log, cfg
+
+
+def run_back_and_forth(
+    out_dir,
+    *,
+    duration: float | None = None,
+    progress: Callable[[float], None] | None = None,
+    scenario: BackAndForthScenario | None = None,
+    meshcat=None,
+) -> dict:
+    """Run each variant for ``duration`` s (default: ``hold_s · moves``), write
+    ``metrics.json`` and one figure per variant to ``out_dir``; return the metrics.
+    ``progress`` gets the simulated time summed over the variants; ``meshcat`` (if any)
+    shows the first variant."""
+    from drake_lmpc.mpc import STATUS_FIELDS
+
+    started = time.perf_counter()
+    s = scenario if scenario is not None else BackAndForthScenario()
+    if duration is not None and not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
+    total = s.duration_s if duration is None else min(float(duration), s.duration_s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {
+        "experiment": "back-and-forth",
+        "thesis": "section 5.4.7, Fig 5.13 (translation) and Fig 5.14 (re-orientation) motions",
+        "duration_s": float(total),
+        "variants": {},
+        "scenario": asdict(s),
+    }
+    for k, variant in enumerate(s.variants):
+        requests = s.requests(variant, total)
+        prog = None if progress is None else (lambda t, k=k: progress(k * total + t))
+        log, cfg = _run_variant(s, variant, total, prog, meshcat if k == 0 else None)
+        reqs = request_metrics(log, requests, cfg.mpc.v_max, s.reach_tol_m, s.reach_tol_rad)
+        fails = log.mpc_status[:, STATUS_FIELDS.index("total_failures")]
+        metrics["variants"][variant] = {
+            "requests": reqs,
+            "summary": summary(reqs),
+            "mpc_failures": int(fails[-1]) if fails.size else 0,
+            "realtime_factor": float(log.realtime_factor),
+        }
+        plot_requests(
+            out / f"fig_5_13_back_and_forth_{variant}.png",
+            log,
+            requests,
+            cfg.mpc.v_max,
+            f"Back and forth ({variant}), §5.4.7 (Fig 5.13): every {s.hold_s:g} s, "
+            f"limits {s.limits.replace('_', ' ')}",
+        )
+    c = cfg.mpc
+    metrics["config"] = {
+        "mpc": {
+            "horizon_steps": c.horizon_steps,
+            "step_duration_s": c.step_duration,
+            "v_max": [float(v) for v in np.asarray(c.v_max)],
+            "a_max": [float(v) for v in np.asarray(c.a_max)],
+            "j_max": None if c.j_max is None else [float(v) for v in np.asarray(c.j_max)],
+            "limits_source": "Table 5.3" if s.limits == "table_5_3" else "Table 4.2",
+        },
+        "workspace_sources": [type(x).__name__ for x in cfg.workspace_sources],
+    }
+    metrics["runtime_s"] = time.perf_counter() - started
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
