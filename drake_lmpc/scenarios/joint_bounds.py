@@ -96,6 +96,20 @@ class JointBoundsScenario:
         for t in (*self.stage1_targets, *self.stage2_targets):
             if t not in ("A", "B"):
                 raise ValueError(f"targets must be 'A' or 'B', got {t!r}")
+        from drake_lmpc.robot import FRANKA_LIMITS as L
+
+        for name in ("q_A", "q_B", "q_near"):
+            q = np.asarray(getattr(self, name), dtype=float)
+            if q.shape != (7,) or not np.isfinite(q).all():
+                raise ValueError(
+                    f"{name} must be 7 finite joint angles, got {getattr(self, name)!r}"
+                )
+            if (q < L.q_min).any() or (q > L.q_max).any():
+                raise ValueError(
+                    f"{name} must lie within the joint limits (Table 5.4) "
+                    f"[{', '.join(f'{a:.4g}' for a in L.q_min)}] .. "
+                    f"[{', '.join(f'{b:.4g}' for b in L.q_max)}], got {q.tolist()}"
+                )
 
     @property
     def switch_s(self) -> float:

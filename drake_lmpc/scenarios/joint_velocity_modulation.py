@@ -69,6 +69,14 @@ class VelocityModulationScenario:
         for v in self.variants:
             if v not in VARIANTS:
                 raise ValueError(f"variants must be among {VARIANTS}, got {v!r}")
+        if not self.variants:
+            raise ValueError(f"variants must name at least one of {VARIANTS}")
+        if not self.segment_s > 0:
+            raise ValueError(f"segment_s must be > 0, got {self.segment_s!r}")
+        for name in ("displacement", "rotation"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f"{name} must be a finite 3-vector, got {getattr(self, name)!r}")
 
     @property
     def duration_s(self) -> float:

@@ -190,6 +190,39 @@ class MovingTargetScenario:
             raise ValueError(f"slow_move_at_s must be 0 <= a < b <= slow_s, got {(a, b)}")
         if 2 * self.operator_ramp_s + self.operator_rest_s > self.operator_s:
             raise ValueError("operator ramps and rest must fit in operator_s")
+        for name in (
+            "operator_speed",
+            "operator_turn_rate",
+            "operator_reach",
+            "operator_turn",
+            "grip_stiffness",
+            "grip_damping",
+            "grip_rot_stiffness",
+            "grip_rot_damping",
+            "grip_max_force",
+            "grip_max_torque",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        for name in ("operator_ramp_s", "operator_rest_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not (isinstance(self.operator_harmonics, int) and self.operator_harmonics >= 1):
+            raise ValueError(
+                f"operator_harmonics must be an integer >= 1, got {self.operator_harmonics!r}"
+            )
+        lo, hi = self.operator_frequencies
+        if not (0 < lo <= hi < math.inf):
+            raise ValueError(
+                f"operator_frequencies must be (low, high) rad/s with 0 < low <= high, "
+                f"got {self.operator_frequencies!r}"
+            )
+        for name in ("static_position", "slow_position", "hold_force"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f"{name} must be a finite 3-vector, got {getattr(self, name)!r}")
 
     @property
     def phases(self) -> tuple[Phase, ...]:

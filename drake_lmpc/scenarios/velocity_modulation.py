@@ -136,6 +136,33 @@ class VelocityModulationScenario:
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
         if not 0 <= self.d_near < self.d_far:
             raise ValueError("need 0 <= d_near < d_far")
+        if not (0 < self.d_m < self.d_M < math.inf):
+            raise ValueError(f"need 0 < d_m < d_M (m), got d_m={self.d_m!r}, d_M={self.d_M!r}")
+        for name in ("V_m", "thesis_V_M"):
+            v = getattr(self, name)
+            if len(v) != 2 or not all(math.isfinite(x) and x > 0 for x in v):
+                raise ValueError(f"{name} must be (linear, angular) bounds > 0, got {v!r}")
+        if not (isinstance(self.approaches, int) and self.approaches >= 0):
+            raise ValueError(f"approaches must be an integer >= 0, got {self.approaches!r}")
+        for name in ("braking_s", "tracking_lag_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        for name in ("reach_tol_m", "reach_tol_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        u = np.asarray(self.direction, dtype=float)
+        if u.shape != (3,) or not np.isfinite(u).all() or np.linalg.norm(u) < 1e-9:
+            raise ValueError(f"direction must be a non-zero 3-vector, got {self.direction!r}")
+        if self.constant_distance is not None and not (
+            math.isfinite(self.constant_distance) and self.constant_distance >= 0
+        ):
+            raise ValueError(
+                f"constant_distance must be None or >= 0 m, got {self.constant_distance!r}"
+            )
+        if not self.poses:
+            raise ValueError("poses must hold at least one (position, rotation) pair")
 
     @property
     def cycle_s(self) -> float:
