@@ -52,9 +52,7 @@ class VelocityCascadeScenario:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
-        if not (
-            isinstance(self.mpc_period_s, (int, float)) and 1e-3 <= self.mpc_period_s <= 0.1
-        ):
+        if not (isinstance(self.mpc_period_s, (int, float)) and 1e-3 <= self.mpc_period_s <= 0.1):
             raise ValueError(
                 "mpc_period_s must be in [0.001, 0.1] s (1 kHz to 10 Hz), got "
                 f"{self.mpc_period_s!r}"
