@@ -2,23 +2,30 @@
 
 ``drake-lmpc COMMAND ...``; each command registers its own argparse subparser in one
 ``_add_*`` function and sets ``handler`` (called with the parsed arguments and the
-parser, returns the exit status). Heavy imports (pydrake, the studies) happen inside the
-handlers, so ``--help`` stays fast.
+parser, returns the exit status). Heavy imports (pydrake, the scenarios) happen inside
+the handlers, so ``--help`` and ``list`` stay fast. The scenarios and the per-run
+plumbing live in :mod:`drake_lmpc.runner`; configuration files in :mod:`drake_lmpc.config`.
 
 Commands:
 
+- ``list``: every scenario, one a line, with what it shows and its thesis figure.
+- ``run SCENARIO [--duration S] [--meshcat] [--realtime R] [--config FILE] [--out DIR]``:
+  simulate a scenario (headless unless ``--meshcat``; a progress bar on stderr) and write
+  ``metrics.json``, its figures, ``diagram.svg`` and ``replay.html`` into ``DIR``
+  (default ``results/SCENARIO``). ``--config`` is a YAML mapping of the scenario
+  dataclass's fields; ``--realtime R`` paces the simulation at R × real time. Scenario
+  options: ``moving-target --seed N --hold {force,grip}``, ``velocity-modulation
+  --cascade {ch4,ch3}``.
+- ``graph SCENARIO [--format dot|svg|png] --out FILE [--config FILE]``: the scenario's
+  Drake diagram, ``GetGraphvizString()`` as text or rendered by Graphviz ``dot``.
+- ``bench [NAME] [--full] [-- ARGS]``: list the benchmarks of the source checkout's
+  ``benchmarks/`` or run one (quick settings unless ``--full`` or ARGS).
 - ``study me2 --out DIR [--horizon-ms N] [--limits {collaborative,franka}]``: the
   chapter-2 ME2 propagation study (Table 2.1, Figs 2.10–2.11).
 - ``study time-optimality --out DIR [--distance M] [--duration-factor F] [--targets N]``:
   the re-planning MPCs against ruckig, 1-DoF (Fig 3.7) and 6-DoF pose targets.
 - ``study position-mpc-polytopes --out DIR [--seed N]``: one position-MPC horizon under
   zonotope and polyhedral constraints (Figs 5.5–5.7).
-- ``run moving-target --out DIR [--duration S] [--seed N] [--hold {force,grip}]``: the
-  chapter-4 closed-loop experiment (§4.4, Fig 4.5) on the simulated Panda, headless, with
-  a progress bar on stderr.
-- ``run velocity-modulation | joint-bounds | joint-velocity-modulation --out DIR
-  [--duration S]``: the workspace experiments of §3.4 (Fig 3.9) and §5.4.6–5.4.7
-  (Figs 5.11–5.14).
 """
 
 from __future__ import annotations

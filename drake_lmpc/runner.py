@@ -125,9 +125,7 @@ def _run_velocity_modulation(out, s, duration, progress, meshcat, realtime, opti
 
 def _run_plain(ref: str):
     def run(out, s, duration, progress, meshcat, realtime, options):
-        return _resolve(ref)(
-            out, duration=duration, progress=progress, scenario=s, meshcat=meshcat
-        )
+        return _resolve(ref)(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat)
 
     return run
 
@@ -361,8 +359,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         ),
         ScenarioSpec(
             "interactive",
-            "live Meshcat session: sliders for the target, R_q, R_qd, a velocity scale "
-            "and a human",
+            "live Meshcat session: sliders for the target, R_q, R_qd, a velocity scale and a human",
             "ch. 4-5 cascade (Figs 5.3-5.4 drawn live)",
             "drake_lmpc.runner:InteractiveScenario",
             _run_interactive,
@@ -454,10 +451,12 @@ def paced(progress: Callable[[float], None] | None, realtime: float | None):
     (``None`` or 0: as fast as possible) by sleeping until the wall clock catches up."""
     if not realtime:
         return progress
-    start = time.perf_counter()
+    clock: dict = {}  # the wall time at simulated time 0, set by the first call
 
     def fn(t: float) -> None:
-        ahead = t / realtime - (time.perf_counter() - start)
+        now = time.perf_counter()
+        start = clock.setdefault("start", now - t / realtime)
+        ahead = t / realtime - (now - start)
         if ahead > 0:
             time.sleep(ahead)
         if progress is not None:

@@ -1,0 +1,242 @@
+"""The ``drake-lmpc`` command line: list, run (every scenario, briefly), graph, bench and
+YAML scenario configurations, through the CLI entry point ``main``."""
+
+import json
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from drake_lmpc.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# every scenario of the issue; the list is spelled out so a dropped one fails the tests
+SCENARIOS = (
+    "moving-target",
+    "velocity-modulation",
+    "joint-bounds",
+    "joint-velocity-modulation",
+    "back-and-forth",
+    "velocity-cascade",
+    "position-mpc-polytopes",
+    "interactive",
+)
+# the blocks each scenario's diagram must show (the ch. 3 cascade tracks with the IK)
+CH4_BLOCKS = ("TangentSpaceMPC", "TSIDController", "WorkspaceAnalyzer")
+CH3_BLOCKS = ("TangentSpaceMPC", "DiffIKController", "WorkspaceAnalyzer")
+# figures each run must leave (the live session has no thesis figure)
+FIGURES = {
+    "moving-target": {"fig_4_5.png", "fig_4_5_static.png"},
+    "velocity-modulation": {"fig_3_9.png"},
+    "joint-bounds": {"fig_5_11_motionless.png", "fig_5_12_joint_bounds.png"},
+    "joint-velocity-modulation": {"fig_5_13_translation.png", "fig_5_14_reorientation.png"},
+    "back-and-forth": {
+        "fig_5_13_back_and_forth_translation.png",
+        "fig_5_13_back_and_forth_reorientation.png",
+    },
+    "velocity-cascade": {"fig_3_velocity_cascade.png"},
+    "position-mpc-polytopes": {"fig_5_5.png", "fig_5_6.png", "fig_5_7.png"},
+    "interactive": set(),
+}
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _svg_text(path: Path) -> str:
+    """The text of an SVG file, after checking it parses as an <svg> document."""
+    root = ET.parse(path).getroot()
+    assert root.tag.endswith("svg"), root.tag
+    return " ".join(t for t in root.itertext())
+
+
+def test_list_names_every_scenario_with_its_thesis_figure(capsys):
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    names = [line.split()[0] for line in lines]
+    assert names == list(SCENARIOS)
+    by_name = dict(zip(names, lines, strict=True))
+    assert "Fig 4.5" in by_name["moving-target"]
+    assert "Fig 3.9" in by_name["velocity-modulation"]
+    assert "Fig 5.13" in by_name["back-and-forth"]
+    assert "Figs 5.5-5.7" in by_name["position-mpc-polytopes"]
+    for line in lines:
+        assert len(line.split()) > 3  # a description, not just the name
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_every_scenario_runs_briefly_and_leaves_its_results(name, tmp_path, capsys):
+    out = tmp_path / name
+    args = ["run", name, "--duration", "0.2" if name == "moving-target" else "0.3"]
+    if name == "interactive":
+        args += ["--realtime", "0"]  # as fast as possible; the sliders stay at their defaults
+    assert main([*args, "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert str(out) in stdout  # says where the results went
+    files = {p.name for p in out.iterdir()}
+    assert {"metrics.json", "diagram.svg", "replay.html"} <= files
+    assert FIGURES[name] <= files
+    for png in FIGURES[name]:
+        assert (out / png).read_bytes()[:8] == PNG_MAGIC
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["run"]["scenario"] == name
+    assert set(metrics["run"]["files"]) == files
+    if name not in ("position-mpc-polytopes",):
+        assert metrics["duration_s"] == pytest.approx(0.2 if name == "moving-target" else 0.3)
+    text = _svg_text(out / "diagram.svg")
+    for block in CH3_BLOCKS if name == "velocity-cascade" else CH4_BLOCKS:
+        assert block in text
+    html = (out / "replay.html").read_text()
+    assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:500].lower()
+    assert "meshcat" in html.lower()
+
+
+def test_run_keeps_the_existing_scenario_options(tmp_path):
+    out = tmp_path / "grip"
+    args = ["run", "moving-target", "--duration", "0.1", "--hold", "grip", "--seed", "4"]
+    assert main([*args, "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["seed"] == 4
+    assert m["scenario"]["hold_model"] == "grip"
+    assert m["run"]["options"] == {"seed": 4, "hold": "grip"}
+
+
+def test_realtime_paces_the_simulation(tmp_path):
+    out = tmp_path / "paced"
+    assert (
+        main(
+            ["run", "velocity-cascade", "--duration", "0.4", "--realtime", "0.5"]
+            + ["--out", str(out)]
+        )
+        == 0
+    )
+    m = json.loads((out / "metrics.json").read_text())
+    # 0.4 s simulated at half real time take at least 0.8 s of wall time
+    assert m["realtime_factor"] <= 0.52
+    assert m["run"]["realtime"] == 0.5
+
+
+# --------------------------------------------------------------------------- graph
+
+
+def test_graph_svg_is_valid_and_names_the_three_blocks(tmp_path, capsys):
+    out = tmp_path / "cascade.svg"
+    assert main(["graph", "joint-bounds", "--format", "svg", "--out", str(out)]) == 0
+    assert str(out) in capsys.readouterr().out
+    text = _svg_text(out)
+    for block in CH4_BLOCKS:
+        assert block in text
+
+
+def test_graph_dot_writes_the_graphviz_text(tmp_path):
+    out = tmp_path / "cascade.dot"
+    assert main(["graph", "velocity-cascade", "--format", "dot", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert text.lstrip().startswith("digraph")
+    for block in CH3_BLOCKS:
+        assert block in text
+
+
+def test_graph_png_is_an_image(tmp_path):
+    out = tmp_path / "cascade.png"
+    assert main(["graph", "moving-target", "--format", "png", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == PNG_MAGIC
+
+
+# --------------------------------------------------------------------------- config
+
+
+def _yaml(tmp_path, text: str) -> Path:
+    p = tmp_path / "scenario.yaml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("scenario", "text", "expected"),
+    [
+        # unknown key: named, with the allowed ones
+        ("back-and-forth", "hold_s: 1.0\nholds: 2\n", ["'holds'", "allowed keys", "hold_s"]),
+        # wrong type: the key and the expected type
+        ("back-and-forth", "hold_s: long\n", ["hold_s", "expected a number"]),
+        ("moving-target", "operator_harmonics: 2.5\n", ["operator_harmonics", "integer"]),
+        ("velocity-cascade", "targets: 3\n", ["targets", "sequence"]),
+        # wrong shape
+        ("moving-target", "static_position: [0.4, 0.1]\n", ["static_position", "3 elements"]),
+        # out of range: the key and the range, from the dataclass's own check
+        ("back-and-forth", "hold_s: -1\n", ["hold_s", "> 0"]),
+        ("joint-bounds", "R_q_low: 1.5\n", ["R_q_low", "[0, 1]"]),
+        ("velocity-cascade", "mpc_period_s: 0.5\n", ["mpc_period_s", "[0.001, 0.1]"]),
+        ("moving-target", "hold_model: squeeze\n", ["hold_model", "force", "grip"]),
+        ("joint-velocity-modulation", "factors: [1.0, 2.0]\n", ["factors", "[0, 1]"]),
+        # not a mapping at all
+        ("back-and-forth", "- 1\n- 2\n", ["expected a mapping"]),
+    ],
+)
+def test_a_bad_config_is_refused_by_name(scenario, text, expected, tmp_path, capsys):
+    cfg = _yaml(tmp_path, text)
+    out = tmp_path / "out"
+    status = main(["run", scenario, "--config", str(cfg), "--out", str(out)])
+    assert status != 0
+    err = capsys.readouterr().err
+    for word in expected:
+        assert word in err, err
+    assert not (out / "metrics.json").exists()  # refused before anything ran
+
+
+def test_a_bad_config_exits_non_zero_from_the_console(tmp_path):
+    cfg = _yaml(tmp_path, "hold_s: 0\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "drake_lmpc.cli", "graph", "back-and-forth", "--config", str(cfg)]
+        + ["--out", str(tmp_path / "g.svg")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode != 0
+    assert "hold_s must be finite and > 0" in proc.stderr
+
+
+def test_a_valid_config_changes_the_run(tmp_path):
+    cfg = _yaml(
+        tmp_path,
+        "# two targets, 0.2 s each, re-planned at 100 Hz\n"
+        "targets:\n"
+        "  - [[0.45, 0.15, 0.35], [0.2, 0.0, 0.3]]\n"
+        "  - [[0.45, -0.15, 0.35], [-0.2, 0.0, -0.3]]\n"
+        "hold_s: 0.2\n"
+        "mpc_period_s: 0.01\n",
+    )
+    out = tmp_path / "configured"
+    assert main(["run", "velocity-cascade", "--config", str(cfg), "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["scenario"]["hold_s"] == 0.2
+    assert len(m["scenario"]["targets"]) == 2
+    assert m["config"]["mpc_period_s"] == 0.01  # it reached the cascade
+    assert m["duration_s"] == pytest.approx(0.4)  # 2 targets x 0.2 s
+    assert [r["target"] for r in m["requests"]] == ["0", "1"]
+    assert m["run"]["config_file"] == str(cfg.resolve())
+
+
+# --------------------------------------------------------------------------- bench
+
+
+def test_bench_lists_the_benchmarks(capsys):
+    assert main(["bench"]) == 0
+    names = [line.split()[0] for line in capsys.readouterr().out.splitlines()[:3]]
+    assert names == ["mpc_solve", "closed_loop", "polytopes"]
+
+
+def test_bench_runs_a_benchmark_with_given_arguments(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "drake_lmpc.cli", "bench", "polytopes", "--", "--calls", "20"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,  # found next to the package, not in the working directory
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "polytopes.py --calls 20" in proc.stderr
+    assert "zonotope_hrep, 20 calls per cell" in proc.stdout
+    assert "6x7 (J)" in proc.stdout
