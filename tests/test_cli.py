@@ -117,6 +117,15 @@ def test_realtime_paces_the_simulation(tmp_path):
     assert m["run"]["realtime"] == 0.5
 
 
+def test_meshcat_flag_prints_the_live_url_and_still_writes_the_replay(tmp_path, capsys):
+    out = tmp_path / "live"
+    args = ["run", "velocity-cascade", "--duration", "0.1", "--meshcat", "--out", str(out)]
+    assert main(args) == 0  # stdin is not a terminal: it does not wait for the viewer
+    stdout = capsys.readouterr().out
+    assert "Meshcat: http://" in stdout
+    assert (out / "replay.html").stat().st_size > 0
+
+
 # --------------------------------------------------------------------------- graph
 
 
@@ -162,6 +171,7 @@ def _yaml(tmp_path, text: str) -> Path:
         ("back-and-forth", "hold_s: long\n", ["hold_s", "expected a number"]),
         ("moving-target", "operator_harmonics: 2.5\n", ["operator_harmonics", "integer"]),
         ("velocity-cascade", "targets: 3\n", ["targets", "sequence"]),
+        ("back-and-forth", "capacity_sets: 3\n", ["capacity_sets", "boolean"]),
         # wrong shape
         ("moving-target", "static_position: [0.4, 0.1]\n", ["static_position", "3 elements"]),
         # out of range: the key and the range, from the dataclass's own check
