@@ -250,3 +250,41 @@ def test_bench_runs_a_benchmark_with_given_arguments(tmp_path):
     assert "polytopes.py --calls 20" in proc.stderr
     assert "zonotope_hrep, 20 calls per cell" in proc.stdout
     assert "6x7 (J)" in proc.stdout
+
+
+# --------------------------------------------------------------------------- diagrams/
+
+
+DIAGRAM_SCRIPTS = (
+    "velocity_modulation",
+    "moving_target",
+    "joint_bounds",
+    "joint_velocity_modulation",
+    "position_mpc_polytopes",
+    "me2_horizon",
+    "back_and_forth",
+    "velocity_cascade",
+)
+
+
+@pytest.mark.parametrize("name", DIAGRAM_SCRIPTS)
+def test_each_experiment_script_names_its_thesis_figure(name):
+    import ast
+    import re
+
+    path = ROOT / "diagrams" / f"{name}.py"
+    doc = ast.get_docstring(ast.parse(path.read_text()))
+    assert doc and re.search(r"(Figs?|Table) \d\.\d+", doc), doc
+    assert f"python diagrams/{name}.py" in doc  # how to run it
+
+
+@pytest.mark.parametrize("name", ["back_and_forth", "velocity_cascade"])
+def test_new_experiment_scripts_run_their_help(name):
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "diagrams" / f"{name}.py"), "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "--out" in proc.stdout
