@@ -207,6 +207,12 @@ def _triad(meshcat: Meshcat, path: str, length: float, radius: float, opacity: f
         meshcat.SetTransform(f"{path}/{name}", RigidTransform(R, p))
 
 
+def _see_through(meshcat: Meshcat, path: str) -> None:
+    """Let a translucent object not hide what lies inside or behind it (three.js writes
+    the depth of transparent surfaces too: a polytope inside a shell would vanish)."""
+    meshcat.SetProperty(f"{path}/<object>", "material.depthWrite", False)
+
+
 class _Versioned:
     """A shape at ``path`` that changes over a run (see the module docstring, Replays)."""
 
@@ -301,6 +307,8 @@ class MeshcatScene(LeafSystem):
             m.SetObject(f"{base}/body", Sphere(human_radius), _HUMAN_RGBA)
             m.SetObject(f"{base}/d_m", Sphere(d_m), _D_M_RGBA)
             m.SetObject(f"{base}/d_M", Sphere(d_M), _D_MM_RGBA)
+            _see_through(m, f"{base}/d_m")
+            _see_through(m, f"{base}/d_M")
         self._line = _Versioned(m, f"{ROOT}/horizon/line")
         self._twist = _Versioned(m, f"{ROOT}/twist_polytope")
         self._reach = _Versioned(m, f"{ROOT}/reachable_set")
@@ -366,13 +374,14 @@ class MeshcatScene(LeafSystem):
         # body-frame displacements drawn at the end effector, rotated into the world
         W = X_WE.translation()[:, None] + X_WE.rotation().matrix() @ V.T
         rgba = _TWIST_RGBA if versioned is self._twist else _REACH_RGBA
+        faces = np.ascontiguousarray(F.T.astype(np.int32))
+
+        def set_mesh(path):
+            m.SetTriangleMesh(path, np.ascontiguousarray(W), faces, rgba)
+            _see_through(m, path)
+
         versioned.show()
-        versioned.draw(
-            t,
-            lambda path: m.SetTriangleMesh(
-                path, np.ascontiguousarray(W), np.ascontiguousarray(F.T.astype(np.int32)), rgba
-            ),
-        )
+        versioned.draw(t, set_mesh)
 
 
 def _empty_horizon_arrays():
@@ -662,7 +671,7 @@ def build_interactive(meshcat: Meshcat, config=None) -> Diagram:
         builder.Connect(controls.GetOutputPort(name), cascade.GetInputPort(name))
     wrench = builder.AddNamedSystem("NoWrench", ConstantVectorSource(np.zeros(6)))
     builder.Connect(wrench.get_output_port(), cascade.GetInputPort("external_wrench"))
-    for name in ("state", "ee_pose", "mpc_status", "analyzer_status"):
+    for name in ("state", "ee_pose", "constraints", "mpc_status", "analyzer_status"):
         builder.ExportOutput(cascade.GetOutputPort(name), name)
     diagram = builder.Build()
     diagram.set_name("interactive_cascade")

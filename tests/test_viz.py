@@ -1,0 +1,243 @@
+"""Meshcat scene, replay page, live server and sliders, with real Drake, Meshcat and Chromium."""
+
+import base64
+import re
+import shutil
+import subprocess
+import urllib.request
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
+
+from drake_lmpc import viz
+from drake_lmpc.diagram import CascadeConfig, build_cascade
+from drake_lmpc.mpc import MpcConfig, Polyhedron
+from drake_lmpc.robot import HOME_Q, PandaKinematics
+from drake_lmpc.runs import simulate
+from drake_lmpc.workspace import HumanVelocityModulation, ReachableSet, TwistCapacity
+
+CHROMIUM = shutil.which("chromium")
+HUMAN = np.array([0.9, 0.5, 0.6])
+
+
+@pytest.fixture(scope="module")
+def home():
+    return PandaKinematics().ee_pose(HOME_Q)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory, home):
+    """A 0.3 s cascade run with every drawn source active, recorded into replay.html."""
+    meshcat = viz.make_meshcat()
+    sources = (TwistCapacity(), ReachableSet(), HumanVelocityModulation(d_m=0.25, d_M=0.8))
+    diagram = build_cascade(CascadeConfig(workspace_sources=sources), meshcat=meshcat)
+    target = home.multiply(RigidTransform(RollPitchYaw(0.3, -0.2, 0.3), [0.15, 0.2, -0.15]))
+    viz.start_recording(meshcat)
+    log = simulate(diagram, 0.3, target, humans=HUMAN)
+    path = viz.write_replay(meshcat, tmp_path_factory.mktemp("replay") / "replay.html")
+    return meshcat, diagram, log, path
+
+
+def _commands(html: str) -> list[bytes]:
+    """The msgpack commands the static page replays (base64 data URLs)."""
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    return [base64.b64decode(b) for b in blobs]
+
+
+def test_scene_paths_exist_after_a_run(recorded):
+    meshcat, diagram, log, _ = recorded
+    root = viz.ROOT
+    for path in (
+        "target",
+        "horizon/line",
+        "horizon/knot_0",
+        "humans/h0/body",
+        "humans/h0/d_m",
+        "humans/h0/d_M",
+        "twist_polytope",
+        "reachable_set",
+    ):
+        assert meshcat.HasPath(f"{root}/{path}"), path
+    scene = diagram.GetSubsystemByName("MeshcatScene")
+    # initialisation + every 40 ms of 0.3 s; each re-plan and polytope drawn as it changed
+    assert scene.publish_count == 1 + 8
+    assert meshcat.HasPath(f"{root}/horizon/line/v7")
+    assert meshcat.HasPath(f"{root}/twist_polytope/v8")
+    assert not meshcat.HasPath(f"{root}/twist_polytope/v9")
+    assert len(log.horizons) > 8
+
+
+def test_replay_page_is_self_contained_and_holds_the_animation(recorded):
+    *_, path = recorded
+    html = path.read_text(encoding="utf-8")
+    # no script fetched from a server: three.js and meshcat are inline
+    assert not re.search(r"<script[^>]*\bsrc=", html)
+    commands = _commands(html)
+    animation = [c for c in commands if b"set_animation" in c]
+    assert len(animation) == 1
+    for needle in (
+        b"/drake_lmpc/target",
+        b"/drake_lmpc/humans/h0",
+        b"/drake_lmpc/horizon/line/v",
+        b"/drake_lmpc/twist_polytope/v",
+        b"/drake_lmpc/reachable_set/v",
+        b"/drake_lmpc/horizon/knot_0",
+        b"visible",
+    ):
+        assert needle in animation[0], needle
+    # the geometry itself: a triangle mesh for each drawn polytope
+    assert any(b"/drake_lmpc/reachable_set/v0" in c and b"set_object" in c for c in commands)
+    assert any(b"set_target" in c for c in commands)  # the default camera target
+
+
+def _screenshot(html_path, png_path):
+    """An 800×600 PNG of the page after 3 s of virtual time (a private profile each time,
+    so that another Chromium's profile lock cannot block it; one retry after a stall)."""
+    for attempt in range(2):
+        cmd = [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",
+            "--use-gl=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--hide-scrollbars",
+            f"--user-data-dir={png_path.parent / f'profile-{png_path.stem}-{attempt}'}",
+            "--window-size=800,600",
+            "--virtual-time-budget=3000",
+            f"--screenshot={png_path}",
+            html_path.as_uri(),
+        ]
+        try:
+            subprocess.run(cmd, check=True, capture_output=True, timeout=60)
+            break
+        except subprocess.TimeoutExpired:
+            if attempt:
+                raise
+    return imread(png_path)[..., :3]
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (.ci/run does)")
+def test_replay_renders_in_headless_chromium(recorded, tmp_path):
+    *_, path = recorded
+    empty = tmp_path / "empty.html"
+    empty.write_text(viz.make_meshcat().StaticHtml(), encoding="utf-8")
+    shot = _screenshot(path, tmp_path / "replay.png")
+    blank = _screenshot(empty, tmp_path / "empty.png")
+    assert shot.shape == blank.shape == (600, 800, 3)
+    differs = np.abs(shot - blank).max(axis=2) > 0.05
+    # robot, shells and polytopes seen from the default camera cover much of the view
+    assert differs.mean() > 0.2
+    # and the centre of the view is not the background any more
+    assert differs[150:450, 200:600].mean() > 0.3
+
+
+def test_live_server_answers_on_localhost(recorded):
+    meshcat, *_ = recorded
+    with urllib.request.urlopen(meshcat.web_url(), timeout=10) as reply:
+        assert reply.status == 200
+        body = reply.read().decode("utf-8", "replace")
+    assert "<html" in body.lower() and "meshcat" in body.lower()
+
+
+def test_polytope_mesh_of_a_cube_empty_and_flat_sets():
+    P = Polyhedron.symmetric_box([0.1, 0.2, 0.3])
+    V, F = viz.polytope_mesh(P.C, P.d)
+    assert V.shape == (8, 3) and F.shape == (12, 3)
+    assert np.allclose(np.sort(np.abs(V), axis=0), [[0.1, 0.2, 0.3]] * 8)
+    # a box off the origin (the interior point comes from the LP)
+    V, _ = viz.polytope_mesh(P.C, P.d + P.C @ np.array([1.0, 0, 0]))
+    assert np.allclose(V.mean(axis=0), [1.0, 0, 0])
+    assert viz.polytope_mesh(*_box_rows([0.1, 0.2, 0.0])) is None  # flat
+    C, d = _box_rows([0.1, 0.1, 0.1])
+    assert viz.polytope_mesh(np.vstack((C, [1, 0, 0])), np.append(d, -0.2)) is None  # empty
+    with pytest.raises(ValueError, match="clip"):
+        viz.polytope_mesh(C, d, clip=0.0)
+
+
+def _box_rows(bound):
+    P = Polyhedron.symmetric_box(bound)
+    return P.C, P.d
+
+
+def test_linear_part_projects_full_sets_and_cuts_pinned_ones():
+    box6 = Polyhedron.symmetric_box([0.1, 0.2, 0.3, 1.0, 1.0, 1.0])
+    # |x + ω_x| <= 0.05 as well: with ω = 0 (a cut) x <= 0.05; projected, ω_x = −1 allows 0.1
+    shear = Polyhedron([[1, 0, 0, 1, 0, 0], [-1, 0, 0, -1, 0, 0]], [0.05, 0.05])
+    V, _ = viz.polytope_mesh(*viz.linear_part(box6.intersect(shear)))
+    assert V[:, 0].max() == pytest.approx(0.1)
+    assert np.abs(V[:, 1:]).max(axis=0) == pytest.approx([0.2, 0.3])
+    # ω pinned to 0 (translation_only): no interior in 6-D, so the set is cut at ω = 0
+    pinned = Polyhedron.box([-0.1, -0.2, -0.3, 0, 0, 0], [0.1, 0.2, 0.3, 0, 0, 0])
+    V, _ = viz.polytope_mesh(*viz.linear_part(pinned))
+    assert np.allclose(V.max(axis=0), [0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match="dim 2"):
+        viz.linear_part(Polyhedron.symmetric_box([1.0, 1.0]))
+
+
+def test_live_controls_sliders_drive_their_outputs(home):
+    meshcat = viz.make_meshcat()
+    scale = viz.VelocityScale()
+    controls = viz.LiveControls(meshcat, home, period=0.05, velocity_scale=scale)
+    sim = Simulator(controls)
+    sim.Initialize()
+    ctx = controls.GetMyContextFromRoot(sim.get_context())
+
+    def out(name):
+        return controls.GetOutputPort(name).Eval(ctx)
+
+    assert out("R_qd")[0] == 1.0
+    assert np.allclose(out("target_pose").translation(), home.translation(), atol=5e-3)
+    meshcat.SetSliderValue("R_qd", 0.3)
+    meshcat.SetSliderValue("R_q", 0.6)
+    meshcat.SetSliderValue("velocity scale", 0.25)
+    meshcat.SetSliderValue("target x [m]", 0.45)
+    meshcat.SetSliderValue("target yaw [rad]", 0.5)
+    meshcat.SetSliderValue("human y [m]", -1.2)
+    assert out("R_qd")[0] == 1.0  # latched: nothing changes before the next update
+    sim.AdvanceTo(0.051)
+    assert out("R_qd")[0] == pytest.approx(0.3)
+    assert out("R_q")[0] == pytest.approx(0.6)
+    assert out("velocity_scale")[0] == pytest.approx(0.25)
+    assert scale.value == pytest.approx(0.25)
+    X = out("target_pose")
+    assert X.translation()[0] == pytest.approx(0.45)
+    assert RollPitchYaw(X.rotation()).yaw_angle() == pytest.approx(0.5)
+    assert out("human_positions")[1] == pytest.approx(-1.2)
+
+
+def test_interactive_velocity_scale_reaches_the_analyzer():
+    meshcat = viz.make_meshcat()
+    diagram = viz.build_interactive(meshcat)
+    meshcat.SetSliderValue("velocity scale", 0.5)
+    sim = Simulator(diagram)
+    sim.set_target_realtime_rate(0.0)
+    sim.Initialize()
+    sim.AdvanceTo(0.02)
+    twist = diagram.GetOutputPort("constraints").Eval(sim.get_context()).twist
+    twist = twist if isinstance(twist, Polyhedron) else twist[-1]
+    v_max = np.asarray(MpcConfig().v_max, dtype=float)
+    for i in range(6):
+        row = np.zeros(6)
+        row[i] = 1.0
+        hit = np.all(np.isclose(twist.C, row), axis=1)
+        assert np.isclose(twist.d[hit], 0.5 * v_max[i]).any(), i
+    assert meshcat.HasPath(f"{viz.ROOT}/twist_polytope")
+    with pytest.raises(ValueError, match="duration"):
+        viz.run_interactive(meshcat, 0.0)
+
+
+def test_bad_arguments_name_the_argument_and_range(tmp_path):
+    with pytest.raises(ValueError, match=r"port .*\[1024, 65535\]"):
+        viz.make_meshcat(80)
+    with pytest.raises(ValueError, match=r"velocity scale .*\[0, 1\]"):
+        viz.VelocityScale(1.5)
+    meshcat = viz.make_meshcat()
+    with pytest.raises(ValueError, match=r"\.html"):
+        viz.write_replay(meshcat, tmp_path / "replay.txt")
+    with pytest.raises(ValueError, match="d_m < d_M"):
+        viz.MeshcatScene(meshcat, d_m=1.0, d_M=0.5)
