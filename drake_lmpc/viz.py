@@ -218,12 +218,20 @@ class _Versioned:
 
     def __init__(self, meshcat: Meshcat, path: str):
         self.meshcat, self.path, self.n = meshcat, path, 0
+        self.live = False  # a live (unversioned) object exists at path
 
     def draw(self, t: float, setter) -> None:
         m = self.meshcat
         if m not in _RECORDING:
+            if self.n:  # a recording ended: back to one object
+                m.Delete(self.path)
+                self.n = 0
             setter(self.path)
+            self.live = True
             return
+        if self.live:  # drawn live before the recording began: versions replace it
+            m.Delete(self.path)
+            self.live = False
         new = f"{self.path}/v{self.n}"
         setter(new)
         if t > 0:
@@ -237,11 +245,11 @@ class _Versioned:
         m = self.meshcat
         if m in _RECORDING and self.n:
             m.SetProperty(f"{self.path}/v{self.n - 1}", "visible", False, t)
-        elif m not in _RECORDING:
+        elif m not in _RECORDING and self.live:
             m.SetProperty(self.path, "visible", False)
 
     def show(self) -> None:
-        if self.meshcat not in _RECORDING:
+        if self.meshcat not in _RECORDING and self.live:
             self.meshcat.SetProperty(self.path, "visible", True)
 
 

@@ -13,7 +13,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
 from drake_lmpc import viz
-from drake_lmpc.diagram import CascadeConfig, build_cascade
+from drake_lmpc.diagram import CascadeConfig, build_cascade, build_velocity_cascade
 from drake_lmpc.mpc import MpcConfig, Polyhedron
 from drake_lmpc.robot import HOME_Q, PandaKinematics
 from drake_lmpc.runs import simulate
@@ -68,6 +68,20 @@ def test_scene_paths_exist_after_a_run(recorded):
     assert meshcat.HasPath(f"{root}/twist_polytope/v8")
     assert not meshcat.HasPath(f"{root}/twist_polytope/v9")
     assert len(log.horizons) > 8
+
+
+def test_the_velocity_cascade_draws_its_scene_too(home):
+    meshcat = viz.make_meshcat()
+    diagram = build_velocity_cascade(meshcat=meshcat)
+    target = home.multiply(RigidTransform([0.0, 0.1, 0.0]))
+    log = simulate(diagram, 0.05, target)
+    scene = diagram.GetSubsystemByName("MeshcatScene")
+    assert scene.publish_count == 1 + 2  # t = 0 (initialisation and periodic), 0.04
+    for path in ("target", "horizon/line", "horizon/knot_15", "humans/h0/d_M"):
+        assert meshcat.HasPath(f"{viz.ROOT}/{path}"), path
+    # no capacity source configured: nothing drawn there
+    assert not meshcat.HasPath(f"{viz.ROOT}/twist_polytope")
+    assert len(log.horizons) >= 2
 
 
 def test_replay_page_is_self_contained_and_holds_the_animation(recorded):
