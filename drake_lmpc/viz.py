@@ -259,7 +259,9 @@ class MeshcatScene(LeafSystem):
     Input ports: ``target_pose`` and ``ee_pose`` (RigidTransform), ``horizon`` (Horizon),
     ``constraints`` (ConstraintSet; optional), ``human_positions`` (3k, world; only when
     ``max_humans`` > 0, optional). ``d_m``, ``d_M``: the shell radii (3.53).
-    ``polytope_dt``: the factor of Figs. 5.3/5.4. Publishing only; no state, no outputs.
+    ``polytope_dt``: the factor of Figs. 5.3/5.4. The polytopes follow the end effector
+    at every publish; their shapes (≈ 7 ms each: vertices of a 6-D polytope) are
+    recomputed every ``polytope_period``. Publishing only; no state, no outputs.
     Transforms are sent with the context time so that a Meshcat recording animates them.
     """
 
@@ -272,6 +274,7 @@ class MeshcatScene(LeafSystem):
         d_M: float = 1.0,
         human_radius: float = 0.12,
         polytope_dt: float = DT_VISUAL,
+        polytope_period: float = 0.2,
     ):
         super().__init__()
         if not isinstance(meshcat, Meshcat):
@@ -282,6 +285,7 @@ class MeshcatScene(LeafSystem):
             ("period", period),
             ("human_radius", human_radius),
             ("polytope_dt", polytope_dt),
+            ("polytope_period", polytope_period),
         ):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
@@ -290,6 +294,8 @@ class MeshcatScene(LeafSystem):
         self.meshcat = meshcat
         self.max_humans = max_humans
         self.polytope_dt = float(polytope_dt)
+        self.polytope_period = float(polytope_period)
+        self._shapes_time = -math.inf
         self.publish_count = 0
         self.publish_seconds = 0.0  # wall time spent drawing, for measurements
         rt = AbstractValue.Make(RigidTransform())
@@ -339,10 +345,17 @@ class MeshcatScene(LeafSystem):
                 m.SetProperty(path, "visible", visible, t)
                 if visible:
                     m.SetTransform(path, RigidTransform(p), t)
-        sets = self._constraints.Eval(context) if self._constraints.HasValue(context) else None
-        for name, versioned in (("twist", self._twist), ("pose", self._reach)):
-            P = _pick(getattr(sets, name)) if sets is not None else None
-            self._draw_polytope(versioned, P, X_WE, t)
+        if t - self._shapes_time >= self.polytope_period - 1e-9:
+            self._shapes_time = t
+            sets = None
+            if self._constraints.HasValue(context):
+                sets = self._constraints.Eval(context)
+            for name, versioned in (("twist", self._twist), ("pose", self._reach)):
+                P = _pick(getattr(sets, name)) if sets is not None else None
+                self._draw_polytope(versioned, P, t)
+        for versioned in (self._twist, self._reach):
+            if versioned.live or versioned.n:
+                m.SetTransform(versioned.path, X_WE, t)  # body-frame shapes follow the EE
         self.publish_count += 1
         self.publish_seconds += time.perf_counter() - wall
         return EventStatus.Succeeded()
@@ -367,7 +380,7 @@ class MeshcatScene(LeafSystem):
         pts = np.ascontiguousarray(poses[:, :3, 3].T)
         self._line.draw(t, lambda path: m.SetLine(path, pts, 3.0, _HORIZON_RGBA))
 
-    def _draw_polytope(self, versioned: _Versioned, P, X_WE, t):
+    def _draw_polytope(self, versioned: _Versioned, P, t):
         m = self.meshcat
         mesh = None
         if P is not None and P.dim in (3, 6):
@@ -379,13 +392,13 @@ class MeshcatScene(LeafSystem):
             versioned.hide(t)
             return
         V, F = mesh
-        # body-frame displacements drawn at the end effector, rotated into the world
-        W = X_WE.translation()[:, None] + X_WE.rotation().matrix() @ V.T
+        # body-frame displacements; the parent path holds X_WE
+        W = np.ascontiguousarray(V.T)
         rgba = _TWIST_RGBA if versioned is self._twist else _REACH_RGBA
         faces = np.ascontiguousarray(F.T.astype(np.int32))
 
         def set_mesh(path):
-            m.SetTriangleMesh(path, np.ascontiguousarray(W), faces, rgba)
+            m.SetTriangleMesh(path, W, faces, rgba)
             _see_through(m, path)
 
         versioned.show()
@@ -424,17 +437,23 @@ def add_scene(
     max_humans: int = 0,
     sources=(),
     period: float = 0.04,
+    polytope_period: float = 0.2,
 ) -> MeshcatScene:
     """Add a :class:`MeshcatScene` to ``builder`` and connect it.
 
     Each port argument is an ``OutputPort`` of a system in ``builder`` or the name of an
     input already exported by ``builder`` (the scene then reads that exported input).
+    ``period``: the drawing period; ``polytope_period``: how often the polytope shapes
+    are recomputed (see :class:`MeshcatScene`).
     ``sources``: the analyzer's constraint sources (the first HumanVelocityModulation
     gives the shell radii d_m, d_M; else the defaults of (3.53)).
     """
     d_m, d_M = _shell_radii(sources)
     scene = builder.AddNamedSystem(
-        "MeshcatScene", MeshcatScene(meshcat, max_humans, period=period, d_m=d_m, d_M=d_M)
+        "MeshcatScene",
+        MeshcatScene(
+            meshcat, max_humans, period=period, d_m=d_m, d_M=d_M, polytope_period=polytope_period
+        ),
     )
     wiring = [
         ("target_pose", target_pose),

@@ -62,11 +62,13 @@ def test_scene_paths_exist_after_a_run(recorded):
     ):
         assert meshcat.HasPath(f"{root}/{path}"), path
     scene = diagram.GetSubsystemByName("MeshcatScene")
-    # initialisation + every 40 ms of 0.3 s; each re-plan and polytope drawn as it changed
+    # initialisation + every 40 ms of 0.3 s: each drawing of the re-planned horizon is one
+    # version of the line; the polytope shapes are recomputed at t = 0 and 0.2 s
     assert scene.publish_count == 1 + 8
     assert meshcat.HasPath(f"{root}/horizon/line/v7")
-    assert meshcat.HasPath(f"{root}/twist_polytope/v8")
-    assert not meshcat.HasPath(f"{root}/twist_polytope/v9")
+    for name in ("twist_polytope", "reachable_set"):
+        assert meshcat.HasPath(f"{root}/{name}/v1")
+        assert not meshcat.HasPath(f"{root}/{name}/v2")
     assert len(log.horizons) > 8
 
 
