@@ -110,8 +110,12 @@ def test_replay_page_is_self_contained_and_holds_the_animation(recorded):
 
 
 def _screenshot(html_path, png_path):
-    """An 800×600 PNG of the page after 3 s of virtual time (a private profile each time,
-    so that another Chromium's profile lock cannot block it; one retry after a stall)."""
+    """An 800×600 PNG of the page after 3 s of virtual time.
+
+    Virtual time can stall (it pauses while fetches are pending; the page replays its
+    commands through data-URL fetches), so ``--timeout`` stops the page after 20 s of
+    real time at the latest, and a hung browser is retried once. Each run has its own
+    profile, so another Chromium's profile lock cannot block it."""
     for attempt in range(2):
         cmd = [
             CHROMIUM,
@@ -125,11 +129,12 @@ def _screenshot(html_path, png_path):
             f"--user-data-dir={png_path.parent / f'profile-{png_path.stem}-{attempt}'}",
             "--window-size=800,600",
             "--virtual-time-budget=3000",
+            "--timeout=20000",
             f"--screenshot={png_path}",
             html_path.as_uri(),
         ]
         try:
-            subprocess.run(cmd, check=True, capture_output=True, timeout=60)
+            subprocess.run(cmd, check=True, capture_output=True, timeout=90)
             break
         except subprocess.TimeoutExpired:
             if attempt:
