@@ -96,6 +96,20 @@ class JointBoundsScenario:
         for t in (*self.stage1_targets, *self.stage2_targets):
             if t not in ("A", "B"):
                 raise ValueError(f"targets must be 'A' or 'B', got {t!r}")
+        from drake_lmpc.robot import FRANKA_LIMITS as L
+
+        for name in ("q_A", "q_B", "q_near"):
+            q = np.asarray(getattr(self, name), dtype=float)
+            if q.shape != (7,) or not np.isfinite(q).all():
+                raise ValueError(
+                    f"{name} must be 7 finite joint angles, got {getattr(self, name)!r}"
+                )
+            if (q < L.q_min).any() or (q > L.q_max).any():
+                raise ValueError(
+                    f"{name} must lie within the joint limits (Table 5.4) "
+                    f"[{', '.join(f'{a:.4g}' for a in L.q_min)}] .. "
+                    f"[{', '.join(f'{b:.4g}' for b in L.q_max)}], got {q.tolist()}"
+                )
 
     @property
     def switch_s(self) -> float:
@@ -256,7 +270,7 @@ def _motionless_metrics(log, X_t) -> dict:
 # --------------------------------------------------------------------------- part (b)
 
 
-def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None):
+def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, meshcat=None):
     from dataclasses import replace
 
     from pydrake.math import RigidTransform
@@ -274,7 +288,7 @@ def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None):
     q0 = mid_range_q()
     sources = (ReachableSet(), TwistCapacity(), AccelerationCapacity())
     cfg = CascadeConfig(q0=q0, tsid=replace(_chapter4_tsid(), q_reg=q0), workspace_sources=sources)
-    diagram = build_cascade(cfg)
+    diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 
     def target(t):
@@ -305,10 +319,12 @@ def run_joint_bounds(
     duration: float | None = None,
     progress: Callable[[float], None] | None = None,
     scenario: JointBoundsScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Run parts (a) and (b) of §5.4.6, write ``metrics.json`` and the two figures to
     ``out_dir``; return the metrics. ``duration`` shortens part (b) (and part (a) to at
-    most that long); ``progress`` is called with part (b)'s simulated time."""
+    most that long); ``progress`` is called with part (b)'s simulated time; ``meshcat``
+    draws part (b)."""
     from drake_lmpc.robot import FRANKA_LIMITS
 
     started = time.perf_counter()
@@ -326,7 +342,7 @@ def run_joint_bounds(
         log_a, X_t, cfg_a = _motionless(s, plan_s, with_rs)
         runs_a[key] = (log_a, _motionless_metrics(log_a, X_t))
     # (b) back and forth with R_q = 0.6 then 1
-    log, poses, cfg, R_q = _back_and_forth(s, total, progress)
+    log, poses, cfg, R_q = _back_and_forth(s, total, progress, meshcat)
     low = log.t < s.switch_s
     exc = shrunk_range_excursion(log.q[low], s.R_q_low)
     worst = float(exc.max()) if exc.size else 0.0

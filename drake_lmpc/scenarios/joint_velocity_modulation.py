@@ -95,6 +95,14 @@ class VelocityModulationScenario:
                 raise ValueError(f"variants must be among {VARIANTS}, got {v!r}")
         if not isinstance(self.nonkernel_limit, bool):
             raise ValueError(f"nonkernel_limit must be True or False, got {self.nonkernel_limit!r}")
+        if not self.variants:
+            raise ValueError(f"variants must name at least one of {VARIANTS}")
+        if not self.segment_s > 0:
+            raise ValueError(f"segment_s must be > 0, got {self.segment_s!r}")
+        for name in ("displacement", "rotation"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f"{name} must be a finite 3-vector, got {getattr(self, name)!r}")
 
     @property
     def duration_s(self) -> float:
@@ -152,6 +160,7 @@ def run_variant(
     duration: float,
     progress=None,
     mpc=None,
+    meshcat=None,
 ):
     """Simulate one variant for ``duration`` s; return ``(log, R_qd(t), config)``."""
     from pydrake.math import RigidTransform
@@ -169,7 +178,7 @@ def run_variant(
         mpc=mpc if mpc is not None else chapter5_mpc(),
         workspace_sources=sources,
     )
-    diagram = build_cascade(cfg)
+    diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 
     if variant == "moving-target":
@@ -245,10 +254,11 @@ def run_joint_velocity_modulation(
     duration: float | None = None,
     progress: Callable[[float], None] | None = None,
     scenario: VelocityModulationScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Run each variant, write ``metrics.json`` and one figure per variant to ``out_dir``;
     return the metrics. ``duration`` shortens each variant; ``progress`` gets the
-    simulated time summed over the variants."""
+    simulated time summed over the variants; ``meshcat`` draws the first variant."""
     started = time.perf_counter()
     s = scenario if scenario is not None else VelocityModulationScenario()
     if duration is not None and not (math.isfinite(duration) and duration > 0):
@@ -271,7 +281,7 @@ def run_joint_velocity_modulation(
     }
     for k, variant in enumerate(s.variants):
         prog = None if progress is None else (lambda t, k=k: progress(k * total + t))
-        log, R_qd, cfg = run_variant(s, variant, total, prog)
+        log, R_qd, cfg = run_variant(s, variant, total, prog, meshcat=meshcat if k == 0 else None)
         segs = segment_metrics(log, s)
         el, ea = log.target_error()
         metrics["variants"][variant] = {

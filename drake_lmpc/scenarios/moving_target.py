@@ -190,6 +190,39 @@ class MovingTargetScenario:
             raise ValueError(f"slow_move_at_s must be 0 <= a < b <= slow_s, got {(a, b)}")
         if 2 * self.operator_ramp_s + self.operator_rest_s > self.operator_s:
             raise ValueError("operator ramps and rest must fit in operator_s")
+        for name in (
+            "operator_speed",
+            "operator_turn_rate",
+            "operator_reach",
+            "operator_turn",
+            "grip_stiffness",
+            "grip_damping",
+            "grip_rot_stiffness",
+            "grip_rot_damping",
+            "grip_max_force",
+            "grip_max_torque",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        for name in ("operator_ramp_s", "operator_rest_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not (isinstance(self.operator_harmonics, int) and self.operator_harmonics >= 1):
+            raise ValueError(
+                f"operator_harmonics must be an integer >= 1, got {self.operator_harmonics!r}"
+            )
+        lo, hi = self.operator_frequencies
+        if not (0 < lo <= hi < math.inf):
+            raise ValueError(
+                f"operator_frequencies must be (low, high) rad/s with 0 < low <= high, "
+                f"got {self.operator_frequencies!r}"
+            )
+        for name in ("static_position", "slow_position", "hold_force"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.isfinite(v).all():
+                raise ValueError(f"{name} must be a finite 3-vector, got {getattr(self, name)!r}")
 
     @property
     def phases(self) -> tuple[Phase, ...]:
@@ -706,6 +739,7 @@ def run_moving_target(
     config=None,
     progress: Callable[[float], None] | None = None,
     scenario: MovingTargetScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Simulate the §4.4 experiment and write ``metrics.json``, ``fig_4_5.png`` and
     ``fig_4_5_static.png`` to ``out_dir``; return the metrics.
@@ -713,7 +747,7 @@ def run_moving_target(
     ``duration`` shortens the run (:func:`phases_for`); ``seed`` draws the operator's
     path; ``config`` is a :class:`~drake_lmpc.diagram.CascadeConfig` (default: the
     chapter-4 cascade); ``progress`` is called with the simulated time (see
-    :func:`text_progress`).
+    :func:`text_progress`); ``meshcat`` (a ``pydrake.geometry.Meshcat``) draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -733,7 +767,7 @@ def run_moving_target(
     # the target before the switch, and the orientation the brick's are placed from
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     brick = BrickTrajectory(X_home, s, seed)
-    diagram = build_cascade(cfg)
+    diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
     if s.hold_model == "grip":
         operator = OperatorGrip(s, diagram, sim.get_mutable_context())

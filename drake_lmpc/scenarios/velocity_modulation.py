@@ -136,6 +136,33 @@ class VelocityModulationScenario:
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
         if not 0 <= self.d_near < self.d_far:
             raise ValueError("need 0 <= d_near < d_far")
+        if not (0 < self.d_m < self.d_M < math.inf):
+            raise ValueError(f"need 0 < d_m < d_M (m), got d_m={self.d_m!r}, d_M={self.d_M!r}")
+        for name in ("V_m", "thesis_V_M"):
+            v = getattr(self, name)
+            if len(v) != 2 or not all(math.isfinite(x) and x > 0 for x in v):
+                raise ValueError(f"{name} must be (linear, angular) bounds > 0, got {v!r}")
+        if not (isinstance(self.approaches, int) and self.approaches >= 0):
+            raise ValueError(f"approaches must be an integer >= 0, got {self.approaches!r}")
+        for name in ("braking_s", "tracking_lag_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        for name in ("reach_tol_m", "reach_tol_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        u = np.asarray(self.direction, dtype=float)
+        if u.shape != (3,) or not np.isfinite(u).all() or np.linalg.norm(u) < 1e-9:
+            raise ValueError(f"direction must be a non-zero 3-vector, got {self.direction!r}")
+        if self.constant_distance is not None and not (
+            math.isfinite(self.constant_distance) and self.constant_distance >= 0
+        ):
+            raise ValueError(
+                f"constant_distance must be None or >= 0 m, got {self.constant_distance!r}"
+            )
+        if not self.poses:
+            raise ValueError("poses must hold at least one (position, rotation) pair")
 
     @property
     def cycle_s(self) -> float:
@@ -218,7 +245,7 @@ def _modulation(s: VelocityModulationScenario, v_max):
     return HumanVelocityModulation(d_m=s.d_m, d_M=s.d_M, V_m=s.V_m, V_M=V_M)
 
 
-def _build(cascade: str, modulation):
+def _build(cascade: str, modulation, meshcat=None):
     from drake_lmpc.diagram import (
         CascadeConfig,
         VelocityCascadeConfig,
@@ -228,9 +255,9 @@ def _build(cascade: str, modulation):
 
     if cascade == "ch4":
         cfg = CascadeConfig(workspace_sources=(modulation,), max_humans=1)
-        return cfg, build_cascade(cfg)
+        return cfg, build_cascade(cfg, meshcat=meshcat)
     cfg = VelocityCascadeConfig(workspace_sources=(modulation,), max_humans=1)
-    return cfg, build_velocity_cascade(cfg)
+    return cfg, build_velocity_cascade(cfg, meshcat=meshcat)
 
 
 # --------------------------------------------------------------------------- metrics
@@ -388,6 +415,7 @@ def run_velocity_modulation(
     cascade: str = "ch4",
     progress: Callable[[float], None] | None = None,
     scenario: VelocityModulationScenario | None = None,
+    meshcat=None,
 ) -> dict:
     """Simulate the §3.4 experiment and write ``metrics.json`` and ``fig_3_9.png`` to
     ``out_dir``; return the metrics.
@@ -395,7 +423,8 @@ def run_velocity_modulation(
     ``duration`` (s) shortens the run (default: the whole scenario, two approaches);
     ``seed`` is recorded only (the scenario is deterministic); ``cascade``: ``"ch4"``
     (acceleration MPC + TSID at 1 kHz, default) or ``"ch3"`` (velocity MPC at 50 Hz + IK);
-    ``progress`` is called with the simulated time (see :func:`text_progress`).
+    ``progress`` is called with the simulated time (see :func:`text_progress`);
+    ``meshcat`` (a ``pydrake.geometry.Meshcat``) draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -417,7 +446,7 @@ def run_velocity_modulation(
     out.mkdir(parents=True, exist_ok=True)
 
     modulation = _modulation(s, MpcConfig().v_max)
-    cfg, diagram = _build(cascade, modulation)
+    cfg, diagram = _build(cascade, modulation, meshcat)
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     targets = TargetCycle(X_home, s)
     sim = Simulator(diagram)
