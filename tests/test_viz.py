@@ -1,9 +1,13 @@
 """Meshcat scene, replay page, live server and sliders, with real Drake, Meshcat and Chromium."""
 
 import base64
+import json
+import os
 import re
+import select
 import shutil
 import subprocess
+import time
 import urllib.request
 
 import numpy as np
@@ -109,14 +113,19 @@ def test_replay_page_is_self_contained_and_holds_the_animation(recorded):
     assert any(b"set_target" in c for c in commands)  # the default camera target
 
 
-def _screenshot(html_path, png_path):
-    """An 800×600 PNG of the page after 3 s of virtual time.
+class _DevTools:
+    """Headless Chromium driven over ``--remote-debugging-pipe`` (fds 3 and 4, JSON
+    messages separated by NUL bytes): stdlib only, no browser-automation package."""
 
-    Virtual time can stall (it pauses while fetches are pending; the page replays its
-    commands through data-URL fetches), so ``--timeout`` stops the page after 20 s of
-    real time at the latest, and a hung browser is retried once. Each run has its own
-    profile, so another Chromium's profile lock cannot block it."""
-    for attempt in range(2):
+    def __init__(self, profile):
+        to_r, self._to = os.pipe()
+        self._from, from_w = os.pipe()
+
+        def child():  # the pipe ends at fds 3 and 4, inheritable
+            a, b = os.dup(to_r), os.dup(from_w)
+            os.dup2(a, 3)
+            os.dup2(b, 4)
+
         cmd = [
             CHROMIUM,
             "--headless",
@@ -126,19 +135,87 @@ def _screenshot(html_path, png_path):
             "--disable-gpu",
             "--disable-background-networking",
             "--hide-scrollbars",
-            f"--user-data-dir={png_path.parent / f'profile-{png_path.stem}-{attempt}'}",
-            "--window-size=800,600",
-            "--virtual-time-budget=3000",
-            "--timeout=20000",
-            f"--screenshot={png_path}",
-            html_path.as_uri(),
+            f"--user-data-dir={profile}",
+            "--remote-debugging-pipe",
+            "about:blank",
         ]
+        self.proc = subprocess.Popen(
+            cmd,
+            preexec_fn=child,
+            close_fds=False,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        os.close(to_r)
+        os.close(from_w)
+        self._buf, self._id = b"", 0
+
+    def call(self, method, session=None, **params):
+        self._id += 1
+        msg = {"id": self._id, "method": method, "params": params}
+        if session:
+            msg["sessionId"] = session
+        os.write(self._to, json.dumps(msg).encode() + b"\0")
+        while True:
+            while b"\0" in self._buf:
+                raw, self._buf = self._buf.split(b"\0", 1)
+                reply = json.loads(raw)
+                if reply.get("id") == self._id:
+                    if "error" in reply:
+                        raise RuntimeError(f"{method}: {reply['error']}")
+                    return reply["result"]
+            ready, _, _ = select.select([self._from], [], [], 60)
+            chunk = os.read(self._from, 1 << 20) if ready else b""
+            if not chunk:
+                raise RuntimeError(f"{method}: no answer from chromium")
+            self._buf += chunk
+
+    def close(self):
         try:
-            subprocess.run(cmd, check=True, capture_output=True, timeout=90)
-            break
+            self.call("Browser.close")
+        except RuntimeError:
+            pass
+        try:
+            self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            if attempt:
-                raise
+            self.proc.kill()
+            self.proc.wait()
+        os.close(self._to)
+        os.close(self._from)
+
+
+def _screenshot(html_path, png_path, ready="true", settle=1.5):
+    """An 800×600 PNG of the page, taken ``settle`` s after the JavaScript ``ready`` holds.
+
+    ``--screenshot`` alone fires at the load event, before Meshcat has applied the
+    page's commands (a half-drawn scene); with ``--virtual-time-budget`` Chromium 156
+    stalled in about one run in three once the replay's animation played. Driving it
+    over DevTools lets the test wait for the scene itself."""
+    browser = _DevTools(png_path.parent / f"profile-{png_path.stem}")
+    try:
+        page = browser.call("Target.createTarget", url="about:blank")["targetId"]
+        s = browser.call("Target.attachToTarget", targetId=page, flatten=True)["sessionId"]
+        browser.call(
+            "Emulation.setDeviceMetricsOverride",
+            s,
+            width=800,
+            height=600,
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+        browser.call("Page.navigate", s, url=html_path.as_uri())
+        condition = (
+            f"document.readyState === 'complete' && typeof viewer !== 'undefined' && ({ready})"
+        )
+        deadline = time.monotonic() + 60
+        while not browser.call("Runtime.evaluate", s, expression=condition)["result"].get("value"):
+            assert time.monotonic() < deadline, f"the page never satisfied {ready!r}"
+            time.sleep(0.2)
+        time.sleep(settle)
+        png = browser.call("Page.captureScreenshot", s, format="png")["data"]
+    finally:
+        browser.close()
+    png_path.write_bytes(base64.b64decode(png))
     return imread(png_path)[..., :3]
 
 
@@ -147,7 +224,8 @@ def test_replay_renders_in_headless_chromium(recorded, tmp_path):
     *_, path = recorded
     empty = tmp_path / "empty.html"
     empty.write_text(viz.make_meshcat().StaticHtml(), encoding="utf-8")
-    shot = _screenshot(path, tmp_path / "replay.png")
+    # the animation is among the last commands of the page: wait until it is loaded
+    shot = _screenshot(path, tmp_path / "replay.png", ready="viewer.animator.actions.length > 0")
     blank = _screenshot(empty, tmp_path / "empty.png")
     assert shot.shape == blank.shape == (600, 800, 3)
     differs = np.abs(shot - blank).max(axis=2) > 0.05
@@ -155,6 +233,12 @@ def test_replay_renders_in_headless_chromium(recorded, tmp_path):
     assert differs.mean() > 0.2
     # and the centre of the view is not the background any more
     assert differs[150:450, 200:600].mean() > 0.3
+    # Meshcat's own page is grey; the coloured pixels are the scene's (polytopes, shells,
+    # human, triads): measured 8 % against 0.05 % for the empty page
+    saturation = shot.max(axis=2) - shot.min(axis=2)
+    assert (saturation > 0.15).mean() > 0.03
+    assert ((blank.max(axis=2) - blank.min(axis=2)) > 0.15).mean() < 0.01
+    assert blank.std() > 0.05  # the empty page did render (its gradient and grid)
 
 
 def test_live_server_answers_on_localhost(recorded):
