@@ -216,7 +216,8 @@ def _common(builder, plant, model, mpc_system, sources, max_humans, dyn):
 
 def _add_scene(builder, meshcat, mpc, sensor, analyzer, c):
     """The target, horizon, humans and polytopes drawn next to the robot."""
-    from .viz import add_scene  # viz sits on top of the library: imported only to draw
+    # imported only to draw: viz depends on the mpc types alone, never on this module
+    from .viz import add_scene
 
     add_scene(
         builder,

@@ -143,7 +143,7 @@ def _run_polytopes(out, s, duration, progress, meshcat, realtime, options):
 
 @dataclass(frozen=True)
 class InteractiveScenario:
-    """The live session (:func:`drake_lmpc.viz.run_interactive`): how long it runs and
+    """The live session (:func:`drake_lmpc.interactive.run_interactive`): how long it runs and
     the MPC's re-planning period (10 ms keeps the loop near real time with the default
     sets: TwistCapacity, ReachableSet, HumanVelocityModulation)."""
 
@@ -170,7 +170,7 @@ def _interactive_config(s: InteractiveScenario):
 def _run_interactive(out, s, duration, progress, meshcat, realtime, options):
     import numpy as np
 
-    from drake_lmpc import viz
+    from drake_lmpc import interactive
     from drake_lmpc.mpc import STATUS_FIELDS
 
     total = s.duration_s if duration is None else float(duration)
@@ -180,12 +180,12 @@ def _run_interactive(out, s, duration, progress, meshcat, realtime, options):
         file=sys.stderr,
     )
     wall = time.perf_counter()
-    sim = viz.run_interactive(meshcat, total, realtime=rate, config=_interactive_config(s))
+    sim = interactive.run_interactive(meshcat, total, realtime=rate, config=_interactive_config(s))
     wall = time.perf_counter() - wall
     diagram, ctx = sim.get_system(), sim.get_context()
     X = diagram.GetOutputPort("ee_pose").Eval(ctx)
     status = diagram.GetOutputPort("mpc_status").Eval(ctx)
-    sliders = {n: float(meshcat.GetSliderValue(n)) for n in viz.FACTOR_SLIDERS}
+    sliders = {n: float(meshcat.GetSliderValue(n)) for n in interactive.FACTOR_SLIDERS}
     metrics = {
         "experiment": "interactive",
         "thesis": "ch. 4-5 cascade with Meshcat sliders (R_q, R_qd of §5.4.6-5.4.7, the "
@@ -265,9 +265,9 @@ def _velocity_cascade_diagram(s, options):
 
 
 def _interactive_diagram(s, options):
-    from drake_lmpc import viz
+    from drake_lmpc import interactive, viz
 
-    return viz.build_interactive(viz.make_meshcat(), _interactive_config(s))
+    return interactive.build_interactive(viz.make_meshcat(), _interactive_config(s))
 
 
 # --------------------------------------------------------------------------- the registry

@@ -16,11 +16,10 @@ Everything is drawn under :data:`ROOT` (``/drake_lmpc``) next to the robot that 
   the pose, scaled by 0.15 as in Fig. 5.4.
 
 The math is in plain functions (:func:`polytope_mesh`, :func:`linear_part`,
-:func:`horizon_positions`); :class:`MeshcatScene` and :class:`LiveControls` are thin
-LeafSystems. :func:`add_scene` wires a scene into a builder (``diagram.build_cascade``
-calls it when given a Meshcat); :func:`start_recording` / :func:`write_replay` turn a run
-into a self-contained HTML page; :func:`build_interactive` / :func:`run_interactive` add
-sliders (R_q, R_q̇, a velocity-limit scale, the target pose, a human) for live use.
+:func:`horizon_positions`); :class:`MeshcatScene` is a thin LeafSystem. :func:`add_scene`
+wires a scene into a builder (``diagram.build_cascade`` calls it when given a Meshcat);
+:func:`start_recording` / :func:`write_replay` turn a run into a self-contained HTML
+page. Live sliders on top of a cascade are in :mod:`drake_lmpc.interactive`.
 
 Replays: Meshcat records transforms and properties over time, not geometry. Shapes that
 change during a run (the horizon polyline, the polytopes) are therefore written, while a
@@ -38,10 +37,8 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
@@ -51,17 +48,12 @@ from .mpc.horizon import Horizon
 __all__ = [
     "DT_VISUAL",
     "ROOT",
-    "LiveControls",
     "MeshcatScene",
-    "ScaledTwistBox",
-    "VelocityScale",
     "add_scene",
-    "build_interactive",
     "horizon_positions",
     "linear_part",
     "make_meshcat",
     "polytope_mesh",
-    "run_interactive",
     "start_recording",
     "write_replay",
 ]
@@ -513,211 +505,3 @@ def write_replay(meshcat: Meshcat, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml(), encoding="utf-8")
     return path
-
-
-# --------------------------------------------------------------------------- live mode
-
-
-class VelocityScale:
-    """A shared scale in [0, 1] that :class:`LiveControls` writes and
-    :class:`ScaledTwistBox` reads.
-
-    The analyzer's only run-time inputs are the humans and R_q, R_q̇, so this scale
-    reaches its constraint set through the source object: LiveControls sets ``value`` in
-    its periodic update, and the analyzer, which recomputes its constraints whenever the
-    plant state changes (every step), uses it from the next step on.
-    """
-
-    def __init__(self, value: float = 1.0):
-        self.value = value
-
-    @property
-    def value(self) -> float:
-        return self._value
-
-    @value.setter
-    def value(self, v: float) -> None:
-        v = float(v)
-        if not (0.0 <= v <= 1.0):
-            raise ValueError(f"velocity scale must be in [0, 1], got {v!r}")
-        self._value = v
-
-
-class ScaledTwistBox:
-    """Constraint source: the symmetric box |v_i| <= scale · v_max,i on the body twist.
-
-    ``v_max``: six bounds ``[linear; angular]`` (the MPC's own box, Table 4.2, by default);
-    ``scale``: a :class:`VelocityScale`. At scale 0 the box is the point 0 (standstill).
-    """
-
-    name = "scaled_twist_box"
-
-    def __init__(self, scale: VelocityScale, v_max=None):
-        if not isinstance(scale, VelocityScale):
-            raise TypeError(f"scale must be a VelocityScale, got {type(scale).__name__}")
-        if v_max is None:
-            from .mpc import MpcConfig
-
-            v_max = MpcConfig().v_max
-        v = np.broadcast_to(np.asarray(v_max, dtype=float), (6,)).copy()
-        if not (np.isfinite(v).all() and (v > 0).all()):
-            raise ValueError(f"v_max must be six finite positive bounds, got {v_max!r}")
-        self.scale, self.v_max = scale, v
-
-    def constraints(self, m) -> ConstraintSet:
-        return ConstraintSet(twist=Polyhedron.symmetric_box(self.scale.value * self.v_max))
-
-
-_POSE_SLIDERS = (
-    ("target x [m]", -0.85, 0.85, 0.005),
-    ("target y [m]", -0.85, 0.85, 0.005),
-    ("target z [m]", 0.0, 1.2, 0.005),
-    ("target roll [rad]", -math.pi, math.pi, 0.01),
-    ("target pitch [rad]", -math.pi, math.pi, 0.01),
-    ("target yaw [rad]", -math.pi, math.pi, 0.01),
-)
-_HUMAN_SLIDERS = (
-    ("human x [m]", -2.5, 2.5, 0.01),
-    ("human y [m]", -2.5, 2.5, 0.01),
-    ("human z [m]", 0.0, 2.0, 0.01),
-)
-FACTOR_SLIDERS = ("R_q", "R_qd", "velocity scale")
-
-
-class LiveControls(LeafSystem):
-    """Meshcat sliders → the cascade's inputs, read every ``period`` into discrete state.
-
-    Output ports: ``target_pose`` (RigidTransform from x, y, z, roll, pitch, yaw),
-    ``R_q``, ``R_qd`` (1 each, §5.4.6–5.4.7), ``velocity_scale`` (1; also written to
-    ``velocity_scale`` object, see :class:`VelocityScale`) and, with ``humans=True``,
-    ``human_positions`` (3). Slider values are latched at each update, so outputs change
-    only at update times, as for any sampled input.
-    """
-
-    def __init__(
-        self,
-        meshcat: Meshcat,
-        target: RigidTransform,
-        period: float = 0.05,
-        velocity_scale: VelocityScale | None = None,
-        humans: bool = True,
-        human_position=(1.6, 0.0, 0.9),
-    ):
-        super().__init__()
-        if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
-            raise ValueError(f"period must be finite and > 0 seconds, got {period!r}")
-        self.meshcat = meshcat
-        self.velocity_scale = velocity_scale if velocity_scale is not None else VelocityScale()
-        rpy = RollPitchYaw(target.rotation()).vector()
-        initial = list(target.translation()) + list(rpy)
-        self._names = [n for n, *_ in _POSE_SLIDERS] + list(FACTOR_SLIDERS)
-        for (name, lo, hi, step), v in zip(_POSE_SLIDERS, initial, strict=True):
-            meshcat.AddSlider(name, lo, hi, step, v)
-        for name in ("R_q", "R_qd"):
-            meshcat.AddSlider(name, 0.0, 1.0, 0.01, 1.0)
-        meshcat.AddSlider("velocity scale", 0.0, 1.0, 0.01, self.velocity_scale.value)
-        if humans:
-            for (name, lo, hi, step), v in zip(_HUMAN_SLIDERS, human_position, strict=True):
-                meshcat.AddSlider(name, lo, hi, step, v)
-            self._names += [n for n, *_ in _HUMAN_SLIDERS]
-        self._values = self.DeclareDiscreteState(self._read())
-        self.DeclarePeriodicDiscreteUpdateEvent(float(period), 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
-        s = {self.xd_ticket()}
-        self.DeclareAbstractOutputPort(
-            "target_pose",
-            lambda: AbstractValue.Make(RigidTransform()),
-            self._calc_target,
-            prerequisites_of_calc=s,
-        )
-        for i, name in enumerate(("R_q", "R_qd", "velocity_scale")):
-            self.DeclareVectorOutputPort(name, 1, self._value_calc(6 + i), prerequisites_of_calc=s)
-        if humans:
-            self.DeclareVectorOutputPort(
-                "human_positions",
-                3,
-                lambda ctx, out: out.SetFromVector(self._state(ctx)[9:12]),
-                prerequisites_of_calc=s,
-            )
-
-    def _read(self) -> np.ndarray:
-        return np.array([self.meshcat.GetSliderValue(n) for n in self._names])
-
-    def _state(self, context) -> np.ndarray:
-        return context.get_discrete_state(self._values).get_value()
-
-    def _update(self, context, discrete_state):
-        values = self._read()
-        self.velocity_scale.value = min(max(values[8], 0.0), 1.0)
-        discrete_state.set_value(self._values, values)
-
-    def _value_calc(self, i):
-        return lambda ctx, out: out.SetFromVector(self._state(ctx)[i : i + 1])
-
-    def _calc_target(self, context, output):
-        v = self._state(context)
-        output.set_value(RigidTransform(RollPitchYaw(v[3:6]), v[:3]))
-
-
-def build_interactive(meshcat: Meshcat, config=None) -> Diagram:
-    """The ch. 4–5 cascade with its scene, driven by :class:`LiveControls` sliders.
-
-    ``config``: a :class:`~drake_lmpc.diagram.CascadeConfig` (default: a 10 ms MPC period
-    so that the loop keeps up with real time, and the sources TwistCapacity, ReachableSet
-    and HumanVelocityModulation). A :class:`ScaledTwistBox` driven by the velocity-scale
-    slider is appended to its sources; ``max_humans`` must be 1 (one human slider set).
-    """
-    import dataclasses
-
-    from .diagram import CascadeConfig, build_cascade
-    from .robot import PandaKinematics
-    from .workspace import HumanVelocityModulation, ReachableSet, TwistCapacity
-
-    if config is None:
-        config = CascadeConfig(
-            mpc_period=0.01,
-            workspace_sources=(TwistCapacity(), ReachableSet(), HumanVelocityModulation()),
-        )
-    if not isinstance(config, CascadeConfig):
-        raise TypeError(f"config must be a CascadeConfig or None, got {type(config).__name__}")
-    if config.max_humans != 1:
-        raise ValueError(
-            f"config.max_humans must be 1 for the live controls, got {config.max_humans}"
-        )
-    scale = VelocityScale()
-    config = dataclasses.replace(
-        config, workspace_sources=(*config.workspace_sources, ScaledTwistBox(scale))
-    )
-    builder = DiagramBuilder()
-    cascade = builder.AddNamedSystem("cascade", build_cascade(config, meshcat=meshcat))
-    X0 = PandaKinematics().ee_pose(config.q0)
-    controls = builder.AddNamedSystem(
-        "LiveControls", LiveControls(meshcat, X0, velocity_scale=scale)
-    )
-    for name in ("target_pose", "R_q", "R_qd", "human_positions"):
-        builder.Connect(controls.GetOutputPort(name), cascade.GetInputPort(name))
-    wrench = builder.AddNamedSystem("NoWrench", ConstantVectorSource(np.zeros(6)))
-    builder.Connect(wrench.get_output_port(), cascade.GetInputPort("external_wrench"))
-    for name in ("state", "ee_pose", "constraints", "mpc_status", "analyzer_status"):
-        builder.ExportOutput(cascade.GetOutputPort(name), name)
-    diagram = builder.Build()
-    diagram.set_name("interactive_cascade")
-    return diagram
-
-
-def run_interactive(
-    meshcat: Meshcat, duration: float, realtime: float = 1.0, config=None
-) -> Simulator:
-    """Simulate :func:`build_interactive` for ``duration`` s at ``realtime`` × real time
-    (0 runs as fast as possible). Returns the simulator (its context holds the end)."""
-    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
-    if not (isinstance(realtime, (int, float)) and math.isfinite(realtime) and realtime >= 0):
-        raise ValueError(f"realtime must be finite and >= 0, got {realtime!r}")
-    diagram = build_interactive(meshcat, config)
-    simulator = Simulator(diagram)
-    simulator.set_target_realtime_rate(float(realtime))
-    set_default_camera(meshcat)
-    simulator.Initialize()
-    simulator.AdvanceTo(float(duration))
-    return simulator

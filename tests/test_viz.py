@@ -16,7 +16,7 @@ from matplotlib.image import imread
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
-from drake_lmpc import viz
+from drake_lmpc import interactive, viz
 from drake_lmpc.diagram import CascadeConfig, build_cascade, build_velocity_cascade
 from drake_lmpc.mpc import MpcConfig, Polyhedron
 from drake_lmpc.robot import HOME_Q, PandaKinematics
@@ -286,8 +286,8 @@ def test_linear_part_projects_full_sets_and_cuts_pinned_ones():
 
 def test_live_controls_sliders_drive_their_outputs(home):
     meshcat = viz.make_meshcat()
-    scale = viz.VelocityScale()
-    controls = viz.LiveControls(meshcat, home, period=0.05, velocity_scale=scale)
+    scale = interactive.VelocityScale()
+    controls = interactive.LiveControls(meshcat, home, period=0.05, velocity_scale=scale)
     sim = Simulator(controls)
     sim.Initialize()
     ctx = controls.GetMyContextFromRoot(sim.get_context())
@@ -317,7 +317,7 @@ def test_live_controls_sliders_drive_their_outputs(home):
 
 def test_interactive_velocity_scale_reaches_the_analyzer():
     meshcat = viz.make_meshcat()
-    diagram = viz.build_interactive(meshcat)
+    diagram = interactive.build_interactive(meshcat)
     meshcat.SetSliderValue("velocity scale", 0.5)
     sim = Simulator(diagram)
     sim.set_target_realtime_rate(0.0)
@@ -333,14 +333,14 @@ def test_interactive_velocity_scale_reaches_the_analyzer():
         assert np.isclose(twist.d[hit], 0.5 * v_max[i]).any(), i
     assert meshcat.HasPath(f"{viz.ROOT}/twist_polytope")
     with pytest.raises(ValueError, match="duration"):
-        viz.run_interactive(meshcat, 0.0)
+        interactive.run_interactive(meshcat, 0.0)
 
 
 def test_bad_arguments_name_the_argument_and_range(tmp_path):
     with pytest.raises(ValueError, match=r"port .*\[1024, 65535\]"):
         viz.make_meshcat(80)
     with pytest.raises(ValueError, match=r"velocity scale .*\[0, 1\]"):
-        viz.VelocityScale(1.5)
+        interactive.VelocityScale(1.5)
     meshcat = viz.make_meshcat()
     with pytest.raises(ValueError, match=r"\.html"):
         viz.write_replay(meshcat, tmp_path / "replay.txt")
