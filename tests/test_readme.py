@@ -17,9 +17,21 @@ def _block(marker: str) -> str:
 
 def test_cascade_example_reaches_its_target():
     scope: dict = {}
-    exec(_block("build_cascade"), scope)
+    exec(_block("simulate(build_cascade()"), scope)
     lin, ang = scope["log"].target_error()
     assert lin[-1] < 2e-3 and ang[-1] < 0.01
+
+
+def test_meshcat_example_writes_a_replay_that_holds_the_scene(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(_block("write_replay"), scope)
+    page = (tmp_path / "replay.html").read_text()
+    assert "<html" in page.lower() and len(page) > 100_000  # the meshes and the recording
+    assert scope["m"].HasPath("/drake_lmpc/horizon/line")
+    assert scope["m"].HasPath("/drake_lmpc/twist_polytope")
+    lin, _ = scope["log"].target_error()
+    assert lin[-1] < lin[0]  # it moved towards the target
 
 
 def test_mpc_example_plans_a_valid_horizon():
