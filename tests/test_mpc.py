@@ -502,3 +502,31 @@ def test_velocity_mpc_twist_above_its_set_recovers():
     assert hz.ok, hz.status
     assert abs(hz.twists[0][0] - 0.3) <= config.a_max[0] * 5e-3 + 1e-9
     assert np.all(np.abs(hz.twists[-1]) <= 0.8 + 1e-9)
+
+
+def test_velocity_mpc_rate_bound_is_on_the_command_not_the_measured_twist():
+    """A lagging joint loop carries the measured twist 5 % past the twist box: the rate
+    bound (3.49) from that twist makes the plan infeasible; from the commanded twist
+    (``v_prev``, what TangentSpaceMPC passes) it plans, and its first twist stays within
+    a_max·rate_dt of the command."""
+    from drake_lmpc.mpc import VelocityMPC
+
+    cfg = MpcConfig(
+        horizon_steps=15,
+        step_duration=5e-3,
+        first_step_fraction=1.0,
+        j_max=None,
+        solver=SolverSettings(solver="daqp", fallback=None),
+    )
+    X = np.eye(4)
+    Xt = lie.se3_exp(np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    v = np.zeros(6)
+    v[0] = 1.05 * cfg.v_max[0]
+    command = np.zeros(6)
+    command[0] = cfg.v_max[0]
+    dt = 1e-3
+    assert not VelocityMPC(cfg).solve(X, v, Xt, rate_dt=dt).ok
+    hz = VelocityMPC(cfg).solve(X, v, Xt, rate_dt=dt, v_prev=command)
+    assert hz.ok
+    assert np.all(np.abs(hz.twists[0] - command) <= cfg.a_max * dt + 1e-9)
+    assert np.all(np.abs(hz.twists[1:]) <= cfg.v_max + 1e-9)

@@ -205,8 +205,15 @@ class TangentSpaceMPC(LeafSystem):
                 rate_dt=self.execution_period,
             )
         else:
+            # the rate bound (3.49) is on the command: from the twist being executed
             hz = self.mpc.solve(
-                X, v, Xt, constraints=constraints, elapsed=elapsed, rate_dt=self.execution_period
+                X,
+                v,
+                Xt,
+                constraints=constraints,
+                elapsed=elapsed,
+                rate_dt=self.execution_period,
+                v_prev=hz_old.sample_twist(age),
             )
         status[_SOLVE_TIME] = hz.solve_time
         if hz.ok:

@@ -64,30 +64,34 @@ class VelocityMPC(CondensedMpc):
         constraints: ConstraintSet | None = None,
         elapsed: float | None = None,
         rate_dt: float | None = None,
+        v_prev=None,
     ) -> Horizon:
         """Plan from ``X`` (current body twist ``v``) towards ``X_target``.
 
         ``elapsed`` shifts the previous solution as the warm start; ``rate_dt`` is the
-        duration of the first twist-rate step ``(u_0 − v)/rate_dt`` (default: the step
-        duration, as in 3.49). A caller that executes the new twist within one control
-        period of the old one passes that period, so the executed twist never jumps faster
-        than ``a_max``.
+        duration of the first twist-rate step ``(u_0 − v_prev)/rate_dt`` (default: the step
+        duration, as in 3.49). ``v_prev`` is the twist commanded last (default: ``v``): the
+        rate bound keeps the *command* smooth, and a measured twist that a lagging joint
+        loop carries a little past the twist box must not make the plan infeasible. A
+        caller that executes the new twist within one control period of the old one
+        passes that period, so the commanded twist never jumps faster than ``a_max``.
         """
         X = lie.as_pose(X, "X")
         Xt = lie.as_pose(X_target, "X_target")
         v = finite_vector("v", v, 6)
+        u_prev = v if v_prev is None else finite_vector("v_prev", v_prev, 6)
         h = self.config.horizon_steps
         tau = self.config.step_durations
         xi0 = lie._se3_log_near(lie._inv(Xt) @ X, self._phi_hint)  # both validated
-        # a twist set of the constraint set that the measured twist breaks (a bound lowered
-        # for a human): return at the rate bound
+        # a twist set of the constraint set that the commanded twist breaks (a bound
+        # lowered for a human): return at the rate bound
         c = self.config
         if constraints is not None:
             self._validate(constraints)
             if c.a_max is not None and isinstance(constraints.twist, Polyhedron):
                 dt0 = c.step_durations[0] if rate_dt is None else rate_dt
                 steps = dt0 + c.knot_times[:-1, None]  # u_k: within a_max·(dt0 + t_k) of v
-                tw = recoverable(constraints.twist, v, c.a_max * steps)
+                tw = recoverable(constraints.twist, u_prev, c.a_max * steps)
                 if tw is not constraints.twist:
                     constraints = dataclasses.replace(constraints, twist=tw)
         dlog = lie.right_jacobian_inv(xi0)
@@ -98,7 +102,7 @@ class VelocityMPC(CondensedMpc):
             xi0,
             np.zeros(6 * h),
             constraints,
-            v,
+            u_prev,
             elapsed,
             first_rate_dt=rate_dt,
         )
