@@ -17,7 +17,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import Meshcat
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from .mpc.constraints import ConstraintSet, Polyhedron
@@ -213,25 +213,54 @@ def build_interactive(meshcat: Meshcat, config=None) -> Diagram:
         builder.Connect(controls.GetOutputPort(name), cascade.GetInputPort(name))
     wrench = builder.AddNamedSystem("NoWrench", ConstantVectorSource(np.zeros(6)))
     builder.Connect(wrench.get_output_port(), cascade.GetInputPort("external_wrench"))
-    for name in ("state", "ee_pose", "constraints", "mpc_status", "analyzer_status"):
+    for name in ("state", "ee_pose", "ee_twist", "constraints", "mpc_status", "analyzer_status"):
         builder.ExportOutput(cascade.GetOutputPort(name), name)
+    for name in ("target_pose", "R_q", "R_qd"):
+        builder.ExportOutput(controls.GetOutputPort(name), name)
     diagram = builder.Build()
     diagram.set_name("interactive_cascade")
     return diagram
 
 
 def run_interactive(
-    meshcat: Meshcat, duration: float, realtime: float = 1.0, config=None
+    meshcat: Meshcat,
+    duration: float,
+    realtime: float = 1.0,
+    config=None,
+    history: list | None = None,
 ) -> Simulator:
     """Simulate :func:`build_interactive` for ``duration`` s at ``realtime`` × real time
-    (0 runs as fast as possible). Returns the simulator (its context holds the end)."""
+    (0 runs as fast as possible). Returns the simulator (its context holds the end).
+
+    ``history``: a list that receives, every 10 ms of simulated time, a row
+    ``[t, end-effector xyz (3), target xyz (3), linear speed, R_q, R_q̇]`` (what the
+    person at the sliders asked and what the robot did)."""
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
     if not (isinstance(realtime, (int, float)) and math.isfinite(realtime) and realtime >= 0):
         raise ValueError(f"realtime must be finite and >= 0, got {realtime!r}")
+    if history is not None and not isinstance(history, list):
+        raise TypeError(f"history must be a list or None, got {type(history).__name__}")
     diagram = build_interactive(meshcat, config)
     simulator = Simulator(diagram)
     simulator.set_target_realtime_rate(float(realtime))
+    if history is not None:
+        ports = [diagram.GetOutputPort(n) for n in ("ee_pose", "target_pose", "ee_twist")]
+        factors = [diagram.GetOutputPort(n) for n in ("R_q", "R_qd")]
+        last = [-np.inf]
+
+        def monitor(context):
+            t = context.get_time()
+            if t - last[0] >= 0.01 - 1e-9:
+                last[0] = t
+                X, Xt, v = (p.Eval(context) for p in ports)
+                history.append(
+                    [t, *X.translation(), *Xt.translation(), float(np.linalg.norm(v[:3]))]
+                    + [float(f.Eval(context)[0]) for f in factors]
+                )
+            return EventStatus.Succeeded()
+
+        simulator.set_monitor(monitor)
     set_default_camera(meshcat)
     simulator.Initialize()
     simulator.AdvanceTo(float(duration))

@@ -180,8 +180,12 @@ def _run_interactive(out, s, duration, progress, meshcat, realtime, options):
         file=sys.stderr,
     )
     wall = time.perf_counter()
-    sim = interactive.run_interactive(meshcat, total, realtime=rate, config=_interactive_config(s))
+    history: list = []
+    sim = interactive.run_interactive(
+        meshcat, total, realtime=rate, config=_interactive_config(s), history=history
+    )
     wall = time.perf_counter() - wall
+    _plot_interactive(Path(out, "fig_interactive.png"), np.array(history))
     diagram, ctx = sim.get_system(), sim.get_context()
     X = diagram.GetOutputPort("ee_pose").Eval(ctx)
     status = diagram.GetOutputPort("mpc_status").Eval(ctx)
@@ -201,6 +205,38 @@ def _run_interactive(out, s, duration, progress, meshcat, realtime, options):
     }
     Path(out, "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def _plot_interactive(path: Path, h) -> None:
+    """Target and end-effector positions, speed and the factors over a live session."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True, constrained_layout=True)
+    if len(h):
+        t = h[:, 0]
+        for i, axis in enumerate("xyz"):
+            (line,) = ax[0].plot(t, h[:, 1 + i], lw=1.2, label=f"end effector {axis}")
+            ax[0].plot(
+                t, h[:, 4 + i], ls="--", lw=1.0, color=line.get_color(), label=f"target {axis}"
+            )
+        ax[1].plot(t, h[:, 7], color="k", lw=1.0)
+        ax[2].plot(t, h[:, 8], label="R_q")
+        ax[2].plot(t, h[:, 9], label="R_q̇")
+    ax[0].set_ylabel("position [m]")
+    ax[0].legend(fontsize=7, ncol=3)
+    ax[1].set_ylabel("speed [m/s]")
+    ax[2].set_ylabel("factor")
+    ax[2].set_ylim(-0.05, 1.05)
+    ax[2].legend(fontsize=8)
+    ax[2].set_xlabel("time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle("Interactive session: the sliders' target and factors, and the robot")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 # --------------------------------------------------------------------------- diagrams

@@ -39,7 +39,7 @@ FIGURES = {
     },
     "velocity-cascade": {"fig_3_velocity_cascade.png"},
     "position-mpc-polytopes": {"fig_5_5.png", "fig_5_6.png", "fig_5_7.png"},
-    "interactive": set(),
+    "interactive": {"fig_interactive.png"},
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -346,3 +346,16 @@ def test_bad_arguments_name_the_argument_and_range(tmp_path):
         viz.write_replay(meshcat, tmp_path / "replay.txt")
     with pytest.raises(ValueError, match="d_m < d_M"):
         viz.MeshcatScene(meshcat, d_m=1.0, d_M=0.5)
+
+
+def test_run_interactive_records_what_the_sliders_asked_and_the_robot_did():
+    meshcat = viz.make_meshcat()
+    history: list = []
+    interactive.run_interactive(meshcat, 0.1, realtime=0.0, history=history)
+    h = np.array(history)
+    assert h.shape[1] == 10 and 9 <= len(h) <= 12  # every 10 ms
+    assert np.isfinite(h).all()
+    assert np.allclose(h[:, 8:], 1.0)  # the factor sliders start at 1
+    assert np.all(np.diff(h[:, 0]) > 0)
+    with pytest.raises(TypeError, match="history must be a list"):
+        interactive.run_interactive(meshcat, 0.1, realtime=0.0, history=())
