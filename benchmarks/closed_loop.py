@@ -10,8 +10,9 @@ backend, and for the MPC re-planned at 100 Hz instead of 1 kHz, the cascade of
 wrapping their methods (before the diagram is built, since Drake binds them then). The
 plant's own step is measured in a plant-only diagram driven by a constant torque; what is
 left of the wall time is the systems framework (events, port evaluation, Python↔C++).
-A last run adds every chapter-5 constraint set (capacities, reachable set, safety box,
-wall, human modulation) to time the WorkspaceAnalyzer and the larger QP. Each
+Two last runs add every chapter-5 constraint set (capacities, reachable set, safety box,
+wall, human modulation) to time the WorkspaceAnalyzer and the larger QP, with the MPC
+(and so the analyzer, which it reads) at 1 kHz and at 100 Hz. Each
 configuration runs ``--repeats`` times, interleaved with the others, and its median run
 is shown. The target of the closed-loop issue: real-time factor >= 1.0 with the MPC at
 1 kHz."""
@@ -198,6 +199,7 @@ def main(argv=None) -> int:
     # the cascade's default pair with the MPC at 100 Hz and with every ch. 5 set
     pairs.append((backends[0], tsids[0], 1e-2, ()))
     pairs.append((backends[0], tsids[0], 1e-3, chapter5_sources()))
+    pairs.append((backends[0], tsids[0], 1e-2, chapter5_sources()))
     # the machines are shared and noisy: interleave the repeats, keep each median run
     trials = [[] for _ in pairs]
     for _ in range(args.repeats):

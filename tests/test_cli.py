@@ -238,13 +238,15 @@ def test_bench_lists_the_benchmarks(capsys):
     assert names == ["mpc_solve", "closed_loop", "polytopes"]
 
 
-def test_bench_runs_a_benchmark_with_given_arguments(tmp_path):
+def test_bench_runs_a_benchmark_with_given_arguments():
     proc = subprocess.run(
         [sys.executable, "-m", "drake_lmpc.cli", "bench", "polytopes", "--", "--calls", "20"],
         capture_output=True,
         text=True,
         timeout=300,
-        cwd=tmp_path,  # found next to the package, not in the working directory
+        # from the root of a clone, as a user runs it (with a non-editable install the
+        # package is in site-packages and benchmarks/ is only in the clone)
+        cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stderr
     assert "polytopes.py --calls 20" in proc.stderr
