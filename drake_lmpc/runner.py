@@ -348,8 +348,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         ),
         ScenarioSpec(
             "joint-velocity-modulation",
-            "back and forth with and without re-orientation while R_qd steps 1, 0.5, 0.25, 1",
-            "§5.4.7, Figs 5.13-5.14",
+            "back and forth with and without re-orientation, and a moving target, while R_qd "
+            "steps 1, 0.5, 0.25, 1",
+            "§5.4.7, Figs 5.13-5.16",
             "drake_lmpc.scenarios.joint_velocity_modulation:VelocityModulationScenario",
             _run_plain(
                 "drake_lmpc.scenarios.joint_velocity_modulation:run_joint_velocity_modulation"

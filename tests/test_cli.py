@@ -32,7 +32,11 @@ FIGURES = {
     "moving-target": {"fig_4_5.png", "fig_4_5_static.png"},
     "velocity-modulation": {"fig_3_9.png"},
     "joint-bounds": {"fig_5_11_motionless.png", "fig_5_12_joint_bounds.png"},
-    "joint-velocity-modulation": {"fig_5_13_translation.png", "fig_5_14_reorientation.png"},
+    "joint-velocity-modulation": {
+        "fig_5_13_translation.png",
+        "fig_5_14_reorientation.png",
+        "fig_5_16_moving_target.png",
+    },
     "back-and-forth": {
         "fig_5_13_back_and_forth_translation.png",
         "fig_5_13_back_and_forth_reorientation.png",
