@@ -9,9 +9,11 @@ the controller status, and every new horizon the MPC computed.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -20,7 +22,7 @@ from pydrake.systems.framework import EventStatus
 from . import lie
 from .robot import NQ
 
-__all__ = ["RunLog", "simulate"]
+__all__ = ["RunLog", "prepare_run", "simulate"]
 
 
 @dataclass
@@ -57,6 +59,20 @@ class RunLog:
     def target_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Linear (m) and angular (rad) distance of the end effector to the target."""
         return _pose_distance(self.X, self.X_target)
+
+
+def prepare_run(out_dir, duration: float | None, full_s: float) -> tuple[Path, float]:
+    """A scenario run's output folder (created) and simulated span: ``duration`` seconds
+    (finite and > 0, else a ValueError naming it) capped at the scenario's ``full_s``, or
+    all of it when ``duration`` is None."""
+    if duration is not None and not (
+        isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0
+    ):
+        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
+    total = full_s if duration is None else min(float(duration), full_s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return out, total
 
 
 def _pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -163,11 +162,9 @@ def run_back_and_forth(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else BackAndForthScenario()
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
-    total = s.duration_s if duration is None else min(float(duration), s.duration_s)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from drake_lmpc.runs import prepare_run
+
+    out, total = prepare_run(out_dir, duration, s.duration_s)
     metrics = {
         "experiment": "back-and-forth",
         "thesis": "section 5.4.7, Fig 5.13 (translation) and Fig 5.14 (re-orientation) motions",

@@ -329,12 +329,10 @@ def run_joint_bounds(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else JointBoundsScenario()
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
-    total = s.duration_s if duration is None else min(float(duration), s.duration_s)
+    from drake_lmpc.runs import prepare_run
+
+    out, total = prepare_run(out_dir, duration, s.duration_s)
     plan_s = min(s.planning_s, total)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
 
     # (a) motionless planning near the bounds
     runs_a = {}

@@ -261,11 +261,9 @@ def run_joint_velocity_modulation(
     simulated time summed over the variants; ``meshcat`` draws the first variant."""
     started = time.perf_counter()
     s = scenario if scenario is not None else VelocityModulationScenario()
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
-    total = s.duration_s if duration is None else min(float(duration), s.duration_s)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from drake_lmpc.runs import prepare_run
+
+    out, total = prepare_run(out_dir, duration, s.duration_s)
     metrics = {
         "experiment": "joint-velocity-modulation",
         "thesis": "section 5.4.7, Figs 5.13-5.16, (5.86)-(5.88), (5.91)-(5.92)",

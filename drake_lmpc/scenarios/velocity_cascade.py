@@ -23,7 +23,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -127,11 +126,9 @@ def run_velocity_cascade(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else VelocityCascadeScenario()
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
-    total = s.duration_s if duration is None else min(float(duration), s.duration_s)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from drake_lmpc.runs import prepare_run
+
+    out, total = prepare_run(out_dir, duration, s.duration_s)
 
     cfg = cascade_config(s)
     diagram = build_velocity_cascade(cfg, meshcat=meshcat)
