@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
+from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
 __all__ = [
@@ -162,8 +163,6 @@ def run_back_and_forth(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else BackAndForthScenario()
-    from drake_lmpc.runs import prepare_run
-
     out, total = prepare_run(out_dir, duration, s.duration_s)
     metrics = {
         "experiment": "back-and-forth",

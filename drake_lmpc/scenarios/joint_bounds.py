@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_lmpc import lie
+from drake_lmpc.runs import prepare_run
 
 __all__ = [
     "AIMS",
@@ -329,8 +330,6 @@ def run_joint_bounds(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else JointBoundsScenario()
-    from drake_lmpc.runs import prepare_run
-
     out, total = prepare_run(out_dir, duration, s.duration_s)
     plan_s = min(s.planning_s, total)
 

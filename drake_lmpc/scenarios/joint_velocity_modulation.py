@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.joint_bounds import _figure, _mpc_failures, factor_driver
 
 __all__ = [
@@ -261,8 +262,6 @@ def run_joint_velocity_modulation(
     simulated time summed over the variants; ``meshcat`` draws the first variant."""
     started = time.perf_counter()
     s = scenario if scenario is not None else VelocityModulationScenario()
-    from drake_lmpc.runs import prepare_run
-
     out, total = prepare_run(out_dir, duration, s.duration_s)
     metrics = {
         "experiment": "joint-velocity-modulation",

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
 __all__ = ["VelocityCascadeScenario", "cascade_config", "run_velocity_cascade", "target_poses"]
@@ -126,8 +127,6 @@ def run_velocity_cascade(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else VelocityCascadeScenario()
-    from drake_lmpc.runs import prepare_run
-
     out, total = prepare_run(out_dir, duration, s.duration_s)
 
     cfg = cascade_config(s)
