@@ -103,21 +103,29 @@ def as_pose(X, name: str = "X") -> np.ndarray:
 
 def is_pose_matrix(X: np.ndarray) -> bool:
     """Whether the 4×4 ``X`` is finite with an orthonormal, right-handed rotation and last
-    row ``[0, 0, 0, 1]`` (the checks of :func:`as_pose`, without raising)."""
-    if not np.isfinite(X).all():
+    row ``[0, 0, 0, 1]`` (the checks of :func:`as_pose`, without raising). Scalar floats:
+    this runs on every pose that enters the 1 kHz loop."""
+    rows = X.tolist()
+    if rows[3] != [0.0, 0.0, 0.0, 1.0]:
         return False
-    R = X[:3, :3]
-    if np.abs(R.T @ R - _I3).max() > ORTHONORMAL_TOL:
-        return False
-    a, b, c = R.T.tolist()  # the columns; orthonormal, so det = a·(b×c) = ±1
-    det = (
-        a[0] * (b[1] * c[2] - b[2] * c[1])
-        + a[1] * (b[2] * c[0] - b[0] * c[2])
-        + a[2] * (b[0] * c[1] - b[1] * c[0])
+    for row in rows[:3]:
+        for value in row:
+            if not math.isfinite(value):
+                return False
+    (a0, a1, a2, _), (b0, b1, b2, _), (c0, c1, c2, _) = rows[:3]
+    # RᵀR − I from the columns (a0, b0, c0), (a1, b1, c1), (a2, b2, c2)
+    err = max(
+        abs(a0 * a0 + b0 * b0 + c0 * c0 - 1.0),
+        abs(a1 * a1 + b1 * b1 + c1 * c1 - 1.0),
+        abs(a2 * a2 + b2 * b2 + c2 * c2 - 1.0),
+        abs(a0 * a1 + b0 * b1 + c0 * c1),
+        abs(a0 * a2 + b0 * b2 + c0 * c2),
+        abs(a1 * a2 + b1 * b2 + c1 * c2),
     )
-    if det < 0.0:
+    if err > ORTHONORMAL_TOL:
         return False
-    return X[3].tolist() == [0.0, 0.0, 0.0, 1.0]
+    # orthonormal, so det = ±1: +1 for a rotation
+    return a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) > 0.0
 
 
 def _check_rotation(R: np.ndarray, name: str) -> None:

@@ -319,7 +319,7 @@ class PandaKinematics:
         q = np.asarray(q, dtype=float)
         if q.shape != (NQ,):
             raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
-        if not np.array_equal(q, self._q):
+        if not (q == self._q).all():  # a ufunc: cheaper than np.array_equal, same answer here
             self.plant.SetPositions(self._context, self.model.model_instance, q)
             self._q[:] = q
 
@@ -424,7 +424,7 @@ class PandaDynamics:
     def _kinematics(self, q: np.ndarray) -> None:
         """Positions into the context and the EE pose/Jacobian, unless ``q`` is unchanged
         (several blocks of one tick ask about the same state)."""
-        if not np.array_equal(q, self._q):
+        if not (q == self._q).all():  # a ufunc: cheaper than np.array_equal, same answer here
             self.plant.SetPositions(self._context, q)
             self._q = q.copy()
             self._qd = None
@@ -456,7 +456,7 @@ class PandaDynamics:
         if q.shape != (NQ,) or qd.shape != (NQ,):
             raise ValueError(f"q and qd must have shape ({NQ},), got {q.shape}, {qd.shape}")
         self._kinematics(q)
-        if self._snap is not None and np.array_equal(qd, self._qd):
+        if self._snap is not None and (qd == self._qd).all():
             return self._snap
         plant, ctx = self.plant, self._context
         plant.SetVelocities(ctx, qd)
