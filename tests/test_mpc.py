@@ -530,3 +530,26 @@ def test_velocity_mpc_rate_bound_is_on_the_command_not_the_measured_twist():
     assert hz.ok
     assert np.all(np.abs(hz.twists[0] - command) <= cfg.a_max * dt + 1e-9)
     assert np.all(np.abs(hz.twists[1:]) <= cfg.v_max + 1e-9)
+
+
+def test_broken_twist_set_returns_more_gently_when_braking_is_limited():
+    """A lowered twist bound the measured twist breaks, with an acceleration set that
+    cannot brake at a_max: the full-deceleration return is infeasible, a gentler one is
+    planned, and it still brakes towards the set every step."""
+    cfg = MpcConfig(solver=SolverSettings(solver="daqp", fallback=None))
+    a_lim = 0.3 * cfg.a_max  # braking limited to 30 % of the Cartesian bound
+    e = np.zeros(6)
+    e[0] = 1.0
+    twist = Polyhedron(np.vstack((e, -e)), [0.05, 0.05])  # |v_x| <= 0.05
+    acc = Polyhedron.symmetric_box(a_lim)
+    v = np.zeros(6)
+    v[0] = 0.15  # outside, moving on
+    target = lie.se3_exp(np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    mpc = AccelerationMPC(cfg)
+    sets = ConstraintSet(twist=twist, acceleration=acc)
+    hz = mpc.solve(np.eye(4), v, target, a_prev=np.zeros(6), constraints=sets)
+    assert hz.ok
+    vx = hz.twists[:, 0]
+    assert np.all(np.diff(vx) <= 1e-9)  # braking all along the horizon ...
+    assert vx[-1] < vx[0] - 0.05  # ... by a good part of the excess
+    assert np.all(np.abs(hz.accelerations[:, 0]) <= a_lim[0] + 1e-7)

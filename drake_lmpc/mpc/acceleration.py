@@ -29,6 +29,9 @@ from .horizon import Horizon
 
 __all__ = ["AccelerationMPC"]
 
+# fractions of the full-deceleration return tried when that return is infeasible
+_GENTLER_RETURNS = (0.5, 0.2, 0.05)
+
 
 class AccelerationMPC(CondensedMpc):
     """``AccelerationMPC(config).solve(X, v, X_target) -> Horizon``."""
@@ -57,7 +60,7 @@ class AccelerationMPC(CondensedMpc):
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
 
-    def _recoverable_twist(self, v, a_prev, rate_dt, constraints):
+    def _recoverable_twist(self, v, a_prev, rate_dt, constraints, rate: float = 1.0):
         """A twist set from ``constraints`` that the measured twist breaks (a velocity bound
         lowered for a human) becomes a bounded-deceleration return.
 
@@ -71,7 +74,11 @@ class AccelerationMPC(CondensedMpc):
         ``r₀ = j_max·rate_dt − sign(v)·a_prev`` (more than j_max·rate_dt when the robot is
         already braking, negative when it still accelerates outwards), afterwards it may
         take any value in its box. Re-planned every tick from the measured twist, this
-        forces the deceleration to ramp up at j_max until a_max.
+        forces the deceleration to ramp up at j_max until a_max. ``rate`` ∈ (0, 1] scales
+        the braking that schedule asks for: the sets of the constraint set (an acceleration
+        capacity) may not allow braking at a_max in every direction, and gentler returns
+        (down to 5 % of it) are then tried (see :meth:`solve`). Every one still brings the
+        twist back into the set; none lets a set that no twist satisfies pass.
         """
         c = self.config
         if constraints is not None:
@@ -88,7 +95,10 @@ class AccelerationMPC(CondensedMpc):
             r0 = c.j_max * dt0 - np.sign(v) * a_prev
         r0 = np.clip(r0, -c.a_max, c.a_max)
         t = c.knot_times[1:]
-        decrease = r0 * tau[0] + c.a_max * (t - tau[0])[:, None]
+        # a gentler return (rate < 1) asks for less braking, never for less than the
+        # outward drift the applied acceleration and the jerk bound force (r0 < 0)
+        r0 = np.where(r0 > 0.0, rate * r0, r0)
+        decrease = r0 * tau[0] + rate * c.a_max * (t - tau[0])[:, None]
         tw = recoverable(constraints.twist, v, decrease)
         if tw is not constraints.twist:
             constraints = dataclasses.replace(constraints, twist=tw)
@@ -138,19 +148,25 @@ class AccelerationMPC(CondensedMpc):
         X_goal[:, :6] = xi_t
         X_goal = X_goal.reshape(-1)
         rate_dt = elapsed if rate_dt is None else rate_dt
-        constraints = self._recoverable_twist(v, a_prev, rate_dt, constraints)
+        given = constraints
+        constraints = self._recoverable_twist(v, a_prev, rate_dt, given)
         # the first jerk step runs over the time since a_prev was applied: re-planned every
         # control period, the executed acceleration then changes by at most j_max·rate_dt
         out = self._solve_qp(
-            self._A,
-            self._B,
-            x0,
-            X_goal,
-            constraints,
-            a_prev,
-            elapsed,
-            first_rate_dt=rate_dt,
+            self._A, self._B, x0, X_goal, constraints, a_prev, elapsed, first_rate_dt=rate_dt
         )
+        # a relaxed twist set whose return at full deceleration the other sets (an
+        # acceleration capacity) make infeasible: return more gently, still never outwards
+        spent = out.solve_time
+        for rate in _GENTLER_RETURNS if constraints is not given else ():
+            if out.U is not None:
+                break
+            gentler = self._recoverable_twist(v, a_prev, rate_dt, given, rate)
+            out = self._solve_qp(
+                self._A, self._B, x0, X_goal, gentler, a_prev, elapsed, first_rate_dt=rate_dt
+            )
+            spent += out.solve_time
+        out.solve_time = spent
         times = self.config.knot_times
         if out.U is None:
             return _failed_horizon(X0, v, times, out.status, out.solve_time)
