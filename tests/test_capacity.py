@@ -380,3 +380,22 @@ def test_nonkernel_velocity_of_null_space_motion_is_zero(dyn):
     out = nonkernel_normalized_joint_velocity(np.stack((qd, r)), np.stack((m.J, m.J)))
     np.testing.assert_allclose(out[0], 0.0, atol=1e-7)
     np.testing.assert_allclose(out[1], np.abs(r) / L.qd_max, atol=1e-7)
+
+
+def test_capacity_hrep_names_a_non_finite_bound_and_matches_the_full_computation():
+    """The shared-normals fast path and zonotope_hrep give the same rows; bad bounds are
+    refused by name (the fast path hands them to zonotope_hrep's checks)."""
+    from drake_lmpc.workspace.capacity import capacity_hrep
+    from drake_lmpc.workspace.polytopes import zonotope_hrep
+
+    J = np.random.default_rng(8).normal(size=(6, 7))
+    lo, hi = -np.arange(1.0, 8.0), np.arange(2.0, 9.0)
+    C, d = capacity_hrep(J, lo, hi, np.ones(6))
+    C0, d0 = zonotope_hrep(J, lo, hi, np.ones(6), tol=1e-6)
+    key = np.lexsort(np.column_stack((C, d)).T)
+    key0 = np.lexsort(np.column_stack((C0, d0)).T)
+    np.testing.assert_allclose(np.column_stack((C, d))[key], np.column_stack((C0, d0))[key0])
+    with pytest.raises(ValueError, match="hi has non-finite"):
+        capacity_hrep(J, lo, np.full(7, np.inf))
+    with pytest.raises(ValueError, match="lo has non-finite"):
+        capacity_hrep(J, np.full(7, np.nan), hi)

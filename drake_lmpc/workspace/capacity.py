@@ -28,6 +28,7 @@ end effector's body frame, the frame of the body Jacobian and of the MPC (5.64â€
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cache
 from itertools import combinations, product
@@ -65,8 +66,16 @@ def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
     The facet normals depend on J alone (:class:`ZonotopeFamily`): the twist,
     acceleration and jerk capacities of one measured Jacobian compute them once."""
     J = np.asarray(J, dtype=float)
-    lo_b, hi_b = np.broadcast_arrays(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
-    if J.ndim != 2 or not (hi_b > lo_b).all():
+    lo_b, hi_b = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    fast = (
+        J.ndim == 2
+        and lo_b.shape == hi_b.shape == (J.shape[1],)
+        and (bias is None or np.shape(bias) == (J.shape[0],))
+        and (hi_b > lo_b).all()
+        # one sum is finite only if every entry is (an inf or a NaN anywhere gives inf/NaN)
+        and math.isfinite(lo_b.sum() + hi_b.sum() + J.sum())
+    )
+    if not fast:  # zero widths, or input for zonotope_hrep to check and name
         return zonotope_hrep(J, lo, hi, bias, tol=tol)
     key = (J.shape, J.tobytes(), tol)
     family = _FAMILIES.get(key)
@@ -74,7 +83,8 @@ def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
         if len(_FAMILIES) >= 4:  # a few recent Jacobians: one tick asks about one
             _FAMILIES.pop(next(iter(_FAMILIES)))
         family = _FAMILIES[key] = ZonotopeFamily(J, tol=tol)
-    return family.hrep(lo, hi, bias)
+    b = None if bias is None else np.asarray(bias, dtype=float)
+    return family._hrep_valid(lo_b, hi_b, b)
 
 
 _FAMILIES: dict = {}
@@ -208,8 +218,10 @@ def _check_unit(cls: str, name: str, value, lo: float, hi: float, closed_hi: boo
 
 
 def _hrep(translation_only: bool, J, lo, hi, bias, tol) -> Polyhedron:
-    f = translational_capacity_hrep if translation_only else capacity_hrep
-    return Polyhedron(*f(J, lo, hi, bias, tol=tol))
+    if translation_only:
+        return Polyhedron(*translational_capacity_hrep(J, lo, hi, bias, tol=tol))
+    # rows built from finite, checked inputs (capacity_hrep checks or zonotope_hrep raises)
+    return Polyhedron._of_valid(*capacity_hrep(J, lo, hi, bias, tol=tol))
 
 
 # --------------------------------------------------------------------------- sources

@@ -395,6 +395,14 @@ class ZonotopeFamily:
             )
         return _rows(self._F, self._N, G, c)
 
+    def _hrep_valid(self, lo: np.ndarray, hi: np.ndarray, b=None):
+        """:meth:`hrep` for finite (n,) bounds with ``lo < hi`` and ``b`` None or (m,),
+        already checked by the caller (the per-tick capacity sources)."""
+        c = self.A @ (0.5 * (lo + hi))
+        if b is not None:
+            c = c + b
+        return _rows(self._F, self._N, self.A * (0.5 * (hi - lo)), c)
+
 
 def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:
     """Support function h_Z(u) = max_{y ∈ Z} u·y = u·c + Σ_i |u·g_i| of Z = {A x + b}.

@@ -144,4 +144,4 @@ class ReachableSet:
         lo, hi = reachable_interval(m.q, self.q_lo, self.q_hi)
         # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias; its facet normals are those
         # of the twist capacity of the same J (computed once per tick, capacity_hrep)
-        return ConstraintSet(pose=Polyhedron(*capacity_hrep(m.J, lo, hi, tol=self.tol)))
+        return ConstraintSet(pose=Polyhedron._of_valid(*capacity_hrep(m.J, lo, hi, tol=self.tol)))
