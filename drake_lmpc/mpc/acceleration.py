@@ -169,7 +169,7 @@ class AccelerationMPC(CondensedMpc):
         out.solve_time = spent
         times = self.config.knot_times
         if out.U is None:
-            return _failed_horizon(X0, v, times, out.status, out.solve_time)
+            return Horizon.holding(times, X0, v, out.status, out.solve_time)
         self._phi_hint = xi_t[3:].copy()
         U = out.U.reshape(h, 6)
         states = np.concatenate((x0[None], self._qp.predict(x0, out.U)))
@@ -192,16 +192,3 @@ class AccelerationMPC(CondensedMpc):
         if phi1 @ phi1 < np.pi**2:
             hz.set_first_delta(states[1, :6])  # δ_0 = log(exp(ξ_1)) = ξ_1: no log needed
         return hz
-
-
-def _failed_horizon(X0, v, times, status, solve_time) -> Horizon:
-    n = times.shape[0]
-    return Horizon(
-        times,
-        np.repeat(X0[None], n, axis=0),
-        np.repeat(v[None], n, axis=0),
-        np.zeros((n, 6)),
-        np.zeros((n - 1, 6)),
-        status,
-        solve_time,
-    )

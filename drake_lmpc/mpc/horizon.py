@@ -105,6 +105,30 @@ class Horizon:
         set_(self, "_deltas", [None] * (n - 1))
         set_(self, "_knots", times.tolist())
 
+    @classmethod
+    def holding(
+        cls,
+        times: np.ndarray,
+        X: np.ndarray,
+        v: np.ndarray,
+        status: str,
+        solve_time: float = 0.0,
+        acceleration_interpolation: str = "hold",
+    ) -> Horizon:
+        """Every knot at pose ``X`` with twist ``v``, no acceleration: the standstill a
+        planner starts from, or what a failed solve reports (``status`` says which)."""
+        n = times.shape[0]
+        return cls(
+            times,
+            np.repeat(np.asarray(X, dtype=float)[None], n, 0),
+            np.repeat(np.asarray(v, dtype=float)[None], n, 0),
+            np.zeros((n, 6)),
+            np.zeros((n - 1, 6)),
+            status,
+            solve_time,
+            acceleration_interpolation,
+        )
+
     def __setattr__(self, name, value):
         raise AttributeError(f"Horizon is immutable (cannot set {name!r})")
 

@@ -44,18 +44,7 @@ _T_SOLVE, _OK, _CONSEC, _SOLVE_TIME, _FAILS, _REJECTS, _FALLBACK = range(7)
 
 
 def _standstill(X: np.ndarray, mpc, interpolation: str) -> Horizon:
-    times = mpc.config.knot_times
-    n = times.shape[0]
-    return Horizon(
-        times,
-        np.repeat(X[None], n, 0),
-        np.zeros((n, 6)),
-        np.zeros((n, 6)),
-        np.zeros((n - 1, 6)),
-        "standstill",
-        0.0,
-        interpolation,
-    )
+    return Horizon.holding(mpc.config.knot_times, X, np.zeros(6), "standstill", 0.0, interpolation)
 
 
 def _valid_pose(X: RigidTransform) -> RigidTransform | None:

@@ -108,16 +108,7 @@ class VelocityMPC(CondensedMpc):
         )
         times = self.config.knot_times
         if out.U is None:
-            n = h + 1
-            return Horizon(
-                times,
-                np.repeat(X[None], n, 0),
-                np.repeat(v[None], n, 0),
-                np.zeros((n, 6)),
-                np.zeros((h, 6)),
-                out.status,
-                out.solve_time,
-            )
+            return Horizon.holding(times, X, v, out.status, out.solve_time)
         self._phi_hint = xi0[3:].copy()
         U = out.U.reshape(h, 6)
         xis = np.vstack((xi0, self._qp.predict(xi0, out.U)))
