@@ -48,6 +48,7 @@ from pydrake.multibody.tree import (
     JointActuator,
     ModelInstanceIndex,
 )
+from scipy.linalg.lapack import dposv
 
 from drake_lmpc.lie import drake_to_thesis
 
@@ -63,11 +64,13 @@ __all__ = [
     "PandaKinematics",
     "PandaModel",
     "add_panda",
+    "damped_pinv",
     "make_panda_plant",
     "model_path",
     "panda_description_path",
     "panda_urdf_text",
     "shrunk_joint_bounds",
+    "spd_solve",
 ]
 
 NQ = 7
@@ -476,3 +479,32 @@ class PandaDynamics:
         self._qd = qd.copy()
         self._snap = DynamicsSnapshot(q.copy(), qd.copy(), M, b, tau_g, self._X, v, J, bias)
         return self._snap
+
+
+# --------------------------------------------------------------------------- Jacobian algebra
+# shared by the tracker (control) and the workspace sets, which do not import each other
+
+
+def spd_solve(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, int]:
+    """``A⁻¹B`` for a symmetric positive-definite ``A`` by Cholesky (LAPACK ``posv``: a
+    few µs, a third of ``np.linalg.solve`` at these sizes, which matters at 1 kHz).
+    Returns ``(X, 0)``, or the general solve and LAPACK's ``info`` if ``A`` is not SPD."""
+    _, X, info = dposv(A, B)
+    if info != 0:
+        X = np.linalg.solve(A, B)
+    return X, info
+
+
+def damped_pinv(J, damping: float = 1e-8) -> np.ndarray:
+    """The damped right pseudo-inverse ``J⁺ = Jᵀ(JJᵀ + λI)⁻¹`` (5.87) of ``J`` (m, n), or of
+    each of a stack (..., m, n). The damping λ keeps it defined (and close to the exact
+    one) at singular configurations, where JJᵀ loses rank."""
+    J = np.asarray(J, dtype=float)
+    m = J.shape[-2]
+    if J.ndim == 2:
+        JJt = J @ J.T
+        JJt.flat[:: m + 1] += damping
+        X, _ = spd_solve(JJt, J)  # (JJᵀ + λI)⁻¹ J, JJᵀ symmetric
+        return X.T
+    JJt = J @ np.swapaxes(J, -1, -2) + damping * np.eye(m)
+    return np.swapaxes(np.linalg.solve(JJt, J), -1, -2)

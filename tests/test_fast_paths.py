@@ -10,11 +10,11 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from drake_lmpc import lie
 from drake_lmpc.control import TSIDController
-from drake_lmpc.control.nullspace import nullspace_projector, spd_solve
+from drake_lmpc.control.nullspace import nullspace_projector
 from drake_lmpc.control.systems import TSID_STATUS_FIELDS
 from drake_lmpc.mpc import Horizon
 from drake_lmpc.qp import DaqpQp, DrakeQp, SolverSettings
-from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics
+from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics, damped_pinv, spd_solve
 
 
 def _random_pose(rng, angle=1.0):
@@ -97,6 +97,10 @@ def test_spd_solve_matches_the_general_solve_and_falls_back():
     assert info != 0
     np.testing.assert_allclose(S @ X, np.ones(3), atol=1e-12)
     J = rng.normal(size=(6, 7))
+    np.testing.assert_allclose(damped_pinv(J, 0.0), np.linalg.pinv(J), atol=1e-10)
+    stack = rng.normal(size=(3, 6, 7))  # a stack gives each slice's (the batched path)
+    for Js, P in zip(stack, damped_pinv(stack, 1e-3), strict=True):
+        np.testing.assert_allclose(P, damped_pinv(Js, 1e-3), atol=1e-12)
     N = nullspace_projector(J)
     np.testing.assert_allclose(J @ N, 0.0, atol=1e-6)
     np.testing.assert_allclose(N @ N, N, atol=1e-6)

@@ -27,8 +27,15 @@ import numpy as np
 
 from .. import lie
 from ..qp import SolverSettings, make_backend, solve_checked
-from ..robot import FRANKA_LIMITS, NQ, DynamicsSnapshot, FrankaLimits, shrunk_joint_bounds
-from .nullspace import nullspace_projector, spd_solve
+from ..robot import (
+    FRANKA_LIMITS,
+    NQ,
+    DynamicsSnapshot,
+    FrankaLimits,
+    shrunk_joint_bounds,
+    spd_solve,
+)
+from .nullspace import nullspace_projector
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
 

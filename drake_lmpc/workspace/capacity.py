@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from ..mpc.constraints import ConstraintSet, Polyhedron
-from ..robot import FRANKA_LIMITS, FrankaLimits, PandaDynamics
+from ..robot import FRANKA_LIMITS, FrankaLimits, PandaDynamics, damped_pinv
 from .base import Measurement
 from .polytopes import ZonotopeFamily, zonotope_hrep
 
@@ -290,10 +290,7 @@ class NonKernelTwistLimit:
         object.__setattr__(self, "_d", np.concatenate((hi, hi)))
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        J = m.J
-        JJt = J @ J.T
-        JJt.flat[:: JJt.shape[0] + 1] += self.damping
-        J_pinv = np.linalg.solve(JJt, J).T  # Jᵀ(JJᵀ + λI)⁻¹, JJᵀ symmetric
+        J_pinv = damped_pinv(m.J, self.damping)
         return ConstraintSet(twist=Polyhedron(np.vstack((J_pinv, -J_pinv)), self._d))
 
 

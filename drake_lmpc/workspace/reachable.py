@@ -35,7 +35,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..mpc.constraints import ConstraintSet, Polyhedron
-from ..robot import FRANKA_LIMITS, KEPT_LOWER, KEPT_UPPER, FrankaLimits, shrunk_joint_bounds
+from ..robot import (
+    FRANKA_LIMITS,
+    KEPT_LOWER,
+    KEPT_UPPER,
+    FrankaLimits,
+    damped_pinv,
+    shrunk_joint_bounds,
+)
 from .base import Measurement
 from .capacity import capacity_hrep
 
@@ -81,16 +88,12 @@ def normalized_joint_velocity(qd, limits: FrankaLimits = FRANKA_LIMITS) -> np.nd
 def kernel_joint_velocity(qd, J, damping: float = 1e-8) -> np.ndarray:
     """q̇_ker = (I − J⁺J) q̇ (5.87), the part of q̇ that does not move the end effector.
 
-    J⁺ = Jᵀ(JJᵀ + λI)⁻¹ is the right pseudo-inverse, damped by λ = ``damping`` so that it
-    stays defined at singular configurations (the same projector as the tracker's
-    posture task; re-derived here because workspace and control do not import each
-    other). ``qd`` (n,) with ``J`` (m, n), or stacks (T, n) with (T, m, n)."""
+    J⁺ = Jᵀ(JJᵀ + λI)⁻¹ is the right pseudo-inverse, damped by λ = ``damping``
+    (:func:`~drake_lmpc.robot.damped_pinv`, the one the tracker's posture task uses).
+    ``qd`` (n,) with ``J`` (m, n), or stacks (T, n) with (T, m, n)."""
     qd = np.asarray(qd, dtype=float)
     J = np.asarray(J, dtype=float)
-    m = J.shape[-2]
-    JJt = J @ np.swapaxes(J, -1, -2) + damping * np.eye(m)
-    y = np.linalg.solve(JJt, (J @ qd[..., None]))  # (JJᵀ + λI)⁻¹ J q̇
-    return qd - (np.swapaxes(J, -1, -2) @ y)[..., 0]
+    return qd - (damped_pinv(J, damping) @ (J @ qd[..., None]))[..., 0]
 
 
 def nonkernel_normalized_joint_velocity(
