@@ -86,7 +86,7 @@ class CascadeConfig:
     time_step: float = 1e-3
     mpc: MpcConfig = field(default_factory=_chapter4_mpc)
     mpc_period: float = 1e-3
-    tsid: TsidConfig = field(default_factory=lambda: _chapter4_tsid())
+    tsid: TsidConfig = field(default_factory=_chapter4_tsid)
     q0: object = tuple(HOME_Q)
     workspace_sources: tuple = ()
     max_humans: int = 1

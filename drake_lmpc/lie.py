@@ -93,6 +93,9 @@ def as_pose(X, name: str = "X") -> np.ndarray:
     X = np.asarray(X, dtype=float)
     if X.shape != (4, 4):
         raise ValueError(f"{name} must be a 4x4 homogeneous matrix, got shape {X.shape}")
+    if is_pose_matrix(X):
+        return X
+    # not a pose: find what is wrong, to say so
     if not np.isfinite(X).all():
         raise ValueError(f"{name} has non-finite entries: {X.tolist()}")
     if X[3, 0] != 0.0 or X[3, 1] != 0.0 or X[3, 2] != 0.0 or X[3, 3] != 1.0:

@@ -187,10 +187,10 @@ def test_pruning_rows_the_boxes_imply_leaves_the_plan_unchanged(monkeypatch):
     boxes = AccelerationMPC(config)._box_sets()
     dropped = 0
     for name, P in sets.items():
-        kept = mpc_base._prune(P, getattr(boxes, name))
+        kept = mpc_base._prune(P, mpc_base._box_bounds(getattr(boxes, name)))
         dropped += P.num_facets - (0 if kept is None else kept.num_facets)
     assert dropped > 0, "no row was implied by the boxes"
-    monkeypatch.setattr(mpc_base, "_prune", lambda sets, box: sets)
+    monkeypatch.setattr(mpc_base, "_prune", lambda sets, bounds: sets)
     full = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
     assert pruned.ok and full.ok
     np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)

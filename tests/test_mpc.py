@@ -509,15 +509,11 @@ def test_velocity_mpc_rate_bound_is_on_the_command_not_the_measured_twist():
     bound (3.49) from that twist makes the plan infeasible; from the commanded twist
     (``v_prev``, what TangentSpaceMPC passes) it plans, and its first twist stays within
     a_max·rate_dt of the command."""
+    from drake_lmpc.diagram import VelocityCascadeConfig
     from drake_lmpc.mpc import VelocityMPC
 
-    cfg = MpcConfig(
-        horizon_steps=15,
-        step_duration=5e-3,
-        first_step_fraction=1.0,
-        j_max=None,
-        solver=SolverSettings(solver="daqp", fallback=None),
-    )
+    # the ch. 3 cascade's MPC (§3.4), without a fallback solver to hide a failure
+    cfg = VelocityCascadeConfig().mpc.replace(solver=SolverSettings("daqp", fallback=None))
     X = np.eye(4)
     Xt = lie.se3_exp(np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0]))
     v = np.zeros(6)

@@ -81,8 +81,6 @@ class AccelerationMPC(CondensedMpc):
         twist back into the set; none lets a set that no twist satisfies pass.
         """
         c = self.config
-        if constraints is not None:
-            self._validate(constraints)
         if c.a_max is None or constraints is None or not isinstance(constraints.twist, Polyhedron):
             return constraints
         tau = c.step_durations
@@ -148,12 +146,15 @@ class AccelerationMPC(CondensedMpc):
         X_goal[:, :6] = xi_t
         X_goal = X_goal.reshape(-1)
         rate_dt = elapsed if rate_dt is None else rate_dt
+        if constraints is not None:
+            self._validate(constraints)  # once: the relaxed sets below keep its shapes
         given = constraints
         constraints = self._recoverable_twist(v, a_prev, rate_dt, given)
         # the first jerk step runs over the time since a_prev was applied: re-planned every
         # control period, the executed acceleration then changes by at most j_max·rate_dt
+        qp_args = (self._A, self._B, x0, X_goal)
         out = self._solve_qp(
-            self._A, self._B, x0, X_goal, constraints, a_prev, elapsed, first_rate_dt=rate_dt
+            *qp_args, constraints, a_prev, elapsed, first_rate_dt=rate_dt, validated=True
         )
         # a relaxed twist set whose return at full deceleration the other sets (an
         # acceleration capacity) make infeasible: return more gently, still never outwards
@@ -163,7 +164,7 @@ class AccelerationMPC(CondensedMpc):
                 break
             gentler = self._recoverable_twist(v, a_prev, rate_dt, given, rate)
             out = self._solve_qp(
-                self._A, self._B, x0, X_goal, gentler, a_prev, elapsed, first_rate_dt=rate_dt
+                *qp_args, gentler, a_prev, elapsed, first_rate_dt=rate_dt, validated=True
             )
             spent += out.solve_time
         out.solve_time = spent

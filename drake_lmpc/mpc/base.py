@@ -46,6 +46,7 @@ class CondensedMpc:
         self._U_prev: np.ndarray | None = None
         self._weights = None
         self._shift_cache: dict = {}
+        self._box_bounds: dict | None = None
 
     # ------------------------------------------------------------- overridable pieces
     def _weight_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -126,10 +127,20 @@ class CondensedMpc:
 
     # ------------------------------------------------------------- the solve
     def _solve_qp(
-        self, A, B, x0, X_target, constraints, u_prev, elapsed, first_rate_dt=None
+        self,
+        A,
+        B,
+        x0,
+        X_target,
+        constraints,
+        u_prev,
+        elapsed,
+        first_rate_dt=None,
+        validated: bool = False,
     ) -> SolveOutcome:
         """``first_rate_dt``: the duration of the first rate step (u_0 − u_prev)/dt; ``None``
-        for the first interval's duration."""
+        for the first interval's duration. ``validated``: the caller already checked
+        ``constraints`` (or derived them from a checked set)."""
         qp = self._qp
         qp.set_dynamics(A, B)
         H, f = self._cost(x0, X_target)
@@ -138,9 +149,12 @@ class CondensedMpc:
         boxes = self._box_sets()
         items = list(boxes.items())
         if constraints is not None:
-            self._validate(constraints)
+            if not validated:
+                self._validate(constraints)
+            if self._box_bounds is None:  # the configuration's boxes never change
+                self._box_bounds = {n: _box_bounds(P) for n, P in boxes.items()}
             for name, sets in constraints.items():
-                sets = _prune(sets, getattr(boxes, name))
+                sets = _prune(sets, self._box_bounds.get(name))
                 if sets is not None:
                     items.append((name, sets))
         G, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
@@ -182,20 +196,27 @@ class CondensedMpc:
         return SolveOutcome(U, "ok", result.solve_time, violation, name)
 
 
-def _prune(sets, box: Polyhedron | None):
-    """``sets`` without the rows that the configuration's box on the same variable already
-    implies: a row c·y <= d holds on all of {l <= y <= u} when Σ_j max(c_j u_j, c_j l_j)
-    <= d. The box is always in the QP, so the feasible set is unchanged; capacity polytopes
-    larger than the Cartesian limits (the jerk set, most of the acceleration set) lose
-    most of their rows. ``None`` when every row goes."""
-    if box is None or sets is None:
-        return sets
+def _box_bounds(box) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(upper, lower)`` of a box ``[I; −I] y <= [u; −l]`` (``Polyhedron.box``), else None."""
+    if not isinstance(box, Polyhedron):
+        return None
     n = box.dim
     if box.num_facets != 2 * n or not np.array_equal(box.C, _box_rows(n)):
+        return None
+    return box.d[:n], -box.d[n:]
+
+
+def _prune(sets, bounds: tuple[np.ndarray, np.ndarray] | None):
+    """``sets`` without the rows that the configuration's box ``bounds = (u, l)`` on the
+    same variable already implies: a row c·y <= d holds on all of {l <= y <= u} when
+    Σ_j max(c_j u_j, c_j l_j) <= d. The box is always in the QP, so the feasible set is
+    unchanged; capacity polytopes larger than the Cartesian limits (the jerk set, most of
+    the acceleration set) lose most of their rows. ``None`` when every row goes."""
+    if bounds is None or sets is None:
         return sets
     if isinstance(sets, tuple):  # per step: keep the tuple's length
-        return tuple(_prune(P, box) or _one_row(P) for P in sets)
-    u, lo = box.d[:n], -box.d[n:]
+        return tuple(_prune(P, bounds) or _one_row(P) for P in sets)
+    u, lo = bounds
     if np.isfinite(u).all() and np.isfinite(lo).all():
         reach = np.maximum(sets.C * u, sets.C * lo).sum(axis=1)
     else:

@@ -105,6 +105,7 @@ class VelocityMPC(CondensedMpc):
             u_prev,
             elapsed,
             first_rate_dt=rate_dt,
+            validated=True,  # checked above
         )
         times = self.config.knot_times
         if out.U is None:
