@@ -196,6 +196,41 @@ def test_pruning_rows_the_boxes_imply_leaves_the_plan_unchanged(monkeypatch):
     np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)
 
 
+def test_pose_rows_out_of_reach_of_the_twist_box_are_dropped_per_step(monkeypatch):
+    """The lifted pose cannot leave |ξ_k| <= τ0(|v0| + v_max)/2 + v_max(t_k − τ0): rows
+    that hold on that box are left out step by step. The plan is the one of the full set,
+    rows are really dropped, and a row within reach is kept and binds."""
+    from drake_lmpc.mpc import AccelerationMPC, ConstraintSet, MpcConfig, Polyhedron
+    from drake_lmpc.mpc import base as mpc_base
+
+    config = MpcConfig(solver=SolverSettings("daqp", fallback=None))
+    rng = np.random.default_rng(3)
+    far = rng.normal(size=(40, 6))
+    far /= np.linalg.norm(far, axis=1)[:, None]
+    # a wall 5 cm ahead along x, in reach after the first knots; the other rows 5 m away
+    C = np.vstack((far, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    d = np.concatenate((np.full(40, 5.0), [0.05]))
+    sets = ConstraintSet(pose=Polyhedron(C, d))
+    X = np.eye(4)
+    Xt = lie.se3_exp(np.array([0.4, 0.1, 0.0, 0.0, 0.0, 0.3]))
+    v = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    mpc = AccelerationMPC(config)
+    W = mpc._enclosures(np.concatenate((np.zeros(6), v)))["pose"]
+    t = config.knot_times[1:, None]
+    tau0 = config.step_durations[0]
+    assert np.all(W >= 0.5 * tau0 * (np.abs(v) + config.v_max) + config.v_max * (t - tau0))
+    P, keep = mpc_base._prune_steps(sets.pose, W)
+    assert keep is not None and not keep[:, :40].any()
+    assert not keep[0, 40] and keep[-1, 40]  # out of reach at the first knot only
+    pruned = mpc.solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
+    monkeypatch.setattr(AccelerationMPC, "_enclosures", lambda self, x0: {})
+    full = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
+    assert pruned.ok and full.ok
+    np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)
+    xi = np.array([lie.lift(pruned.poses[k], X) for k in range(1, pruned.steps + 1)])
+    assert xi[:, 0].max() == pytest.approx(0.05, abs=1e-3)  # the wall binds
+
+
 def test_intersection_stacks_what_pairwise_intersect_stacks():
     from drake_lmpc.mpc import ConstraintSet, Polyhedron
     from drake_lmpc.mpc.constraints import intersection

@@ -56,9 +56,29 @@ class AccelerationMPC(CondensedMpc):
             jerk=symmetric_box(c.j_max),
         )
         self._phi_hint: np.ndarray | None = None
+        self._pose_reach: np.ndarray | None = None
 
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
+
+    def _enclosures(self, x0) -> dict[str, np.ndarray]:
+        """The lifted pose from the twist box (never relaxed, see :meth:`_recoverable_twist`):
+        ξ0 = 0 and ξ̇ = v, with v linear over each interval (4.53), v_0 the measured twist
+        and |v_k| <= v_max at the knots 1..h, so
+
+            |ξ_k| <= τ_0 (|v_0| + v̄)/2 + v̄ (t_k − τ_0),   k = 1..h,
+
+        with v̄ = v_max widened by the solver's feasibility tolerance (a solution is
+        accepted that far outside its box). Far from a workspace or joint bound the
+        reachable set, the safety box and the walls then cost the QP no rows."""
+        c = self.config
+        if c.v_max is None:
+            return {}
+        if self._pose_reach is None:  # v̄ (t_k − τ_0/2): the part the measured twist leaves
+            vbar = c.v_max + c.solver.feasibility_tol * np.maximum(1.0, c.v_max)
+            t = c.knot_times[1:, None]
+            self._pose_reach = vbar * (t - 0.5 * c.step_durations[0])
+        return {"pose": self._pose_reach + 0.5 * c.step_durations[0] * np.abs(x0[6:])}
 
     def _recoverable_twist(self, v, a_prev, rate_dt, constraints, rate: float = 1.0):
         """A twist set from ``constraints`` that the measured twist breaks (a velocity bound

@@ -81,6 +81,14 @@ class CondensedMpc:
     def _box_sets(self) -> ConstraintSet:
         return ConstraintSet()
 
+    def _enclosures(self, x0) -> dict[str, np.ndarray]:
+        """``{variable: W}`` with ``W`` (n_steps, dim): half-widths about 0 that every
+        solution the QP accepts keeps the variable within, step by step, because of the
+        configuration's boxes (e.g. the pose, integrated from a bounded twist). Rows of a
+        constraint set that hold on the whole enclosure are dropped (:func:`_prune_steps`).
+        None here; subclasses that know their dynamics say more."""
+        return {}
+
     def _validate(self, constraints) -> None:
         """Each constrained variable exists in this MPC and has the right dimension."""
         if not isinstance(constraints, ConstraintSet):
@@ -147,16 +155,21 @@ class CondensedMpc:
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
         boxes = self._box_sets()
-        items = list(boxes.items())
+        items = [(name, sets, None) for name, sets in boxes.items()]
         if constraints is not None:
             if not validated:
                 self._validate(constraints)
             if self._box_bounds is None:  # the configuration's boxes never change
                 self._box_bounds = {n: _box_bounds(P) for n, P in boxes.items()}
+            enclosures = self._enclosures(x0)
             for name, sets in constraints.items():
                 sets = _prune(sets, self._box_bounds.get(name))
+                keep = None
+                W = enclosures.get(name)
+                if W is not None and sets is not None:
+                    sets, keep = _prune_steps(sets, W)
                 if sets is not None:
-                    items.append((name, sets))
+                    items.append((name, sets, keep))
         G, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
         lo = np.full(hi.shape, -np.inf)
         guess = self._warm_start(elapsed)
@@ -230,9 +243,25 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray] | None):
     return Polyhedron._of_valid(sets.C[keep], sets.d[keep])
 
 
+def _prune_steps(sets, W: np.ndarray):
+    """``(sets, keep)``: the rows of ``sets`` that can bind within the box ``|y| <= W[k]``
+    of step k, ``keep[k, i]`` False for a row c·y <= d that holds on all of it
+    (|c|·W[k] <= d); ``keep`` is None when every row can bind at every step and
+    ``(None, None)`` means no row can. Per-step tuples are left as they are."""
+    if isinstance(sets, tuple):
+        return sets, None
+    reach = W @ np.abs(sets.C).T  # (steps, rows)
+    keep = reach > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
+    if keep.all():
+        return sets, None
+    if not keep.any():
+        return None, None
+    return sets, keep
+
+
 def _one_row(P: Polyhedron) -> Polyhedron:
     """A step whose whole set the box implies keeps its first row (redundant, harmless)."""
-    return Polyhedron(P.C[:1], P.d[:1])
+    return Polyhedron._of_valid(P.C[:1], P.d[:1])
 
 
 @cache

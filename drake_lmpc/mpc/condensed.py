@@ -227,9 +227,10 @@ class CondensedQp:
             c[0] = -np.asarray(u_prev, dtype=float) / dt0
         return c
 
-    def rows(self, name: str, sets, x0, u_prev=None, first_rate_dt: float | None = None):
+    def rows(self, name: str, sets, x0, u_prev=None, first_rate_dt: float | None = None, keep=None):
         """``(G, hi, scale)``: unit-norm rows ``G U <= hi`` (row norms ``scale``) for one
-        polyhedron at every step or one per step. Rows with ``d = +inf`` are dropped.
+        polyhedron at every step or one per step. Rows with ``d = +inf`` are dropped, and
+        with ``keep`` (n_steps, rows of the one polyhedron) those it marks False at a step.
 
         The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
         time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
@@ -265,6 +266,18 @@ class CondensedQp:
         P: Polyhedron = sets
         if P.dim != dim:
             raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
+        if keep is not None:  # rows per step: all of them mapped at once, then selected
+            if keep.shape != (n_steps, P.num_facets):
+                raise ValueError(
+                    f"constraint on {name!r}: keep must be ({n_steps}, {P.num_facets}), "
+                    f"got {keep.shape}"
+                )
+            keep = keep & np.isfinite(P.d)
+            G = np.matmul(P.C, M)[keep]  # (kept, h·nu), step-major like the tuple path
+            hi = (P.d[None, :] - c @ P.C.T)[keep]
+            scale = np.sqrt(np.einsum("ij,ij->i", G, G))
+            scale[scale == 0.0] = 1.0
+            return G / scale[:, None], hi / scale, scale
         key = (id(P), name, first, dt0 if first else 0.0, self._AB_key)
         hit = self._row_cache.get(key)
         if hit is None or hit[0] is not P:
@@ -282,14 +295,17 @@ class CondensedQp:
         return G, hi, scale
 
     def constraints(self, items, x0, u_prev=None, first_rate_dt: float | None = None):
-        """Stack every ``(name, sets)`` into unit-norm rows ``G U <= hi`` and their norms."""
+        """Stack every ``(name, sets)`` or ``(name, sets, keep)`` (see :meth:`rows`) into
+        unit-norm rows ``G U <= hi`` and their norms."""
         Gs, his, scales = [], [], []
-        for name, sets in items:
+        for name, sets, *keep in items:
             if name not in self.channels:
                 raise ValueError(
                     f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
                 )
-            G, hi, scale = self.rows(name, sets, x0, u_prev, first_rate_dt)
+            G, hi, scale = self.rows(
+                name, sets, x0, u_prev, first_rate_dt, keep[0] if keep else None
+            )
             Gs.append(G)
             his.append(hi)
             scales.append(scale)

@@ -303,6 +303,10 @@ def _reduce(A, lo, hi, b, tol: float, method: str) -> _Reduced:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     tol = _check_tol(tol)
     c, G = zonotope_generators(A, lo, hi, b)
+    return _reduce_generators(c, G, tol, method)
+
+
+def _reduce_generators(c: np.ndarray, G: np.ndarray, tol: float, method: str) -> _Reduced:
     m = G.shape[0]
     norms = np.sqrt(np.einsum("ij,ij->j", G, G))
     big = norms.max()
@@ -380,10 +384,20 @@ class ZonotopeFamily:
 
     def __init__(self, A, *, tol: float = 1e-9, method: str = "auto"):
         A = _as_array(A, "A", 2)
-        n = A.shape[1]
-        z = _reduce(A, -np.ones(n), np.ones(n), None, tol, method)
+        if method not in _METHODS:
+            raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+        if 0 in A.shape:
+            raise ValueError(f"A must have at least one row and one column, got shape {A.shape}")
+        # unit widths: the generators are the columns of A, centred at 0
+        z = _reduce_generators(np.zeros(A.shape[0]), A, _check_tol(tol), method)
         self.A = A
         self._F, self._N = z.F, z.N.T
+        # every box shares the rows: only the offsets depend on it, through F A and N A
+        self._C = np.concatenate((z.F, -z.F, self._N, -self._N))
+        self._C.setflags(write=False)
+        self._FA = z.F @ A
+        self._absFA = np.abs(self._FA)
+        self._NA = self._N @ A
 
     def hrep(self, lo, hi, b=None) -> tuple[np.ndarray, np.ndarray]:
         """``(C, d)`` of {A x + b : lo <= x <= hi}; every interval must have width > 0."""
@@ -397,11 +411,18 @@ class ZonotopeFamily:
 
     def _hrep_valid(self, lo: np.ndarray, hi: np.ndarray, b=None):
         """:meth:`hrep` for finite (n,) bounds with ``lo < hi`` and ``b`` None or (m,),
-        already checked by the caller (the per-tick capacity sources)."""
-        c = self.A @ (0.5 * (lo + hi))
+        already checked by the caller (the per-tick capacity sources). ``C`` is the
+        family's (read-only) array, the same for every box: Σ_i |u·g_i| = |F A| (hi − lo)/2
+        and u·c = F A (lo + hi)/2 (+ u·b)."""
+        half = 0.5 * (hi - lo)
+        mid = 0.5 * (hi + lo)
+        width = self._absFA @ half
+        u_c = self._FA @ mid
+        n_c = self._NA @ mid
         if b is not None:
-            c = c + b
-        return _rows(self._F, self._N, self.A * (0.5 * (hi - lo)), c)
+            u_c = u_c + self._F @ b
+            n_c = n_c + self._N @ b
+        return self._C, np.concatenate((u_c + width, width - u_c, n_c, -n_c))
 
 
 def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:
