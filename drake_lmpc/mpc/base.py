@@ -170,8 +170,7 @@ class CondensedMpc:
                     sets, keep = _prune_steps(sets, W)
                 if sets is not None:
                     items.append((name, sets, keep))
-        G, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
-        lo = np.full(hi.shape, -np.inf)
+        G, lo, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
         guess = self._warm_start(elapsed)
         settings = self.config.solver
         out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale)
@@ -192,21 +191,37 @@ class CondensedMpc:
         constraint's own units, relative to max(1, |bound|)."""
         name = settings.solver
         margin = settings.margin
-        result = backend.solve(H, f, G, lo, hi - margin if margin else hi, guess)
+        lo_true, hi_true = lo, hi
+        if margin:
+            lo, hi = lo + margin, hi - margin
+            narrow = lo > hi  # a pair closer than twice the margin (an equality): its middle
+            if narrow.any():
+                mid = 0.5 * (lo_true[narrow] + hi_true[narrow])
+                lo, hi = lo.copy(), hi.copy()
+                lo[narrow] = hi[narrow] = mid
+        result = backend.solve(H, f, G, lo, hi, guess)
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x
         if not np.isfinite(U).all():
             return SolveOutcome(None, "non_finite_solution", result.solve_time, np.inf, name)
         if G.shape[0]:
-            bound = hi * scale
-            excess = (G @ U - hi) * scale / np.maximum(1.0, np.abs(bound))
-            violation = float(excess.max())
+            # in the constraint's own units, relative to max(1, |bound|); an infinite bound
+            # gives −inf, never NaN
+            GU = G @ U
+            above = (GU - hi_true) * scale / _unit(hi_true * scale)
+            below = (lo_true - GU) * scale / _unit(lo_true * scale)
+            violation = float(max(above.max(), below.max()))
         else:
             violation = 0.0
         if violation > self.config.solver.feasibility_tol:
             return SolveOutcome(None, "constraint_violation", result.solve_time, violation, name)
         return SolveOutcome(U, "ok", result.solve_time, violation, name)
+
+
+def _unit(bound: np.ndarray) -> np.ndarray:
+    """max(1, |bound|), finite: an infinite bound's excess is then −inf, never NaN."""
+    return np.maximum(1.0, np.minimum(np.abs(bound), 1e300))
 
 
 def _box_bounds(box) -> tuple[np.ndarray, np.ndarray] | None:
@@ -240,7 +255,7 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray] | None):
         return sets
     if not keep.any():
         return None
-    return Polyhedron._of_valid(sets.C[keep], sets.d[keep])
+    return sets.select(keep)
 
 
 def _prune_steps(sets, W: np.ndarray):

@@ -228,15 +228,18 @@ class CondensedQp:
         return c
 
     def rows(self, name: str, sets, x0, u_prev=None, first_rate_dt: float | None = None, keep=None):
-        """``(G, hi, scale)``: unit-norm rows ``G U <= hi`` (row norms ``scale``) for one
-        polyhedron at every step or one per step. Rows with ``d = +inf`` are dropped, and
-        with ``keep`` (n_steps, rows of the one polyhedron) those it marks False at a step.
+        """``(G, lo, hi, scale)``: unit-norm rows ``lo <= G U <= hi`` (row norms ``scale``)
+        for one polyhedron at every step or one per step. A pair of the polyhedron
+        (``Polyhedron.pairs``) is one row with both bounds, every other row has
+        ``lo = −inf``; rows without a finite bound are dropped, and with ``keep``
+        (n_steps, rows of the one polyhedron) those it marks False at a step (a pair goes
+        when both its rows do).
 
         The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
         time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
         Unit-norm rows make solver tolerances mean the same for every constraint, whatever
         its variable's units. A polyhedron used again (the configuration's boxes) reuses
-        its rows; only the right-hand side is recomputed.
+        its rows; only the bounds are recomputed.
         """
         ch = self.channels[name]
         first = ch.kind == "rate" and u_prev is not None
@@ -244,7 +247,8 @@ class CondensedQp:
         M = self._maps(name, first, dt0 if first else 0.0)
         n_steps, dim = M.shape[0], M.shape[1]
         if n_steps == 0:
-            return np.zeros((0, self.h * self.nu)), np.zeros(0), np.zeros(0)
+            empty = np.zeros(0)
+            return np.zeros((0, self.h * self.nu)), empty, empty, empty
         c = self._offsets(name, x0, u_prev, dt0)
         if isinstance(sets, tuple):
             if len(sets) != n_steps:
@@ -252,17 +256,20 @@ class CondensedQp:
                     f"constraint on {name!r}: expected {n_steps} per-step polyhedra, "
                     f"got {len(sets)}"
                 )
-            Gs, ds = [], []
+            Gs, los, his = [], [], []
             for k, P in enumerate(sets):
                 if P.dim != dim:
                     raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D")
-                keep = np.isfinite(P.d)
-                Gs.append(P.C[keep] @ M[k])
-                ds.append(P.d[keep] - P.C[keep] @ c[k])
-            G, hi = np.vstack(Gs), np.concatenate(ds)
+                A, low, up, live = _two_sided(P)
+                A, low, up = A[live], low[live], up[live]
+                off = A @ c[k]
+                Gs.append(A @ M[k])
+                los.append(low - off)
+                his.append(up - off)
+            G, lo, hi = np.vstack(Gs), np.concatenate(los), np.concatenate(his)
             scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
             scale[scale == 0.0] = 1.0
-            return G / scale[:, None], hi / scale, scale
+            return G / scale[:, None], lo / scale, hi / scale, scale
         P: Polyhedron = sets
         if P.dim != dim:
             raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
@@ -272,45 +279,52 @@ class CondensedQp:
                     f"constraint on {name!r}: keep must be ({n_steps}, {P.num_facets}), "
                     f"got {keep.shape}"
                 )
-            keep = keep & np.isfinite(P.d)
-            G = np.matmul(P.C, M)[keep]  # (kept, h·nu), step-major like the tuple path
-            hi = (P.d[None, :] - c @ P.C.T)[keep]
+            A, low, up, live = _two_sided(P)
+            p = P.pairs
+            if p:
+                keep = np.concatenate((keep[:, :p] | keep[:, p : 2 * p], keep[:, 2 * p :]), 1)
+            keep = keep & live
+            G = np.matmul(A, M)[keep]  # (kept, h·nu), step-major like the tuple path
+            off = c @ A.T
+            lo, hi = (low[None, :] - off)[keep], (up[None, :] - off)[keep]
             scale = np.sqrt(np.einsum("ij,ij->i", G, G))
             scale[scale == 0.0] = 1.0
-            return G / scale[:, None], hi / scale, scale
+            return G / scale[:, None], lo / scale, hi / scale, scale
         key = (id(P), name, first, dt0 if first else 0.0, self._AB_key)
         hit = self._row_cache.get(key)
         if hit is None or hit[0] is not P:
-            keep = np.isfinite(P.d)
-            C = P.C[keep]
-            G = np.matmul(C, M).reshape(-1, self.h * self.nu)
+            A, low, up, live = _two_sided(P)
+            A, low, up = A[live], low[live], up[live]
+            G = np.matmul(A, M).reshape(-1, self.h * self.nu)
             scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
             scale[scale == 0.0] = 1.0
-            hit = (P, C, P.d[keep], G / scale[:, None], scale)
+            hit = (P, A, low, up, G / scale[:, None], scale)
             if len(self._row_cache) > 64:
                 self._row_cache.clear()
             self._row_cache[key] = hit
-        _, C, d, G, scale = hit
-        hi = (d[None, :] - c @ C.T).reshape(-1) / scale
-        return G, hi, scale
+        _, A, low, up, G, scale = hit
+        off = c @ A.T
+        return G, (low - off).reshape(-1) / scale, (up - off).reshape(-1) / scale, scale
 
     def constraints(self, items, x0, u_prev=None, first_rate_dt: float | None = None):
         """Stack every ``(name, sets)`` or ``(name, sets, keep)`` (see :meth:`rows`) into
-        unit-norm rows ``G U <= hi`` and their norms."""
-        Gs, his, scales = [], [], []
+        unit-norm rows ``lo <= G U <= hi`` and their norms: ``(G, lo, hi, scale)``."""
+        Gs, los, his, scales = [], [], [], []
         for name, sets, *keep in items:
             if name not in self.channels:
                 raise ValueError(
                     f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
                 )
-            G, hi, scale = self.rows(
+            G, lo, hi, scale = self.rows(
                 name, sets, x0, u_prev, first_rate_dt, keep[0] if keep else None
             )
             Gs.append(G)
+            los.append(lo)
             his.append(hi)
             scales.append(scale)
         if not Gs:
-            return np.zeros((0, self.h * self.nu)), np.zeros(0), np.zeros(0)
+            empty = np.zeros(0)
+            return np.zeros((0, self.h * self.nu)), empty, empty, empty
         # the very same row blocks as last time (cached boxes, no new polyhedra): reuse the
         # stack; the blocks are held by _stack_refs, so identity cannot be a reused address
         refs = self._stack_refs
@@ -318,4 +332,29 @@ class CondensedQp:
         if not (same and all(a is b for a, b in zip(refs, Gs, strict=True))):
             self._stack = (np.vstack(Gs), np.concatenate(scales))
             self._stack_refs = Gs
-        return self._stack[0], np.concatenate(his), self._stack[1]
+        return self._stack[0], np.concatenate(los), np.concatenate(his), self._stack[1]
+
+
+def _two_sided(P: Polyhedron):
+    """``(A, low, up, live)``: the rows of ``P`` as ``low <= A y <= up``, one per pair
+    (``Polyhedron.pairs``) and one per other row (``low = −inf``); ``live`` marks the rows
+    with a finite bound."""
+    C, d, p = P.C, P.d, P.pairs
+    if p:
+        A = np.concatenate((C[:p], C[2 * p :]))
+        up = np.concatenate((d[:p], d[2 * p :]))
+        low = np.concatenate((-d[p : 2 * p], _open(C.shape[0] - 2 * p)))
+        live = np.isfinite(up) | np.isfinite(low)
+    else:
+        A, up, low = C, d, _open(d.shape[0])
+        live = np.isfinite(up)
+    return A, low, up, live
+
+
+_OPEN = np.full(64, -np.inf)
+_OPEN.setflags(write=False)
+
+
+def _open(n: int) -> np.ndarray:
+    """``n`` lower bounds −inf (a read-only view when n is small: this runs every tick)."""
+    return _OPEN[:n] if n <= _OPEN.size else np.full(n, -np.inf)

@@ -12,18 +12,26 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from functools import cache
 
 import numpy as np
 
-__all__ = ["ConstraintSet", "Polyhedron", "intersection", "recoverable"]
+__all__ = ["ConstraintSet", "Polyhedron", "intersection", "paired_rows", "recoverable"]
 
 
 @dataclass(frozen=True, eq=False)
 class Polyhedron:
-    """``{y ∈ Rⁿ : C y <= d}``; rows with ``d = +inf`` are inactive."""
+    """``{y ∈ Rⁿ : C y <= d}``; rows with ``d = +inf`` are inactive.
+
+    ``pairs = p`` says that the first 2p rows are ``[A; −A]`` (row p + i is exactly the
+    negation of row i): a two-sided bound ``−d[p + i] <= A_i y <= d[i]``, which the MPC
+    sends to its solver as one row instead of two. Boxes, zonotopes and :meth:`slab`
+    come that way; the set is the same whatever ``pairs`` says.
+    """
 
     C: np.ndarray
     d: np.ndarray
+    pairs: int = 0
 
     def __post_init__(self):
         C = np.array(self.C, dtype=float, ndmin=2)
@@ -34,22 +42,52 @@ class Polyhedron:
             )
         if not np.isfinite(C).all():
             raise ValueError("Polyhedron: C has non-finite entries")
-        if np.isnan(d).any() or (d == -np.inf).any():
+        if not (d > -np.inf).all():  # NaN compares False too
             raise ValueError("Polyhedron: d must be finite or +inf (NaN and -inf are not allowed)")
+        p = self.pairs
+        if (
+            isinstance(p, bool)
+            or not isinstance(p, int | np.integer)
+            or not 0 <= p <= C.shape[0] // 2
+        ):
+            raise ValueError(
+                f"Polyhedron.pairs must be an integer in [0, {C.shape[0] // 2}] (half the "
+                f"rows), got {p!r}"
+            )
+        if p and not np.array_equal(C[p : 2 * p], -C[:p]):
+            raise ValueError(
+                f"Polyhedron.pairs = {p}: rows {p}..{2 * p - 1} of C must be exactly the "
+                f"negations of rows 0..{p - 1}"
+            )
         C.setflags(write=False)
         d.setflags(write=False)
         object.__setattr__(self, "C", C)
         object.__setattr__(self, "d", d)
+        object.__setattr__(self, "pairs", int(p))
 
     @classmethod
-    def _of_valid(cls, C: np.ndarray, d: np.ndarray) -> Polyhedron:
+    def _of_valid(cls, C: np.ndarray, d: np.ndarray, pairs: int = 0) -> Polyhedron:
         """Rows taken from polyhedra already validated (stacked, selected): no checks."""
         P = object.__new__(cls)
         C.setflags(write=False)
         d.setflags(write=False)
         object.__setattr__(P, "C", C)
         object.__setattr__(P, "d", d)
+        object.__setattr__(P, "pairs", pairs)
         return P
+
+    @classmethod
+    def slab(cls, A, lower, upper) -> Polyhedron:
+        """``{y : lower <= A y <= upper}`` as ``[A; −A] y <= [upper; −lower]`` with
+        ``pairs = len(A)``; an infinite ``upper`` (``lower``) leaves that side open."""
+        A = np.array(A, dtype=float, ndmin=2)
+        lower = np.broadcast_to(np.asarray(lower, dtype=float), (A.shape[0],))
+        upper = np.broadcast_to(np.asarray(upper, dtype=float), (A.shape[0],))
+        if np.isnan(lower).any() or np.isnan(upper).any() or (lower > upper).any():
+            raise ValueError(f"Polyhedron.slab: need lower <= upper, got {lower} and {upper}")
+        if (lower == np.inf).any() or (upper == -np.inf).any():
+            raise ValueError("Polyhedron.slab: lower must be < +inf and upper > -inf")
+        return cls(np.vstack((A, -A)), np.concatenate((upper, -lower)), A.shape[0])
 
     @property
     def dim(self) -> int:
@@ -70,7 +108,7 @@ class Polyhedron:
             raise ValueError(f"box lower bound exceeds upper bound: {lower} > {upper}")
         n = lower.size
         eye = np.eye(n)
-        return cls(np.vstack((eye, -eye)), np.concatenate((upper, -lower)))
+        return cls(np.vstack((eye, -eye)), np.concatenate((upper, -lower)), n)
 
     @classmethod
     def symmetric_box(cls, bound) -> Polyhedron:
@@ -82,10 +120,26 @@ class Polyhedron:
         for o in others:
             if o.dim != self.dim:
                 raise ValueError(f"cannot intersect polyhedra of dimension {self.dim} and {o.dim}")
-        return Polyhedron._of_valid(
-            np.vstack([self.C, *(o.C for o in others)]),
-            np.concatenate([self.d, *(o.d for o in others)]),
-        )
+        parts = (self, *others)
+        C = np.vstack([P.C for P in parts])
+        d = np.concatenate([P.d for P in parts])
+        if not any(P.pairs for P in parts):
+            return Polyhedron._of_valid(C, d)
+        # the pairs of every part first ([A_1; A_2; ...; −A_1; −A_2; ...]), then the rest
+        order = _pair_order(tuple((P.num_facets, P.pairs) for P in parts))
+        return Polyhedron._of_valid(C[order], d[order], sum(P.pairs for P in parts))
+
+    def select(self, keep: np.ndarray) -> Polyhedron:
+        """The rows where ``keep`` (m,) is True; a pair stays a pair when either of its
+        rows is kept (the other comes along: it is one of the set's own rows)."""
+        p = self.pairs
+        if not p:
+            return Polyhedron._of_valid(self.C[keep], self.d[keep])
+        both = keep[:p] | keep[p : 2 * p]
+        rest = np.flatnonzero(keep[2 * p :]) + 2 * p
+        first = np.flatnonzero(both)
+        rows = np.concatenate((first, first + p, rest))
+        return Polyhedron._of_valid(self.C[rows], self.d[rows], int(first.size))
 
     def violation(self, y) -> float:
         """``max(C y − d)``: ≤ 0 inside, the largest facet excess outside."""
@@ -94,6 +148,26 @@ class Polyhedron:
 
     def contains(self, y, tol: float = 1e-9) -> bool:
         return self.violation(y) <= tol
+
+
+@cache
+def _pair_order(shapes: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """The row order that stacks parts of ``(rows, pairs)`` as [pairs; negated pairs; rest]."""
+    starts = np.cumsum([0] + [m for m, _ in shapes])
+    firsts = [np.arange(s, s + p) for s, (_, p) in zip(starts, shapes, strict=False)]
+    seconds = [np.arange(s + p, s + 2 * p) for s, (_, p) in zip(starts, shapes, strict=False)]
+    rests = [np.arange(s + 2 * p, s + m) for s, (m, p) in zip(starts, shapes, strict=False)]
+    order = np.concatenate(firsts + seconds + rests)
+    order.setflags(write=False)
+    return order
+
+
+def paired_rows(C: np.ndarray) -> int:
+    """``m/2`` when the rows of ``C`` (m × n) are ``[A; −A]`` exactly, else 0: the
+    ``pairs`` of a polyhedron built from them."""
+    m = C.shape[0]
+    h = m // 2
+    return h if m % 2 == 0 and h and np.array_equal(C[h:], -C[:h]) else 0
 
 
 StepSets = Polyhedron | tuple[Polyhedron, ...]
@@ -111,24 +185,24 @@ class ConstraintSet:
     velocity: StepSets | None = None
 
     def __post_init__(self):
-        for f in fields(self):
-            value = getattr(self, f.name)
+        for name in _VARIABLES:
+            value = getattr(self, name)
             if value is None or isinstance(value, Polyhedron):
                 continue
             if isinstance(value, Sequence) and all(isinstance(p, Polyhedron) for p in value):
-                object.__setattr__(self, f.name, tuple(value))
+                object.__setattr__(self, name, tuple(value))
                 continue
             raise TypeError(
-                f"ConstraintSet.{f.name} must be a Polyhedron or a sequence of them, "
+                f"ConstraintSet.{name} must be a Polyhedron or a sequence of them, "
                 f"got {type(value).__name__}"
             )
 
     def items(self):
         """``(name, sets)`` for every variable that has a constraint."""
-        for f in fields(self):
-            value = getattr(self, f.name)
+        for name in _VARIABLES:
+            value = getattr(self, name)
             if value is not None:
-                yield f.name, value
+                yield name, value
 
     def intersect(self, other: ConstraintSet) -> ConstraintSet:
         """Variable-wise intersection of two sets (per-step tuples must match in length)."""
@@ -155,6 +229,9 @@ class ConstraintSet:
         return ConstraintSet(**merged)
 
 
+_VARIABLES = tuple(f.name for f in fields(ConstraintSet))
+
+
 def intersection(sets) -> ConstraintSet:
     """The variable-wise intersection of several constraint sets (5.73–5.76): the rows of
     each variable stacked once (per-step tuples are intersected pairwise)."""
@@ -163,14 +240,14 @@ def intersection(sets) -> ConstraintSet:
         return ConstraintSet()
     merged = {}
     tupled = []
-    for f in fields(ConstraintSet):
-        values = [v for v in (getattr(c, f.name) for c in sets) if v is not None]
+    for name in _VARIABLES:
+        values = [v for v in (getattr(c, name) for c in sets) if v is not None]
         if len(values) <= 1:
-            merged[f.name] = values[0] if values else None
+            merged[name] = values[0] if values else None
         elif all(isinstance(v, Polyhedron) for v in values):
-            merged[f.name] = values[0].intersect(*values[1:])
+            merged[name] = values[0].intersect(*values[1:])
         else:
-            tupled.append(f.name)
+            tupled.append(name)
     out = ConstraintSet(**merged)
     for name in tupled:  # rare (a relaxed per-step set): the pairwise rule
         for c in sets:
@@ -199,5 +276,5 @@ def recoverable(P: Polyhedron, y0: np.ndarray, decrease: np.ndarray):
     for k in range(reach.shape[1]):
         d = P.d.copy()
         d[broken] = np.maximum(P.d[broken], value[broken] - reach[broken, k])
-        sets.append(Polyhedron(P.C, d))
+        sets.append(Polyhedron._of_valid(P.C, d, P.pairs))  # d only grows: still valid
     return tuple(sets)

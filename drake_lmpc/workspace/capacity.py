@@ -36,7 +36,7 @@ from itertools import combinations, product
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from ..mpc.constraints import ConstraintSet, Polyhedron
+from ..mpc.constraints import ConstraintSet, Polyhedron, paired_rows
 from ..robot import FRANKA_LIMITS, FrankaLimits, PandaDynamics, damped_pinv
 from .base import Measurement
 from .polytopes import ZonotopeFamily, zonotope_hrep
@@ -221,7 +221,8 @@ def _hrep(translation_only: bool, J, lo, hi, bias, tol) -> Polyhedron:
     if translation_only:
         return Polyhedron(*translational_capacity_hrep(J, lo, hi, bias, tol=tol))
     # rows built from finite, checked inputs (capacity_hrep checks or zonotope_hrep raises)
-    return Polyhedron._of_valid(*capacity_hrep(J, lo, hi, bias, tol=tol))
+    C, d = capacity_hrep(J, lo, hi, bias, tol=tol)
+    return Polyhedron._of_valid(C, d, paired_rows(C))
 
 
 # --------------------------------------------------------------------------- sources
@@ -291,7 +292,7 @@ class NonKernelTwistLimit:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         J_pinv = damped_pinv(m.J, self.damping)
-        return ConstraintSet(twist=Polyhedron(np.vstack((J_pinv, -J_pinv)), self._d))
+        return ConstraintSet(twist=Polyhedron(np.vstack((J_pinv, -J_pinv)), self._d, len(J_pinv)))
 
 
 @dataclass(frozen=True, eq=False)

@@ -25,6 +25,7 @@ variable, so the box needs no change of frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,7 +52,12 @@ def nearest_human_distance(p, humans) -> float:
     humans = np.asarray(humans, dtype=float).reshape(-1, 3)
     if humans.shape[0] == 0:
         return np.inf
-    return float(np.min(np.linalg.norm(humans - np.asarray(p, dtype=float), axis=1)))
+    r = humans - np.asarray(p, dtype=float)
+    return math.sqrt(float(np.einsum("ij,ij->i", r, r).min()))
+
+
+_BOX_ROWS = np.vstack((np.eye(6), -np.eye(6)))
+_BOX_ROWS.setflags(write=False)
 
 
 def _six_vector(name: str, value) -> np.ndarray:
@@ -103,4 +109,14 @@ class HumanVelocityModulation:
     def constraints(self, m: Measurement) -> ConstraintSet:
         # one Polyhedron (not per-step sets) so that the MPC can relax it into a bounded
         # deceleration when the measured twist already breaks it (mpc.constraints.recoverable)
-        return ConstraintSet(twist=Polyhedron.symmetric_box(self.bound(self.distance(m))))
+        d = self.distance(m)
+        # (3.52) for one distance; V_m, V_M are checked positive and finite, and so is b
+        if math.isnan(d):
+            raise ValueError("HumanVelocityModulation: the distance to the nearest human is NaN")
+        if d <= self.d_m:
+            b = self.V_m
+        elif d >= self.d_M:
+            b = self.V_M
+        else:
+            b = np.maximum(self.V_m, (d - self.d_m) / (self.d_M - self.d_m) * self.V_M)
+        return ConstraintSet(twist=Polyhedron._of_valid(_BOX_ROWS, np.concatenate((b, b)), 6))

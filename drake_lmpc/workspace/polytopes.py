@@ -392,8 +392,10 @@ class ZonotopeFamily:
         z = _reduce_generators(np.zeros(A.shape[0]), A, _check_tol(tol), method)
         self.A = A
         self._F, self._N = z.F, z.N.T
-        # every box shares the rows: only the offsets depend on it, through F A and N A
-        self._C = np.concatenate((z.F, -z.F, self._N, -self._N))
+        # every box shares the rows: only the offsets depend on it, through F A and N A.
+        # Ordered [F; N; −F; −N] (not zonotope_hrep's order): the first half negated is the
+        # second, the ``pairs`` layout of the MPC's Polyhedron (two-sided rows).
+        self._C = np.concatenate((z.F, self._N, -z.F, -self._N))
         self._C.setflags(write=False)
         self._FA = z.F @ A
         self._absFA = np.abs(self._FA)
@@ -412,7 +414,8 @@ class ZonotopeFamily:
     def _hrep_valid(self, lo: np.ndarray, hi: np.ndarray, b=None):
         """:meth:`hrep` for finite (n,) bounds with ``lo < hi`` and ``b`` None or (m,),
         already checked by the caller (the per-tick capacity sources). ``C`` is the
-        family's (read-only) array, the same for every box: Σ_i |u·g_i| = |F A| (hi − lo)/2
+        family's (read-only) array, the same for every box, with rows [F; N; −F; −N]
+        (the same set as :meth:`hrep`'s, in another order): Σ_i |u·g_i| = |F A| (hi − lo)/2
         and u·c = F A (lo + hi)/2 (+ u·b)."""
         half = 0.5 * (hi - lo)
         mid = 0.5 * (hi + lo)
@@ -422,7 +425,7 @@ class ZonotopeFamily:
         if b is not None:
             u_c = u_c + self._F @ b
             n_c = n_c + self._N @ b
-        return self._C, np.concatenate((u_c + width, width - u_c, n_c, -n_c))
+        return self._C, np.concatenate((u_c + width, n_c, width - u_c, -n_c))
 
 
 def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mpc.constraints import ConstraintSet, Polyhedron
+from ..mpc.constraints import ConstraintSet, Polyhedron, paired_rows
 from ..robot import (
     FRANKA_LIMITS,
     KEPT_LOWER,
@@ -147,4 +147,5 @@ class ReachableSet:
         lo, hi = reachable_interval(m.q, self.q_lo, self.q_hi)
         # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias; its facet normals are those
         # of the twist capacity of the same J (computed once per tick, capacity_hrep)
-        return ConstraintSet(pose=Polyhedron._of_valid(*capacity_hrep(m.J, lo, hi, tol=self.tol)))
+        C, d = capacity_hrep(m.J, lo, hi, tol=self.tol)
+        return ConstraintSet(pose=Polyhedron._of_valid(C, d, paired_rows(C)))

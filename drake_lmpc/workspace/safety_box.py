@@ -44,4 +44,4 @@ class SafetyBox:
         C[:3, :3] = R0
         C[3:, :3] = -R0
         d = np.concatenate((self.upper - p0, p0 - self.lower))
-        return ConstraintSet(pose=Polyhedron(C, d))
+        return ConstraintSet(pose=Polyhedron(C, d, 3))  # rows [R0; −R0]: three pairs
