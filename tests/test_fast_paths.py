@@ -259,3 +259,66 @@ def test_intersection_stacks_what_pairwise_intersect_stacks():
             rows_b = np.column_stack((b.C, b.d))
             np.testing.assert_allclose(np.sort(rows_a, axis=0), np.sort(rows_b, axis=0))
     assert stacked.velocity is None and intersection([]) == ConstraintSet()
+
+
+def test_polyhedron_pairs_are_checked_and_kept_by_intersect_and_select():
+    from drake_lmpc.mpc import Polyhedron
+    from drake_lmpc.mpc.constraints import paired_rows
+
+    A = np.array([[1.0, 2.0], [0.0, 1.0]])
+    S = Polyhedron.slab(A, [-1.0, -np.inf], [2.0, 3.0])
+    assert S.pairs == 2 and paired_rows(S.C) == 2
+    np.testing.assert_array_equal(S.d, [2.0, 3.0, 1.0, np.inf])
+    with pytest.raises(ValueError, match=r"Polyhedron.pairs must be an integer in \[0, 2\]"):
+        Polyhedron(S.C, S.d, 3)
+    with pytest.raises(ValueError, match="exactly the negations"):
+        Polyhedron(np.eye(2).repeat(2, axis=0), np.ones(4), 1)
+    with pytest.raises(ValueError, match="lower <= upper"):
+        Polyhedron.slab(A, [1.0, 0.0], [0.0, 1.0])
+    box = Polyhedron.box([-1.0, -2.0], [1.0, 0.5])
+    plain = Polyhedron([[1.0, 1.0]], [1.0])
+    both = box.intersect(plain, S)
+    assert both.pairs == box.pairs + S.pairs
+    np.testing.assert_array_equal(both.C[both.pairs : 2 * both.pairs], -both.C[: both.pairs])
+    # the same rows as the plain stack, in another order
+    stack = np.column_stack(
+        (np.vstack((box.C, plain.C, S.C)), np.concatenate((box.d, plain.d, S.d)))
+    )
+    mine = np.column_stack((both.C, both.d))
+    assert sorted(map(tuple, stack)) == sorted(map(tuple, mine))
+    keep = np.zeros(both.num_facets, dtype=bool)
+    keep[0] = True  # one row of the first pair: its partner comes along
+    keep[-1] = True  # the last one-sided row
+    sel = both.select(keep)
+    assert sel.pairs == 1 and sel.num_facets == 3
+    np.testing.assert_array_equal(sel.C[1], -sel.C[0])
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_two_sided_rows_give_the_plan_of_the_one_sided_ones(solver):
+    """A capacity set sent as pairs (one row, two bounds) and the same rows one-sided
+    (pairs = 0) give the same plan, and the pairs really halve the rows."""
+    from drake_lmpc.mpc import AccelerationMPC, ConstraintSet, MpcConfig, Polyhedron
+    from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
+    from drake_lmpc.workspace.base import Measurement
+
+    dyn = PandaDynamics()
+    q = np.array([0.3, -0.5, -0.4, -2.0, 0.5, 1.8, 0.9])
+    X, J = dyn.ee_pose_and_jacobian(q)
+    m = Measurement(0.0, q, np.zeros(7), X.copy(), np.zeros(6), J.copy(), np.zeros((0, 3)))
+    sets = TwistCapacity(R_qd=0.2).constraints(m)
+    for s in (AccelerationCapacity(), ReachableSet(R_q=0.6)):
+        sets = sets.intersect(s.constraints(m))
+    assert all(P.pairs for _, P in sets.items())
+    flat = ConstraintSet(**{n: Polyhedron(P.C, P.d) for n, P in sets.items()})
+    config = MpcConfig(solver=SolverSettings(solver, fallback=None))
+    Xt = X @ lie.se3_exp(np.array([0.2, -0.1, 0.15, 0.3, -0.2, 0.4]))
+    v = np.array([0.05, 0.0, -0.02, 0.0, 0.1, 0.0])
+    mpc = AccelerationMPC(config)
+    paired = mpc.solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
+    one_sided = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=flat)
+    assert paired.ok and one_sided.ok
+    atol = 1e-7 if solver == "daqp" else 2e-3
+    np.testing.assert_allclose(paired.accelerations, one_sided.accelerations, atol=atol)
+    G, lo, hi, _ = mpc._qp.constraints([("twist", sets.twist)], np.concatenate((np.zeros(6), v)))
+    assert G.shape[0] == 5 * sets.twist.pairs and np.isfinite(lo).all()
