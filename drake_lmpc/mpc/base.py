@@ -224,18 +224,20 @@ def _unit(bound: np.ndarray) -> np.ndarray:
     return np.maximum(1.0, np.minimum(np.abs(bound), 1e300))
 
 
-def _box_bounds(box) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(upper, lower)`` of a box ``[I; −I] y <= [u; −l]`` (``Polyhedron.box``), else None."""
+def _box_bounds(box) -> tuple[np.ndarray, np.ndarray, bool] | None:
+    """``(upper, lower, symmetric)`` of a box ``[I; −I] y <= [u; −l]`` (``Polyhedron.box``),
+    else None; ``symmetric``: finite with l = −u."""
     if not isinstance(box, Polyhedron):
         return None
     n = box.dim
     if box.num_facets != 2 * n or not np.array_equal(box.C, _box_rows(n)):
         return None
-    return box.d[:n], -box.d[n:]
+    u, lo = box.d[:n], -box.d[n:]
+    return u, lo, bool(np.isfinite(u).all() and np.array_equal(u, -lo))
 
 
-def _prune(sets, bounds: tuple[np.ndarray, np.ndarray] | None):
-    """``sets`` without the rows that the configuration's box ``bounds = (u, l)`` on the
+def _prune(sets, bounds: tuple[np.ndarray, np.ndarray, bool] | None):
+    """``sets`` without the rows that the configuration's box ``bounds = (u, l, _)`` on the
     same variable already implies: a row c·y <= d holds on all of {l <= y <= u} when
     Σ_j max(c_j u_j, c_j l_j) <= d. The box is always in the QP, so the feasible set is
     unchanged; capacity polytopes larger than the Cartesian limits (the jerk set, most of
@@ -244,8 +246,10 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray] | None):
         return sets
     if isinstance(sets, tuple):  # per step: keep the tuple's length
         return tuple(_prune(P, bounds) or _one_row(P) for P in sets)
-    u, lo = bounds
-    if np.isfinite(u).all() and np.isfinite(lo).all():
+    u, lo, symmetric = bounds
+    if symmetric:  # the configuration's boxes: finite, −l = u >= 0
+        reach = np.abs(sets.C) @ u
+    elif np.isfinite(u).all() and np.isfinite(lo).all():
         reach = np.maximum(sets.C * u, sets.C * lo).sum(axis=1)
     else:
         with np.errstate(invalid="ignore"):  # 0·inf for a row without that component

@@ -261,7 +261,8 @@ class CondensedQp:
                 if P.dim != dim:
                     raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D")
                 A, low, up, live = _two_sided(P)
-                A, low, up = A[live], low[live], up[live]
+                if not live.all():
+                    A, low, up = A[live], low[live], up[live]
                 off = A @ c[k]
                 Gs.append(A @ M[k])
                 los.append(low - off)
@@ -294,7 +295,8 @@ class CondensedQp:
         hit = self._row_cache.get(key)
         if hit is None or hit[0] is not P:
             A, low, up, live = _two_sided(P)
-            A, low, up = A[live], low[live], up[live]
+            if not live.all():
+                A, low, up = A[live], low[live], up[live]
             G = np.matmul(A, M).reshape(-1, self.h * self.nu)
             scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
             scale[scale == 0.0] = 1.0
@@ -340,7 +342,10 @@ def _two_sided(P: Polyhedron):
     (``Polyhedron.pairs``) and one per other row (``low = −inf``); ``live`` marks the rows
     with a finite bound."""
     C, d, p = P.C, P.d, P.pairs
-    if p:
+    if p and 2 * p == C.shape[0]:  # pairs only (a zonotope, a box): views, no copies
+        A, up, low = C[:p], d[:p], -d[p:]
+        live = np.isfinite(up) | np.isfinite(low)
+    elif p:
         A = np.concatenate((C[:p], C[2 * p :]))
         up = np.concatenate((d[:p], d[2 * p :]))
         low = np.concatenate((-d[p : 2 * p], _open(C.shape[0] - 2 * p)))

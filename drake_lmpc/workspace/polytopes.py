@@ -253,10 +253,15 @@ def _dual_normals(
     """
     k = G.shape[1]
     sub, rest = _subsets(k, r - 1)
-    Z = Vt[r:].T  # (k, k − r)
-    x = _cofactors(Z[rest].transpose(0, 2, 1))  # (K, k − r + 1): x on the complement E
     Wt = (Vt[:r].T / s[:r]) @ Q[:, :r].T  # (k, m) = G⁺, so rows of Wt[E] are columns of G⁺ᵀ
-    U = np.einsum("ke,kem->km", x, Wt[rest])
+    if k - r == 1:  # one null vector z: x_E = (z_j, −z_i) on E = {i, j}, spelled out
+        z = Vt[r]
+        i, j = rest[:, 0], rest[:, 1]
+        U = z[j, None] * Wt[i] - z[i, None] * Wt[j]
+    else:
+        Z = Vt[r:].T  # (k, k − r)
+        x = _cofactors(Z[rest].transpose(0, 2, 1))  # (K, k − r + 1): x on the complement E
+        U = np.einsum("ke,kem->km", x, Wt[rest])
     length = np.sqrt(np.einsum("ij,ij->i", U, U))
     volume = length * s[:r].prod() / norms[sub].prod(axis=1)
     ok = volume > tol
