@@ -388,13 +388,22 @@ def test_capacity_hrep_names_a_non_finite_bound_and_matches_the_full_computation
     from drake_lmpc.workspace.capacity import capacity_hrep
     from drake_lmpc.workspace.polytopes import zonotope_hrep
 
-    J = np.random.default_rng(8).normal(size=(6, 7))
+    rng = np.random.default_rng(8)
+    J = rng.normal(size=(6, 7))
+    flat = J.copy()
+    flat[5] = flat[:5].T @ rng.normal(size=5)  # rank 5: the set is flat, with equality pairs
     lo, hi = -np.arange(1.0, 8.0), np.arange(2.0, 9.0)
-    C, d = capacity_hrep(J, lo, hi, np.ones(6))
-    C0, d0 = zonotope_hrep(J, lo, hi, np.ones(6), tol=1e-6)
-    key = np.lexsort(np.column_stack((C, d)).T)
-    key0 = np.lexsort(np.column_stack((C0, d0)).T)
-    np.testing.assert_allclose(np.column_stack((C, d))[key], np.column_stack((C0, d0))[key0])
+    for A, rows in ((J, 42), (flat, None)):
+        C, d = capacity_hrep(A, lo, hi, np.ones(6))
+        C0, d0 = zonotope_hrep(A, lo, hi, np.ones(6), tol=1e-6)
+        assert C.shape == C0.shape and (rows is None or C.shape[0] == rows)
+        key = np.lexsort(np.column_stack((C, d)).T)
+        key0 = np.lexsort(np.column_stack((C0, d0)).T)
+        np.testing.assert_allclose(
+            np.column_stack((C, d))[key], np.column_stack((C0, d0))[key0], atol=1e-9
+        )
+        h = C.shape[0] // 2  # the fast path's rows are [A; −A]: two-sided in the MPC
+        np.testing.assert_array_equal(C[h:], -C[:h])
     with pytest.raises(ValueError, match="hi has non-finite"):
         capacity_hrep(J, lo, np.full(7, np.inf))
     with pytest.raises(ValueError, match="lo has non-finite"):

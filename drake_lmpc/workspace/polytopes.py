@@ -400,11 +400,12 @@ class ZonotopeFamily:
         # every box shares the rows: only the offsets depend on it, through F A and N A.
         # Ordered [F; N; −F; −N] (not zonotope_hrep's order): the first half negated is the
         # second, the ``pairs`` layout of the MPC's Polyhedron (two-sided rows).
-        self._C = np.concatenate((z.F, self._N, -z.F, -self._N))
+        full = self._N.shape[0] == 0  # the common case (a full-rank Jacobian): no N
+        self._C = np.concatenate((z.F, -z.F) if full else (z.F, self._N, -z.F, -self._N))
         self._C.setflags(write=False)
         self._FA = z.F @ A
         self._absFA = np.abs(self._FA)
-        self._NA = self._N @ A
+        self._NA = None if full else self._N @ A
 
     def hrep(self, lo, hi, b=None) -> tuple[np.ndarray, np.ndarray]:
         """``(C, d)`` of {A x + b : lo <= x <= hi}; every interval must have width > 0."""
@@ -422,13 +423,15 @@ class ZonotopeFamily:
         family's (read-only) array, the same for every box, with rows [F; N; −F; −N]
         (the same set as :meth:`hrep`'s, in another order): Σ_i |u·g_i| = |F A| (hi − lo)/2
         and u·c = F A (lo + hi)/2 (+ u·b)."""
-        half = 0.5 * (hi - lo)
+        width = self._absFA @ (0.5 * (hi - lo))
         mid = 0.5 * (hi + lo)
-        width = self._absFA @ half
         u_c = self._FA @ mid
-        n_c = self._NA @ mid
         if b is not None:
             u_c = u_c + self._F @ b
+        if self._NA is None:
+            return self._C, np.concatenate((u_c + width, width - u_c))
+        n_c = self._NA @ mid
+        if b is not None:
             n_c = n_c + self._N @ b
         return self._C, np.concatenate((u_c + width, n_c, width - u_c, -n_c))
 
