@@ -11,8 +11,8 @@ wrapping their methods (before the diagram is built, since Drake binds them then
 plant's own step is measured in a plant-only diagram driven by a constant torque; what is
 left of the wall time is the systems framework (events, port evaluation, Python↔C++).
 Two last runs add every chapter-5 constraint set (capacities, reachable set, safety box,
-wall, human modulation) to time the WorkspaceAnalyzer and the larger QP, with the MPC
-(and so the analyzer, which it reads) at 1 kHz and at 100 Hz. Each
+wall, human modulation) to time the WorkspaceAnalyzer (and each of its sources) and the
+larger QP, with the MPC (and so the analyzer, which it reads) at 1 kHz and at 100 Hz. Each
 configuration runs ``--repeats`` times, interleaved with the others, and its median run
 is shown. The target of the closed-loop issue: real-time factor >= 1.0 with the MPC at
 1 kHz."""
@@ -53,11 +53,15 @@ BLOCKS = {
 
 
 @contextmanager
-def timed_blocks():
-    """Wrap each block's callbacks; yields {block: [seconds per call]}."""
-    calls = {name: [] for name in BLOCKS}
+def timed_blocks(sources=()):
+    """Wrap each block's callbacks, and the ``constraints`` method of each workspace source
+    class; yields {block or source class name: [seconds per call]}."""
+    blocks = dict(BLOCKS)
+    for src in sources:
+        blocks.setdefault(f"source:{type(src).__name__}", [(type(src), "constraints")])
+    calls = {name: [] for name in blocks}
     originals = []
-    for name, methods in BLOCKS.items():
+    for name, methods in blocks.items():
         for cls, attr in methods:
             fn = getattr(cls, attr)
             originals.append((cls, attr, fn))
@@ -118,7 +122,7 @@ def run_cascade(
         mpc_period=mpc_period,
         workspace_sources=sources,
     )
-    with timed_blocks() as calls:
+    with timed_blocks(sources) as calls:
         diagram = build_cascade(config)
         sim = Simulator(diagram)
         ctx = sim.get_mutable_context()
@@ -133,6 +137,10 @@ def run_cascade(
         wall = time.perf_counter() - t0
         status = diagram.GetOutputPort("mpc_status").Eval(ctx)
     ticks = duration / 1e-3
+    per_source = {
+        name.split(":", 1)[1]: 1e3 * sum(calls.pop(name)) / ticks
+        for name in [n for n in calls if n.startswith("source:")]
+    }
     per_tick = {name: sum(v) / ticks for name, v in calls.items()}
     # the MPC's update evaluates its input ports, i.e. the sensor and the analyzer run
     # inside it: report the MPC's own share
@@ -147,6 +155,7 @@ def run_cascade(
         "realtime_factor": duration / wall,
         "tick_ms": 1e3 * wall / ticks,
         "per_tick_ms": {k: 1e3 * v for k, v in per_tick.items()},
+        "analyzer_sources_ms": per_source,
         "median_call_ms": {k: 1e3 * v for k, v in medians.items()},
         "mpc_failures": float(status[3]),
     }
@@ -232,6 +241,10 @@ def main(argv=None) -> int:
         if r["mpc_failures"]:
             row += f"  ({r['mpc_failures']:.0f} MPC failures)"
         print(row)
+    for r in runs:
+        if r["analyzer_sources_ms"] and r["mpc_rate_hz"] == 1000:
+            parts = ", ".join(f"{k} {v:.3f}" for k, v in r["analyzer_sources_ms"].items())
+            print(f"analyzer per source, ms per tick (MPC at 1 kHz): {parts}")
     best = max(r["realtime_factor"] for r in runs if r["mpc_rate_hz"] == 1000)
     print(
         f"target real-time factor >= 1.0 with the MPC at 1 kHz: best {best:.2f} -> "

@@ -1,4 +1,4 @@
-"""benchmarks/mpc_solve.py runs end to end on a tiny configuration."""
+"""The benchmarks run end to end on tiny configurations."""
 
 import json
 import subprocess
@@ -37,3 +37,51 @@ def test_mpc_solve_benchmark_runs_and_prints_its_table(tmp_path):
     assert {c["constraints"] for c in daqp} == {"box+jerk", "polytopes"}
     for c in daqp:  # the reference solver replays its own run without a failure
         assert c["ticks_run"] == 5 and c["failures"] == 0
+
+
+def test_closed_loop_benchmark_runs_and_times_every_block_and_source(tmp_path):
+    out = tmp_path / "closed_loop.json"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "closed_loop.py"),
+            "--duration",
+            "0.05",
+            "--backends",
+            "daqp",
+            "--tsid-backends",
+            "daqp",
+            "--repeats",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "daqp + ch5 sets" in proc.stdout
+    assert "analyzer per source, ms per tick (MPC at 1 kHz): TwistCapacity" in proc.stdout
+    assert "target real-time factor >= 1.0 with the MPC at 1 kHz" in proc.stdout
+    runs = json.loads(out.read_text())["runs"]
+    assert [(r["mpc_rate_hz"], bool(r["analyzer_sources_ms"])) for r in runs] == [
+        (1000, False),
+        (100, False),
+        (1000, True),
+        (100, True),
+    ]
+    ch5 = runs[2]
+    assert set(ch5["analyzer_sources_ms"]) == {
+        "TwistCapacity",
+        "AccelerationCapacity",
+        "JerkCapacity",
+        "ReachableSet",
+        "SafetyBox",
+        "VirtualWall",
+        "HumanVelocityModulation",
+    }
+    # the sources run inside the analyzer's callback, which runs inside the MPC's update
+    assert 0 < sum(ch5["analyzer_sources_ms"].values()) <= ch5["per_tick_ms"]["analyzer"]
+    assert all(r["mpc_failures"] == 0 and r["realtime_factor"] > 0 for r in runs)

@@ -6,6 +6,11 @@ A :class:`Polyhedron` is ``{y : C y <= d}`` on one named MPC variable; a
 the position MPC) to one polyhedron applied at every horizon step, or to a tuple with one
 polyhedron per step. Producers (the WorkspaceAnalyzer) express each set in the frame the
 MPC optimises in; the MPC only stacks them.
+
+Boxes, zonotopes (5.2) and slabs are centrally paired: row i + p of C is row i negated.
+``Polyhedron.pairs`` records that layout, :meth:`Polyhedron.intersect` and
+:meth:`Polyhedron.select` keep it, and the MPC sends each pair to its solver as one row
+``lo <= c·y <= hi`` instead of two: half the rows for the capacity sets.
 """
 
 from __future__ import annotations
