@@ -46,6 +46,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from drake_lmpc import lie
 from drake_lmpc.mpc import AccelerationMPC, ConstraintSet, MpcConfig, Polyhedron, SolverSettings
 from drake_lmpc.mpc.config import TABLE_4_2_A_MAX, TABLE_4_2_V_MAX
+from drake_lmpc.mpc.constraints import paired_rows
 from drake_lmpc.robot import FRANKA_LIMITS, PandaKinematics
 
 HORIZONS = (5, 10, 20, 50, 100)
@@ -149,7 +150,11 @@ class PolytopeSchedule:
         if (need > dv).any():
             dv = np.maximum(dv, need + 1e-6 * np.maximum(1.0, np.abs(dv)))
             self.raised += 1
-        return ConstraintSet(twist=Polyhedron(Cv, dv), acceleration=Polyhedron(Ca, da))
+        # zonotope rows are ± pairs: the MPC sends each pair as one two-sided row
+        return ConstraintSet(
+            twist=Polyhedron(Cv, dv, paired_rows(Cv)),
+            acceleration=Polyhedron(Ca, da, paired_rows(Ca)),
+        )
 
 
 # --------------------------------------------------------------------------- closed loop
@@ -302,10 +307,11 @@ def warm_up(backends) -> None:
 
 
 def qp_size(h: int, kind: str, facets: tuple[int, int]) -> tuple[int, int]:
-    """Variables and constraint rows of the condensed QP (jerk rows with a_prev)."""
-    rows = 12 * h + 12 * h + 12 * h  # twist, acceleration, jerk boxes
+    """Variables and two-sided constraint rows of the condensed QP (jerk rows with a_prev):
+    one row per ± pair of a box or a zonotope."""
+    rows = 6 * h + 6 * h + 6 * h  # twist, acceleration, jerk boxes
     if kind == "polytopes":
-        rows += (facets[0] + facets[1]) * h
+        rows += (facets[0] + facets[1]) // 2 * h
     return 6 * h, rows
 
 
