@@ -191,6 +191,7 @@ def test_pruning_rows_the_boxes_imply_leaves_the_plan_unchanged(monkeypatch):
         dropped += P.num_facets - (0 if kept is None else kept.num_facets)
     assert dropped > 0, "no row was implied by the boxes"
     monkeypatch.setattr(mpc_base, "_prune", lambda sets, bounds: sets)
+    monkeypatch.setattr(mpc_base, "_binding", lambda P, bounds, W: None)
     full = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
     assert pruned.ok and full.ok
     np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)
@@ -219,8 +220,8 @@ def test_pose_rows_out_of_reach_of_the_twist_box_are_dropped_per_step(monkeypatc
     t = config.knot_times[1:, None]
     tau0 = config.step_durations[0]
     assert np.all(W >= 0.5 * tau0 * (np.abs(v) + config.v_max) + config.v_max * (t - tau0))
-    P, keep = mpc_base._prune_steps(sets.pose, W)
-    assert keep is not None and not keep[:, :40].any()
+    keep = mpc_base._binding(sets.pose, None, W)
+    assert keep is not None and keep is not False and not keep[:, :40].any()
     assert not keep[0, 40] and keep[-1, 40]  # out of reach at the first knot only
     pruned = mpc.solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
     monkeypatch.setattr(AccelerationMPC, "_enclosures", lambda self, x0: {})

@@ -85,7 +85,7 @@ class CondensedMpc:
         """``{variable: W}`` with ``W`` (n_steps, dim): half-widths about 0 that every
         solution the QP accepts keeps the variable within, step by step, because of the
         configuration's boxes (e.g. the pose, integrated from a bounded twist). Rows of a
-        constraint set that hold on the whole enclosure are dropped (:func:`_prune_steps`).
+        constraint set that hold on the whole enclosure are dropped (:func:`_binding`).
         None here; subclasses that know their dynamics say more."""
         return {}
 
@@ -163,12 +163,12 @@ class CondensedMpc:
                 self._box_bounds = {n: _box_bounds(P) for n, P in boxes.items()}
             enclosures = self._enclosures(x0)
             for name, sets in constraints.items():
-                sets = _prune(sets, self._box_bounds.get(name))
-                keep = None
-                W = enclosures.get(name)
-                if W is not None and sets is not None:
-                    sets, keep = _prune_steps(sets, W)
-                if sets is not None:
+                if isinstance(sets, tuple):  # one per step (a relaxed twist set)
+                    items.append((name, _prune(sets, self._box_bounds.get(name)), None))
+                    continue
+                # rows that cannot bind stay out of the QP (a mask, no new polyhedron)
+                keep = _binding(sets, self._box_bounds.get(name), enclosures.get(name))
+                if keep is not False:
                     items.append((name, sets, keep))
         G, lo, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
         guess = self._warm_start(elapsed)
@@ -262,20 +262,40 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray, bool] | None):
     return sets.select(keep)
 
 
-def _prune_steps(sets, W: np.ndarray):
-    """``(sets, keep)``: the rows of ``sets`` that can bind within the box ``|y| <= W[k]``
-    of step k, ``keep[k, i]`` False for a row c·y <= d that holds on all of it
-    (|c|·W[k] <= d); ``keep`` is None when every row can bind at every step and
-    ``(None, None)`` means no row can. Per-step tuples are left as they are."""
-    if isinstance(sets, tuple):
-        return sets, None
-    reach = W @ np.abs(sets.C).T  # (steps, rows)
-    keep = reach > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
-    if keep.all():
-        return sets, None
-    if not keep.any():
-        return None, None
-    return sets, keep
+def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
+    """Which rows of ``P`` can bind: ``None`` for all of them, ``False`` for none, else a
+    mask, (rows,) or (n_steps, rows). A row c·y <= d cannot bind when it holds on all of
+
+    - the configuration's box on the same variable, ``bounds = (u, l, symmetric)``
+      (always in the QP; :func:`_prune`), or
+    - at step k, the box ``|y| <= W[k]`` that the variable cannot leave
+      (:meth:`CondensedMpc._enclosures`), |c|·W[k] <= d.
+
+    The feasible set is unchanged; capacity polytopes larger than the Cartesian limits
+    and sets far out of reach cost the QP no rows."""
+    keep = None
+    C, d = P.C, P.d
+    slack = d - 1e-12 * np.maximum(1.0, np.abs(d))
+    if bounds is not None:
+        u, lo, symmetric = bounds
+        if symmetric:
+            reach = np.abs(C) @ u
+        else:
+            with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
+                reach = np.nan_to_num(np.maximum(C * u, C * lo), nan=0.0).sum(axis=1)
+        k = reach > slack
+        if not k.any():
+            return False
+        if not k.all():
+            keep = k
+    if W is not None:
+        k = W @ np.abs(C).T > slack  # (steps, rows)
+        keep = k if keep is None else k & keep
+        if not keep.any():
+            return False
+        if keep.all():
+            keep = None
+    return keep
 
 
 def _one_row(P: Polyhedron) -> Polyhedron:

@@ -232,8 +232,8 @@ class CondensedQp:
         for one polyhedron at every step or one per step. A pair of the polyhedron
         (``Polyhedron.pairs``) is one row with both bounds, every other row has
         ``lo = −inf``; rows without a finite bound are dropped, and with ``keep``
-        (n_steps, rows of the one polyhedron) those it marks False at a step (a pair goes
-        when both its rows do).
+        ((rows,) for every step, or (n_steps, rows), for the one polyhedron) those it
+        marks False (a pair goes when both its rows do).
 
         The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
         time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
@@ -275,16 +275,21 @@ class CondensedQp:
         if P.dim != dim:
             raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
         if keep is not None:  # rows per step: all of them mapped at once, then selected
+            if keep.shape == (P.num_facets,):
+                keep = np.broadcast_to(keep, (n_steps, P.num_facets))
             if keep.shape != (n_steps, P.num_facets):
                 raise ValueError(
-                    f"constraint on {name!r}: keep must be ({n_steps}, {P.num_facets}), "
-                    f"got {keep.shape}"
+                    f"constraint on {name!r}: keep must be ({P.num_facets},) or "
+                    f"({n_steps}, {P.num_facets}), got {keep.shape}"
                 )
             A, low, up, live = _two_sided(P)
             p = P.pairs
             if p:
                 keep = np.concatenate((keep[:, :p] | keep[:, p : 2 * p], keep[:, 2 * p :]), 1)
             keep = keep & live
+            used = keep.any(axis=0)  # map only the rows some step keeps
+            if not used.all():
+                A, low, up, keep = A[used], low[used], up[used], keep[:, used]
             G = np.matmul(A, M)[keep]  # (kept, h·nu), step-major like the tuple path
             off = c @ A.T
             lo, hi = (low[None, :] - off)[keep], (up[None, :] - off)[keep]
