@@ -8,26 +8,24 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def test_mpc_solve_benchmark_runs_and_prints_its_table(tmp_path):
-    out = tmp_path / "bench.json"
+def run_benchmark(script: str, *args: str) -> subprocess.CompletedProcess:
+    """``benchmarks/SCRIPT.py ARGS`` from the root of the clone; fails on a non-zero exit."""
     proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "benchmarks" / "mpc_solve.py"),
-            "--quick",
-            "--steps",
-            "5",
-            "--horizons",
-            "5",
-            "--json",
-            str(out),
-        ],
+        [sys.executable, str(ROOT / "benchmarks" / f"{script}.py"), *args],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
         cwd=ROOT,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc
+
+
+def test_mpc_solve_benchmark_runs_and_prints_its_table(tmp_path):
+    out = tmp_path / "bench.json"
+    proc = run_benchmark(
+        "mpc_solve", "--quick", "--steps", "5", "--horizons", "5", "--json", str(out)
+    )
     header = next(line for line in proc.stdout.splitlines() if line.split()[:2] == ["h", "T"])
     for column in ("constraints", "QP med", "QP p99", "wall med", "fail", "QP/daqp"):
         assert column in header
@@ -41,27 +39,11 @@ def test_mpc_solve_benchmark_runs_and_prints_its_table(tmp_path):
 
 def test_closed_loop_benchmark_runs_and_times_every_block_and_source(tmp_path):
     out = tmp_path / "closed_loop.json"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "benchmarks" / "closed_loop.py"),
-            "--duration",
-            "0.05",
-            "--backends",
-            "daqp",
-            "--tsid-backends",
-            "daqp",
-            "--repeats",
-            "1",
-            "--json",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
+    proc = run_benchmark(
+        "closed_loop",
+        *("--duration", "0.05", "--backends", "daqp", "--tsid-backends", "daqp"),
+        *("--repeats", "1", "--json", str(out)),
     )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "daqp + ch5 sets" in proc.stdout
     assert "analyzer per source, ms per tick (MPC at 1 kHz): TwistCapacity" in proc.stdout
     assert "target real-time factor >= 1.0 with the MPC at 1 kHz" in proc.stdout
