@@ -37,6 +37,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 from drake_lmpc.control import systems as control_systems
 from drake_lmpc.diagram import CascadeConfig, ExternalWrenchApplier, build_cascade
 from drake_lmpc.mpc import SolverSettings, TangentSpaceMPC
+from drake_lmpc.mpc.condensed import CondensedQp
 from drake_lmpc.robot import HOME_Q, PandaDynamics, PandaKinematics, add_panda
 from drake_lmpc.workspace import WorkspaceAnalyzer
 
@@ -81,6 +82,24 @@ def timed_blocks(sources=()):
             setattr(cls, attr, fn)
 
 
+@contextmanager
+def qp_rows():
+    """Record the number of (two-sided) rows of every MPC QP; yields the list."""
+    rows = []
+    original = CondensedQp.constraints
+
+    def counted(self, *args, **kwargs):
+        out = original(self, *args, **kwargs)
+        rows.append(out[0].shape[0])
+        return out
+
+    CondensedQp.constraints = counted
+    try:
+        yield rows
+    finally:
+        CondensedQp.constraints = original
+
+
 def target_pose() -> RigidTransform:
     X0 = PandaKinematics().ee_pose(HOME_Q)
     return X0.multiply(RigidTransform(RollPitchYaw(0.3, -0.2, 0.3), [0.15, 0.2, -0.15]))
@@ -122,7 +141,7 @@ def run_cascade(
         mpc_period=mpc_period,
         workspace_sources=sources,
     )
-    with timed_blocks(sources) as calls:
+    with timed_blocks(sources) as calls, qp_rows() as rows:
         diagram = build_cascade(config)
         sim = Simulator(diagram)
         ctx = sim.get_mutable_context()
@@ -132,6 +151,7 @@ def run_cascade(
         sim.Initialize()
         for bucket in calls.values():
             bucket.clear()
+        rows.clear()
         t0 = time.perf_counter()
         sim.AdvanceTo(duration)
         wall = time.perf_counter() - t0
@@ -158,6 +178,7 @@ def run_cascade(
         "analyzer_sources_ms": per_source,
         "median_call_ms": {k: 1e3 * v for k, v in medians.items()},
         "mpc_failures": float(status[3]),
+        "qp_rows_median": float(statistics.median(rows)) if rows else 0.0,
     }
 
 
@@ -228,14 +249,15 @@ def main(argv=None) -> int:
         f"ch. 4 cascade, {args.duration:g} s simulated, plant/TSID at 1 kHz, median of "
         f"{args.repeats} interleaved runs (python {sys.version.split()[0]})"
     )
-    print("time per 1 ms tick, milliseconds (block totals / ticks; the MPC column excludes")
-    print("the sensor and analyzer evaluations its update triggers):")
-    header = f"{'MPC backend':<22}{'TSID':<7}{'MPC Hz':>7}{'RTF':>7}{'tick':>8}" + "".join(
-        f"{c:>10}" for c in cols
-    )
+    print("rows: median two-sided rows of the MPC's QP; time per 1 ms tick, milliseconds")
+    print("(block totals / ticks; the MPC column excludes the sensor and analyzer")
+    print("evaluations its update triggers):")
+    header = f"{'MPC backend':<22}{'TSID':<7}{'MPC Hz':>7}{'rows':>6}{'RTF':>7}{'tick':>8}"
+    header += "".join(f"{c:>10}" for c in cols)
     print(header)
     for r in runs:
         row = f"{r['solver']:<22}{r['tsid_solver']:<7}{r['mpc_rate_hz']:>7}"
+        row += f"{r['qp_rows_median']:>6.0f}"
         row += f"{r['realtime_factor']:>7.2f}"
         row += f"{r['tick_ms']:>8.3f}" + "".join(f"{r['per_tick_ms'][c]:>10.3f}" for c in cols)
         if r["mpc_failures"]:
