@@ -103,6 +103,9 @@ class AccelerationMPC(CondensedMpc):
         c = self.config
         if c.a_max is None or constraints is None or not isinstance(constraints.twist, Polyhedron):
             return constraints
+        P = constraints.twist
+        if not (P.C @ v > P.d).any():  # the measured twist is inside: nothing to relax
+            return constraints
         tau = c.step_durations
         # over the first interval u_0 is within j_max·rate_dt of a_prev: component i can drop
         # towards zero at j_max·rate_dt − sign(v_i)·a_prev_i (more if it already decelerates)

@@ -18,6 +18,7 @@ Gauss–Legendre nodes when the integrand is a polynomial of degree <= 5.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -105,6 +106,7 @@ class CondensedQp:
         self._H = None
         self._map_cache: dict = {}
         self._row_cache: dict = {}
+        self._free_states = None  # (B̂, x0, B̂ x0) of the last solve
         self._stack_refs = None
         self._stack = None
 
@@ -220,7 +222,16 @@ class CondensedQp:
         """``c`` (n_steps, dim): the constrained variable's part that does not depend on U."""
         ch = self.channels[name]
         if ch.kind == "state":
-            return (self.B_hat @ x0).reshape(self.h, self.nx)[:, ch.rows]
+            # B̂ x0 once per solve: pose and twist rows both need it
+            memo = self._free_states
+            if memo is None or memo[0] is not self.B_hat or not (memo[1] == x0).all():
+                x0 = np.array(x0, dtype=float)
+                memo = self._free_states = (
+                    self.B_hat,
+                    x0,
+                    (self.B_hat @ x0).reshape(self.h, self.nx),
+                )
+            return memo[2][:, ch.rows]
         n = self.h if ch.kind == "input" else self.h - 1 + (u_prev is not None)
         c = np.zeros((n, self.nu))
         if ch.kind == "rate" and u_prev is not None:
@@ -274,9 +285,20 @@ class CondensedQp:
         P: Polyhedron = sets
         if P.dim != dim:
             raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
+        if keep is not None and keep.shape == (P.num_facets,):  # the same rows at every step
+            A, low, up, live = _two_sided(P)
+            p = P.pairs
+            if p:
+                keep = np.concatenate((keep[:p] | keep[p : 2 * p], keep[2 * p :]))
+            keep = keep & live
+            A, low, up = A[keep], low[keep], up[keep]
+            G = np.matmul(A, M).reshape(-1, self.h * self.nu)  # step-major
+            off = c @ A.T
+            lo, hi = (low - off).reshape(-1), (up - off).reshape(-1)
+            scale = np.sqrt(np.einsum("ij,ij->i", G, G))
+            scale[scale == 0.0] = 1.0
+            return G / scale[:, None], lo / scale, hi / scale, scale
         if keep is not None:  # rows per step: all of them mapped at once, then selected
-            if keep.shape == (P.num_facets,):
-                keep = np.broadcast_to(keep, (n_steps, P.num_facets))
             if keep.shape != (n_steps, P.num_facets):
                 raise ValueError(
                     f"constraint on {name!r}: keep must be ({P.num_facets},) or "
@@ -349,7 +371,11 @@ def _two_sided(P: Polyhedron):
     C, d, p = P.C, P.d, P.pairs
     if p and 2 * p == C.shape[0]:  # pairs only (a zonotope, a box): views, no copies
         A, up, low = C[:p], d[:p], -d[p:]
-        live = np.isfinite(up) | np.isfinite(low)
+        # one sum is finite only if every bound is (d is never NaN or −inf)
+        if p <= _ALL.size and math.isfinite(d.sum()):
+            live = _ALL[:p]
+        else:
+            live = np.isfinite(up) | np.isfinite(low)
     elif p:
         A = np.concatenate((C[:p], C[2 * p :]))
         up = np.concatenate((d[:p], d[2 * p :]))
@@ -361,6 +387,8 @@ def _two_sided(P: Polyhedron):
     return A, low, up, live
 
 
+_ALL = np.ones(256, dtype=bool)
+_ALL.setflags(write=False)
 _OPEN = np.full(64, -np.inf)
 _OPEN.setflags(write=False)
 
