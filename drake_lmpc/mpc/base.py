@@ -246,20 +246,24 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray, bool] | None):
         return sets
     if isinstance(sets, tuple):  # per step: keep the tuple's length
         return tuple(_prune(P, bounds) or _one_row(P) for P in sets)
-    u, lo, symmetric = bounds
-    if symmetric:  # the configuration's boxes: finite, −l = u >= 0
-        reach = np.abs(sets.C) @ u
-    elif np.isfinite(u).all() and np.isfinite(lo).all():
-        reach = np.maximum(sets.C * u, sets.C * lo).sum(axis=1)
-    else:
-        with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
-            reach = np.nan_to_num(np.maximum(sets.C * u, sets.C * lo), nan=0.0).sum(axis=1)
-    keep = reach > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
+    keep = _box_reach(sets.C, bounds) > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
     if keep.all():
         return sets
     if not keep.any():
         return None
     return sets.select(keep)
+
+
+def _box_reach(C: np.ndarray, bounds) -> np.ndarray:
+    """The max of each row c·y over the box ``bounds = (u, l, symmetric)``:
+    Σ_j max(c_j u_j, c_j l_j)."""
+    u, lo, symmetric = bounds
+    if symmetric:  # the configuration's boxes: finite, −l = u >= 0
+        return np.abs(C) @ u
+    if np.isfinite(u).all() and np.isfinite(lo).all():
+        return np.maximum(C * u, C * lo).sum(axis=1)
+    with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
+        return np.nan_to_num(np.maximum(C * u, C * lo), nan=0.0).sum(axis=1)
 
 
 def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
@@ -277,13 +281,7 @@ def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
     C, d = P.C, P.d
     slack = d - 1e-12 * np.maximum(1.0, np.abs(d))
     if bounds is not None:
-        u, lo, symmetric = bounds
-        if symmetric:
-            reach = np.abs(C) @ u
-        else:
-            with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
-                reach = np.nan_to_num(np.maximum(C * u, C * lo), nan=0.0).sum(axis=1)
-        k = reach > slack
+        k = _box_reach(C, bounds) > slack
         if not k.any():
             return False
         if not k.all():
