@@ -25,7 +25,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -103,8 +103,10 @@ class BackAndForthScenario:
         return out
 
 
-def poses(s: BackAndForthScenario, variant: str) -> tuple[np.ndarray, np.ndarray]:
-    """``A`` (the home TCP pose) and ``B`` as 4×4 arrays."""
+def poses(s, variant: str) -> tuple[np.ndarray, np.ndarray]:
+    """``A`` (the home TCP pose) and ``B`` (A moved by ``s.displacement``, and turned by
+    ``s.rotation`` in the ``"reorientation"`` variant) as 4×4 arrays; ``s`` is any
+    scenario with those two fields (this one, the joint-velocity-modulation one)."""
     from drake_lmpc import lie
     from drake_lmpc.robot import HOME_Q, PandaKinematics
 
@@ -119,12 +121,10 @@ def poses(s: BackAndForthScenario, variant: str) -> tuple[np.ndarray, np.ndarray
 def cascade_config(s: BackAndForthScenario):
     """The :class:`~drake_lmpc.diagram.CascadeConfig` of this scenario."""
     from drake_lmpc.diagram import CascadeConfig, _chapter4_mpc
-    from drake_lmpc.robot import FRANKA_LIMITS as L
+    from drake_lmpc.scenarios.joint_velocity_modulation import chapter5_mpc
     from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
 
-    mpc = _chapter4_mpc()
-    if s.limits == "table_5_3":
-        mpc = replace(mpc, step_duration=0.1, v_max=L.v_max6, a_max=L.a_max6, j_max=L.j_max6)
+    mpc = chapter5_mpc() if s.limits == "table_5_3" else _chapter4_mpc()
     sources = (TwistCapacity(), AccelerationCapacity()) if s.capacity_sets else ()
     return CascadeConfig(mpc=mpc, workspace_sources=sources)
 

@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_lmpc.runs import prepare_run
+from drake_lmpc.scenarios.back_and_forth import poses
 from drake_lmpc.scenarios.joint_bounds import _figure, _mpc_failures, factor_driver
 
 __all__ = [
@@ -123,18 +124,6 @@ def chapter5_mpc():
     )
 
 
-def _poses(s: VelocityModulationScenario, variant: str):
-    from drake_lmpc import lie
-    from drake_lmpc.robot import HOME_Q, PandaKinematics
-
-    A = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
-    B = A.copy()
-    B[:3, 3] += np.asarray(s.displacement, dtype=float)
-    if variant == "reorientation":
-        B[:3, :3] = lie.so3_exp(np.asarray(s.rotation, dtype=float)) @ A[:3, :3]
-    return A, B
-
-
 def _moving_target(s: VelocityModulationScenario, X_home: np.ndarray):
     """t ↦ the moving target's pose: the ellipse starts at home with zero speed (the
     phase ramps in over the first lap) so the first request is not a jump."""
@@ -171,7 +160,7 @@ def run_variant(
     from drake_lmpc.runs import simulate
     from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
 
-    A, B = (RigidTransform(X) for X in _poses(s, variant))
+    A, B = (RigidTransform(X) for X in poses(s, variant))
     sources = (TwistCapacity(), AccelerationCapacity())
     if s.nonkernel_limit:
         sources += (NonKernelTwistLimit(),)
