@@ -23,11 +23,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import types
 import typing
 from pathlib import Path
 
-__all__ = ["ConfigError", "load_scenario", "scenario_from_mapping"]
+__all__ = ["ConfigError", "load_scenario", "require_positive", "scenario_from_mapping"]
+
+
+def require_positive(obj, *names: str) -> None:
+    """Raise ``ValueError`` naming the first field of ``obj`` among ``names`` that is not a
+    finite number > 0 (the dataclasses' ``__post_init__`` checks)."""
+    for name in names:
+        v = getattr(obj, name)
+        real = isinstance(v, numbers.Real) and not isinstance(v, bool)
+        if not (real and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name} must be finite and > 0, got {v!r}")
 
 
 class ConfigError(ValueError):

@@ -32,6 +32,7 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Saturation
 
+from .config import require_positive
 from .control import DiffIkConfig, DiffIKController, EndEffectorSensor, TsidConfig, TSIDController
 from .mpc import AccelerationMPC, MpcConfig, SolverSettings, TangentSpaceMPC, VelocityMPC
 from .robot import HOME_Q, NQ, PandaDynamics, add_panda, make_panda_plant
@@ -126,10 +127,7 @@ class VelocityCascadeConfig:
     def __post_init__(self):
         _check_period("time_step", self.time_step)
         _check_period("mpc_period", self.mpc_period)
-        for name in ("joint_kp", "joint_kd"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "joint_kp", "joint_kd")
         object.__setattr__(self, "q0", _check_q0(self.q0, self.ik.limits))
 
 

@@ -2,11 +2,13 @@
 YAML scenario configurations, through the CLI entry point ``main``."""
 
 import json
+import math
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drake_lmpc.cli import main
@@ -294,3 +296,19 @@ def test_new_experiment_scripts_run_their_help(name):
     )
     assert proc.returncode == 0, proc.stderr
     assert "--out" in proc.stdout
+
+
+@pytest.mark.parametrize("bad", [0, -1.0, math.inf, math.nan, "2", True, None])
+def test_require_positive_names_the_field_and_the_range(bad):
+    from dataclasses import dataclass
+
+    from drake_lmpc.config import require_positive
+
+    @dataclass
+    class Fields:
+        a: object = 1.0
+        b: object = 2
+
+    require_positive(Fields(a=np.float64(0.5), b=3), "a", "b")  # numbers > 0 pass
+    with pytest.raises(ValueError, match=r"^b must be finite and > 0, got "):
+        require_positive(Fields(b=bad), "a", "b")

@@ -14,12 +14,12 @@ meant). ``q̇_k`` is the previously commanded joint velocity.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import lie
+from ..config import require_positive
 from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import FRANKA_LIMITS, NQ, FrankaLimits
 from .nullspace import nullspace_projector
@@ -43,10 +43,7 @@ class DiffIkConfig:
     )
 
     def __post_init__(self):
-        for name in ("kp", "kq", "w_reg", "control_period"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "kp", "kq", "w_reg", "control_period")
         if self.v_bound is not None:
             vb = np.array(self.v_bound, dtype=float).reshape(-1)
             if vb.shape != (6,) or not np.isfinite(vb).all() or (vb <= 0).any():

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from drake_lmpc.config import require_positive
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -64,10 +65,7 @@ class BackAndForthScenario:
     reach_tol_rad: float = 0.01
 
     def __post_init__(self):
-        for name in ("hold_s", "reach_tol_m", "reach_tol_rad"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "hold_s", "reach_tol_m", "reach_tol_rad")
         if isinstance(self.moves, bool) or not isinstance(self.moves, int) or self.moves < 1:
             raise ValueError(f"moves must be an integer >= 1, got {self.moves!r}")
         for name in ("displacement", "rotation"):

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_lmpc import lie
+from drake_lmpc.config import require_positive
 from drake_lmpc.runs import prepare_run
 
 __all__ = [
@@ -88,10 +89,7 @@ class JointBoundsScenario:
     planning_s: float = 2.0
 
     def __post_init__(self):
-        for name in ("hold_s", "planning_s", "reach_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "hold_s", "planning_s", "reach_m")
         if not 0.0 <= self.R_q_low <= 1.0:
             raise ValueError(f"R_q_low must be in [0, 1], got {self.R_q_low!r}")
         for t in (*self.stage1_targets, *self.stage2_targets):

@@ -67,6 +67,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_lmpc import lie
+from drake_lmpc.config import require_positive
 
 __all__ = [
     "HOLD_MODELS",
@@ -173,10 +174,7 @@ class MovingTargetScenario:
     grip_max_torque: float = 2.0  # N·m
 
     def __post_init__(self):
-        for name in ("static_s", "slow_s", "operator_s", "hold_s", "hold_ramp_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "static_s", "slow_s", "operator_s", "hold_s", "hold_ramp_s")
         if not 0 <= self.switch_s < self.static_s:
             raise ValueError(f"switch_s must be in [0, static_s), got {self.switch_s!r}")
         if self.hold_model not in HOLD_MODELS:
@@ -190,7 +188,8 @@ class MovingTargetScenario:
             raise ValueError(f"slow_move_at_s must be 0 <= a < b <= slow_s, got {(a, b)}")
         if 2 * self.operator_ramp_s + self.operator_rest_s > self.operator_s:
             raise ValueError("operator ramps and rest must fit in operator_s")
-        for name in (
+        require_positive(
+            self,
             "operator_speed",
             "operator_turn_rate",
             "operator_reach",
@@ -201,10 +200,7 @@ class MovingTargetScenario:
             "grip_rot_damping",
             "grip_max_force",
             "grip_max_torque",
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        )
         for name in ("operator_ramp_s", "operator_rest_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):

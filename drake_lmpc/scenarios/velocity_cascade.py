@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from drake_lmpc.config import require_positive
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -48,10 +49,7 @@ class VelocityCascadeScenario:
     reach_tol_rad: float = 0.01
 
     def __post_init__(self):
-        for name in ("hold_s", "reach_tol_m", "reach_tol_rad"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "hold_s", "reach_tol_m", "reach_tol_rad")
         if not (isinstance(self.mpc_period_s, (int, float)) and 1e-3 <= self.mpc_period_s <= 0.1):
             raise ValueError(
                 "mpc_period_s must be in [0.001, 0.1] s (1 kHz to 10 Hz), got "

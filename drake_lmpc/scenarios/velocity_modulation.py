@@ -60,6 +60,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_lmpc import lie
+from drake_lmpc.config import require_positive
 from drake_lmpc.scenarios.moving_target import (
     VIOLATION_TOL,
     _excess,
@@ -130,10 +131,7 @@ class VelocityModulationScenario:
     def __post_init__(self):
         if self.v_max_source not in V_MAX_SOURCES:
             raise ValueError(f"v_max_source must be one of {V_MAX_SOURCES}")
-        for name in ("target_period_s", "walk_s", "near_s", "far_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "target_period_s", "walk_s", "near_s", "far_s")
         if not 0 <= self.d_near < self.d_far:
             raise ValueError("need 0 <= d_near < d_far")
         if not (0 < self.d_m < self.d_M < math.inf):
@@ -148,10 +146,7 @@ class VelocityModulationScenario:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-        for name in ("reach_tol_m", "reach_tol_rad"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        require_positive(self, "reach_tol_m", "reach_tol_rad")
         u = np.asarray(self.direction, dtype=float)
         if u.shape != (3,) or not np.isfinite(u).all() or np.linalg.norm(u) < 1e-9:
             raise ValueError(f"direction must be a non-zero 3-vector, got {self.direction!r}")
