@@ -471,3 +471,53 @@ def test_zonotope_family_matches_zonotope_hrep_for_any_box():
                 assert -res.fun == pytest.approx(zonotope_support(A, lo, hi, u, b), rel=1e-7)
     with pytest.raises(ValueError, match="lo < hi"):
         ZonotopeFamily(np.eye(2)).hrep(np.zeros(2), np.array([1.0, 0.0]))
+
+
+def test_compiled_normals_match_numpy_and_decline_what_they_cannot_prove(kin):
+    """The compiled full-rank path (``_full_rank_normals``) gives the numpy cofactor normals
+    for generic and Panda Jacobians, parallel generators included; it declines a set whose
+    full rank it cannot prove (flat, or σ_min/σ_max at the tolerance), which the SVD
+    then decides."""
+    from drake_lmpc.workspace.polytopes import (
+        _full_rank_normals,
+        _primal_normals,
+        _subsets,
+        _unique_up_to_sign,
+    )
+
+    def normals_by_numpy(G, tol):
+        norms = np.linalg.norm(G, axis=0)
+        return _unique_up_to_sign(_primal_normals(G / norms, tol, False), tol)
+
+    def same_up_to_sign(F1, F2):
+        return F1.shape == F2.shape and same_rows(np.vstack((F1, -F1)), np.vstack((F2, -F2)), 1e-12)
+
+    rng = np.random.default_rng(21)
+    cases = [rng.normal(size=(m, n)) for m, n in [(6, 7), (6, 9), (3, 7), (2, 5), (4, 4)]]
+    for q in random_q(rng, 3):
+        cases.append(kin.jacobian_body(q))  # 42 facets
+        cases.append(kin.jacobian_body(q)[:3, :6])  # J_l without its zero column
+    parallel = cases[0].copy()
+    parallel[:, 3] = -2.0 * parallel[:, 1]
+    cases.append(parallel)
+    for G in cases:
+        for tol in (1e-9, 1e-6):
+            m, k = G.shape
+            full, F = _full_rank_normals(G, tol, _subsets(k, m - 1)[0])
+            assert full, G.shape
+            assert np.allclose(np.linalg.norm(F, axis=1), 1.0, atol=1e-14)
+            assert same_up_to_sign(F, normals_by_numpy(G, tol))
+    assert _full_rank_normals(parallel, 1e-6, _subsets(7, 5)[0])[1].shape[0] < 21
+    zero = cases[0].copy()
+    zero[:, 2] = 0.0  # zero generators are the caller's to drop: declined, not divided by
+    assert not _full_rank_normals(zero, 1e-6, _subsets(7, 5)[0])[0]
+
+    U, _, Vt = np.linalg.svd(rng.normal(size=(6, 7)), full_matrices=False)
+    for ratio, tol, proven in [(0.0, 1e-6, False), (1e-6, 1e-6, False), (3e-6, 1e-6, True)]:
+        G = U @ np.diag([1.0, 0.8, 0.5, 0.3, 0.2, ratio]) @ Vt
+        assert _full_rank_normals(G, tol, _subsets(7, 5)[0])[0] is proven, ratio
+    # σ_min/σ_max = 1e-8 is full rank for tol = 1e-9, below what G Gᵀ resolves: declined,
+    # and the SVD path still finds the 42 facets.
+    G = U @ np.diag([1.0, 0.8, 0.5, 0.3, 0.2, 1e-8]) @ Vt
+    assert not _full_rank_normals(G, 1e-9, _subsets(7, 5)[0])[0]
+    assert zonotope_hrep(G, -1.0, 1.0, tol=1e-9)[0].shape[0] == 42

@@ -84,10 +84,12 @@ All rows of C have unit norm, so the slack d − C y is a Euclidean distance.
 from __future__ import annotations
 
 import itertools
+import math
 from functools import cache
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "ZonotopeFamily",
@@ -294,6 +296,148 @@ def _unique_up_to_sign(U: np.ndarray, tol: float) -> np.ndarray:
     return U[~duplicate]
 
 
+# The common case, a full-dimensional set (a 6 × 7 Jacobian away from singularities), is
+# computed in one compiled call: at 1 kHz the cost of the numpy version is its ~30 calls,
+# each paying for its own dispatch and a cold cache, not their arithmetic.
+_COMPILED_MAX_SUBSETS = 2048  # the duplicate screen is quadratic in the number of normals
+_EPS = float(np.finfo(float).eps)
+
+
+@njit(cache=True)
+def _full_rank_normals(G, tol, sub):
+    """``(ok, F)``: the unit facet normals of Σ_i [−1, 1] g_i, duplicates up to sign removed,
+    for nonzero generators G (m × k) of rank m, or ``ok = False`` (F empty) when the rank
+    is not certainly m; ``sub`` is :func:`_subsets` (k, m − 1)[0].
+
+    Rank: with L the Cholesky factor of G Gᵀ, σ_min² >= 1/‖L⁻¹‖_F² and σ_max² <= tr(G Gᵀ),
+    so 1/‖L⁻¹‖_F² > tol² tr(G Gᵀ) proves σ_min > tol σ_max, the SVD's full-rank test. The
+    test asks 4 tol² plus the rounding of G Gᵀ and of its factor, so for tol below ~1e-7
+    it only accepts sets far from flat; the caller decides every other case by SVD. Normals:
+    for each subset, the null vector x of the (m−1) × m matrix of its unit generators
+    (Gaussian elimination with complete pivoting); the generalised cross product is
+    det(U₁)·x, so the subset's volume is |det U₁|·‖x‖, compared with ``tol`` as in
+    :func:`_primal_normals`. Duplicates: as :func:`_unique_up_to_sign`.
+    """
+    m, k = G.shape
+    empty = np.zeros((0, m))
+    norms = np.empty(k)
+    trace = 0.0
+    for j in range(k):
+        s = 0.0
+        for i in range(m):
+            s += G[i, j] * G[i, j]
+        if not s > 0.0:
+            return False, empty  # a zero generator: the caller drops those first
+        trace += s
+        norms[j] = math.sqrt(s)
+    L = np.zeros((m, m))
+    for j in range(m):
+        for i in range(j, m):
+            s = 0.0
+            for c in range(k):
+                s += G[i, c] * G[j, c]
+            for p in range(j):
+                s -= L[i, p] * L[j, p]
+            if i == j:
+                if not s > 0.0:
+                    return False, empty
+                L[j, j] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    fro2 = 0.0
+    Linv = np.zeros((m, m))
+    for c in range(m):
+        for i in range(c, m):
+            s = 1.0 if i == c else 0.0
+            for p in range(c, i):
+                s -= L[i, p] * Linv[p, c]
+            Linv[i, c] = s / L[i, i]
+            fro2 += Linv[i, c] * Linv[i, c]
+    # The computed factor is exact for G Gᵀ + E with ‖E‖ <~ (k + m) ε tr(G Gᵀ) (forming the
+    # product, then Cholesky): that much of the bound may be rounding, so it must exceed it.
+    if not 1.0 / fro2 > (4.0 * tol * tol + 8.0 * (k + m) * _EPS) * trace:
+        return False, empty
+    n_sub = sub.shape[0]
+    F = np.empty((n_sub, m))
+    R = np.empty((m - 1, m))
+    perm = np.empty(m, dtype=np.int64)
+    x = np.empty(m)
+    count = 0
+    for t in range(n_sub):
+        for a in range(m - 1):
+            g = sub[t, a]
+            for i in range(m):
+                R[a, i] = G[i, g] / norms[g]
+        for i in range(m):
+            perm[i] = i
+        det = 1.0
+        for c in range(m - 1):
+            big, pi, pj = 0.0, c, c
+            for i in range(c, m - 1):
+                for j in range(c, m):
+                    v = abs(R[i, perm[j]])
+                    if v > big:
+                        big, pi, pj = v, i, j
+            if big == 0.0:
+                det = 0.0
+                break
+            if pi != c:
+                for j in range(m):
+                    R[c, j], R[pi, j] = R[pi, j], R[c, j]
+                det = -det
+            if pj != c:
+                perm[c], perm[pj] = perm[pj], perm[c]
+                det = -det
+            pivot = R[c, perm[c]]
+            det *= pivot
+            for i in range(c + 1, m - 1):
+                f = R[i, perm[c]] / pivot
+                for j in range(c + 1, m):
+                    R[i, perm[j]] -= f * R[c, perm[j]]
+        if det == 0.0:
+            continue
+        x[perm[m - 1]] = 1.0
+        for c in range(m - 2, -1, -1):
+            s = 0.0
+            for j in range(c + 1, m):
+                s += R[c, perm[j]] * x[perm[j]]
+            x[perm[c]] = -s / R[c, perm[c]]
+        length = 0.0
+        for i in range(m):
+            length += x[i] * x[i]
+        length = math.sqrt(length)
+        if abs(det) * length > tol:
+            scale = (1.0 if det > 0.0 else -1.0) / length
+            for i in range(m):
+                F[count, i] = x[i] * scale
+            count += 1
+    keep = np.ones(count, dtype=np.bool_)
+    screen = 1.0 - 1e-6
+    for i in range(count):
+        for j in range(i + 1, count):
+            cos = 0.0
+            for c in range(m):
+                cos += F[i, c] * F[j, c]
+            if abs(cos) > screen:
+                sign = 1.0 if cos > 0.0 else -1.0
+                dist = 0.0
+                for c in range(m):
+                    e = F[i, c] - sign * F[j, c]
+                    dist += e * e
+                if math.sqrt(dist) <= tol:
+                    keep[j] = False
+    return True, F[:count][keep]
+
+
+@njit(cache=True)
+def _full_rank_family(A, tol, sub):
+    """``(ok, F, C, FA, |FA|)`` of :class:`ZonotopeFamily` for a full-rank A with no zero
+    column, C = [F; −F], in one call (see :func:`_full_rank_normals`)."""
+    full, F = _full_rank_normals(A, tol, sub)
+    FA = F @ A
+    return full, F, np.concatenate((F, -F)), FA, np.abs(FA)
+
+
 class _Reduced(NamedTuple):
     c: np.ndarray  # (m,) centre
     G: np.ndarray  # (m, n) all generators (zero ones included)
@@ -322,6 +466,10 @@ def _reduce_generators(c: np.ndarray, G: np.ndarray, tol: float, method: str) ->
     if not nonzero.all():
         Gk, norms = G[:, nonzero], norms[nonzero]
     k = Gk.shape[1]
+    if method == "auto" and k >= m >= 2 and math.comb(k, m - 1) <= _COMPILED_MAX_SUBSETS:
+        full, F = _full_rank_normals(Gk, tol, _subsets(k, m - 1)[0])
+        if full:
+            return _Reduced(c, G, Gk, np.eye(m), np.zeros((m, 0)), F)
     Q, s, Vt = np.linalg.svd(Gk, full_matrices=True)
     r = int(np.count_nonzero(s > tol * s[0]))
     B = Q[:, :r]
@@ -355,10 +503,13 @@ def zonotope_hrep(A, lo, hi, b=None, *, tol: float = 1e-9, method: str = "auto")
     ``tol`` is the relative tolerance of the rank decisions. ``method`` only changes how
     the normal of each (r−1)-subset of generators is computed, not the set:
 
-    - ``"auto"`` (default): generalised cross products of the subsets' generators
-      ((r−1) × (r−1) minors), or, when the null space of the generators is smaller
-      (n − r < r − 1, e.g. 6 × 7), of the complementary rows of its basis
-      ((n−r) × (n−r) minors: a closed form for 6 × 7). Minors up to 2 × 2 are spelled out.
+    - ``"auto"`` (default): a set that is provably full-dimensional (a Cholesky bound,
+      see :func:`_full_rank_normals`) gets the subsets' normals in one compiled call;
+      otherwise the SVD decides the rank and the normals are generalised cross products
+      of the subsets' generators ((r−1) × (r−1) minors), or, when the null space of the
+      generators is smaller (n − r < r − 1, e.g. 6 × 7), of the complementary rows of its
+      basis ((n−r) × (n−r) minors: a closed form for 6 × 7). Minors up to 2 × 2 are
+      spelled out.
     - ``"cofactor"``: always the subsets' generators, batched determinants.
     - ``"svd"``: always the subsets' generators, batched SVD.
     """
@@ -393,9 +544,18 @@ class ZonotopeFamily:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
         if 0 in A.shape:
             raise ValueError(f"A must have at least one row and one column, got shape {A.shape}")
-        # unit widths: the generators are the columns of A, centred at 0
-        z = _reduce_generators(np.zeros(A.shape[0]), A, _check_tol(tol), method)
+        tol = _check_tol(tol)
         self.A = A
+        m, n = A.shape
+        if method == "auto" and n >= m >= 2 and math.comb(n, m - 1) <= _COMPILED_MAX_SUBSETS:
+            full, F, C, FA, absFA = _full_rank_family(A, tol, _subsets(n, m - 1)[0])
+            if full:  # the common case in one compiled call, the same rows as below
+                self._F, self._N, self._C, self._FA, self._absFA = F, C[:0], C, FA, absFA
+                self._C.setflags(write=False)
+                self._NA = None
+                return
+        # unit widths: the generators are the columns of A, centred at 0
+        z = _reduce_generators(np.zeros(m), A, tol, method)
         self._F, self._N = z.F, z.N.T
         # every box shares the rows: only the offsets depend on it, through F A and N A.
         # Ordered [F; N; −F; −N] (not zonotope_hrep's order): the first half negated is the
