@@ -323,3 +323,48 @@ def test_two_sided_rows_give_the_plan_of_the_one_sided_ones(solver):
     np.testing.assert_allclose(paired.accelerations, one_sided.accelerations, atol=atol)
     G, lo, hi, _ = mpc._qp.constraints([("twist", sets.twist)], np.concatenate((np.zeros(6), v)))
     assert G.shape[0] == 5 * sets.twist.pairs and np.isfinite(lo).all()
+
+
+def test_compiled_rows_match_the_rows_mapped_one_by_one():
+    """``CondensedQp.rows`` with a keep mask (one compiled call) gives, row for row, the
+    two-sided rows of the polyhedron mapped step by step: pairs first, open sides and
+    unkept rows left out, unit norms, bounds moved by the free response."""
+    from drake_lmpc.mpc import AccelerationMPC, MpcConfig, Polyhedron
+    from drake_lmpc.mpc.condensed import _two_sided
+
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(4, 6))
+    C = np.vstack((A, -A, rng.normal(size=(3, 6))))
+    d = rng.uniform(0.1, 1.0, 11)
+    d[5] = np.inf  # the pair of row 1 is open below
+    d[9] = np.inf  # a one-sided row without a bound
+    P = Polyhedron(C, d, pairs=4)
+    mpc = AccelerationMPC(MpcConfig())
+    qp = mpc._qp
+    qp.set_dynamics(mpc._A, mpc._B)  # the MPC's double integrators over its intervals
+    x0 = rng.normal(size=qp.nx)
+    M = qp._maps("twist", False, 0.0)
+    c = qp._offsets("twist", x0, None, 0.0)
+    n_steps = M.shape[0]
+    keep = rng.random((n_steps, 11)) < 0.6
+    G, lo, hi, scale = qp.rows("twist", P, x0, keep=keep)
+    rows, lows, highs = [], [], []
+    Ats, low, up, live = _two_sided(P)
+    pair_keep = np.concatenate((keep[:, :4] | keep[:, 4:8], keep[:, 8:]), axis=1)
+    for k in range(n_steps):
+        for r in np.flatnonzero(pair_keep[k] & live):
+            g = Ats[r] @ M[k]
+            rows.append(g / np.linalg.norm(g))
+            lows.append((low[r] - Ats[r] @ c[k]) / np.linalg.norm(g))
+            highs.append((up[r] - Ats[r] @ c[k]) / np.linalg.norm(g))
+    np.testing.assert_allclose(G, np.array(rows), atol=1e-14)
+    np.testing.assert_allclose(lo, lows, atol=1e-13)
+    np.testing.assert_allclose(hi, highs, atol=1e-13)
+    np.testing.assert_allclose(np.linalg.norm(G, axis=1), 1.0, atol=1e-14)
+    assert np.isneginf(lo).sum() == np.isneginf(lows).sum() > 0
+    # one mask for every step is the same as that mask repeated
+    G1, lo1, hi1, _ = qp.rows("twist", P, x0, keep=keep[0])
+    Gr, lor, hir, _ = qp.rows("twist", P, x0, keep=np.tile(keep[0], (n_steps, 1)))
+    np.testing.assert_array_equal(G1, Gr)
+    np.testing.assert_array_equal(lo1, lor)
+    np.testing.assert_array_equal(hi1, hir)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
+from numba import njit
 
 from .condensed import Channel, CondensedQp
 from .config import MpcConfig
@@ -193,35 +194,46 @@ class CondensedMpc:
         margin = settings.margin
         lo_true, hi_true = lo, hi
         if margin:
-            lo, hi = lo + margin, hi - margin
-            narrow = lo > hi  # a pair closer than twice the margin (an equality): its middle
-            if narrow.any():
-                mid = 0.5 * (lo_true[narrow] + hi_true[narrow])
-                lo, hi = lo.copy(), hi.copy()
-                lo[narrow] = hi[narrow] = mid
+            lo, hi = _tightened(lo, hi, margin)
         result = backend.solve(H, f, G, lo, hi, guess)
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x
         if not np.isfinite(U).all():
             return SolveOutcome(None, "non_finite_solution", result.solve_time, np.inf, name)
-        if G.shape[0]:
-            # in the constraint's own units, relative to max(1, |bound|); an infinite bound
-            # gives −inf, never NaN
-            GU = G @ U
-            above = (GU - hi_true) * scale / _unit(hi_true * scale)
-            below = (lo_true - GU) * scale / _unit(lo_true * scale)
-            violation = float(max(above.max(), below.max()))
-        else:
-            violation = 0.0
+        violation = _violation(G, U, lo_true, hi_true, scale) if G.shape[0] else 0.0
         if violation > self.config.solver.feasibility_tol:
             return SolveOutcome(None, "constraint_violation", result.solve_time, violation, name)
         return SolveOutcome(U, "ok", result.solve_time, violation, name)
 
 
-def _unit(bound: np.ndarray) -> np.ndarray:
-    """max(1, |bound|), finite: an infinite bound's excess is then −inf, never NaN."""
-    return np.maximum(1.0, np.minimum(np.abs(bound), 1e300))
+@njit(cache=True)
+def _tightened(lo, hi, margin):
+    """``lo + margin``, ``hi − margin``; a pair closer than twice the margin (an
+    equality) is pinned to its middle instead."""
+    lo_t = lo + margin
+    hi_t = hi - margin
+    for i in range(lo.shape[0]):
+        if lo_t[i] > hi_t[i]:
+            lo_t[i] = hi_t[i] = 0.5 * (lo[i] + hi[i])
+    return lo_t, hi_t
+
+
+@njit(cache=True)
+def _violation(G, U, lo, hi, scale):
+    """The largest excess of ``lo <= G U <= hi`` in each constraint's own units (the rows
+    are unit-norm, ``scale`` their norms), relative to max(1, |bound|): an infinite bound
+    gives −inf, never NaN. Negative when every row holds strictly."""
+    worst = -np.inf
+    for i in range(G.shape[0]):
+        gu = 0.0
+        for j in range(G.shape[1]):
+            gu += G[i, j] * U[j]
+        s = scale[i]
+        above = (gu - hi[i]) * s / max(1.0, min(abs(hi[i] * s), 1e300))
+        below = (lo[i] - gu) * s / max(1.0, min(abs(lo[i] * s), 1e300))
+        worst = max(worst, above, below)
+    return worst
 
 
 def _box_bounds(box) -> tuple[np.ndarray, np.ndarray, bool] | None:
@@ -246,24 +258,18 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray, bool] | None):
         return sets
     if isinstance(sets, tuple):  # per step: keep the tuple's length
         return tuple(_prune(P, bounds) or _one_row(P) for P in sets)
-    keep = _box_reach(sets.C, bounds) > sets.d - 1e-12 * np.maximum(1.0, np.abs(sets.d))
-    if keep.all():
+    keep = _binding(sets, bounds, None)
+    if keep is None:
         return sets
-    if not keep.any():
+    if keep is False:
         return None
     return sets.select(keep)
 
 
-def _box_reach(C: np.ndarray, bounds) -> np.ndarray:
-    """The max of each row c·y over the box ``bounds = (u, l, symmetric)``:
-    Σ_j max(c_j u_j, c_j l_j)."""
-    u, lo, symmetric = bounds
-    if symmetric:  # the configuration's boxes: finite, −l = u >= 0
-        return np.abs(C) @ u
-    if np.isfinite(u).all() and np.isfinite(lo).all():
-        return np.maximum(C * u, C * lo).sum(axis=1)
-    with np.errstate(invalid="ignore"):  # 0·inf for a row without that component
-        return np.nan_to_num(np.maximum(C * u, C * lo), nan=0.0).sum(axis=1)
+_NO_ENCLOSURE = np.zeros((0, 0))
+_NO_BOX = np.zeros(0)
+_NO_ENCLOSURE.setflags(write=False)
+_NO_BOX.setflags(write=False)
 
 
 def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
@@ -271,29 +277,60 @@ def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
     mask, (rows,) or (n_steps, rows). A row c·y <= d cannot bind when it holds on all of
 
     - the configuration's box on the same variable, ``bounds = (u, l, symmetric)``
-      (always in the QP; :func:`_prune`), or
+      (always in the QP; :func:`_prune`): Σ_j max(c_j u_j, c_j l_j) <= d, or
     - at step k, the box ``|y| <= W[k]`` that the variable cannot leave
       (:meth:`CondensedMpc._enclosures`), |c|·W[k] <= d.
 
     The feasible set is unchanged; capacity polytopes larger than the Cartesian limits
     and sets far out of reach cost the QP no rows."""
-    keep = None
-    C, d = P.C, P.d
-    slack = d - 1e-12 * np.maximum(1.0, np.abs(d))
-    if bounds is not None:
-        k = _box_reach(C, bounds) > slack
-        if not k.any():
-            return False
-        if not k.all():
-            keep = k
-    if W is not None:
-        k = W @ np.abs(C).T > slack  # (steps, rows)
-        keep = k if keep is None else k & keep
-        if not keep.any():
-            return False
-        if keep.all():
-            keep = None
-    return keep
+    if P.num_facets == 0:
+        return None
+    if bounds is None:
+        u = lo = _NO_BOX
+        box = 0
+    else:
+        u, lo, symmetric = bounds
+        box = 1 if symmetric else 2
+    keep, count = _binding_mask(P.C, P.d, u, lo, box, _NO_ENCLOSURE if W is None else W)
+    if count == 0:
+        return False
+    if count == keep.size:
+        return None
+    return keep[0] if W is None else keep
+
+
+@njit(cache=True)
+def _binding_mask(C, d, u, lo, box, W):
+    """The mask of :func:`_binding`, (n_steps or 1, rows), and how many it marks.
+    ``box``: 0 none, 1 symmetric (finite, l = −u), 2 any (a 0·inf product counts 0)."""
+    m, n = C.shape
+    steps = W.shape[0]
+    keep = np.ones((max(steps, 1), m), dtype=np.bool_)
+    count = 0
+    for i in range(m):
+        # NaN for d = +inf: such a row binds nowhere (it has no finite bound)
+        slack = d[i] - 1e-12 * max(1.0, abs(d[i]))
+        by_box = True
+        if box:
+            reach = 0.0
+            for j in range(n):
+                a = C[i, j]
+                if box == 1:
+                    reach += abs(a) * u[j]
+                elif a != 0.0:
+                    reach += max(a * u[j], a * lo[j])
+            by_box = reach > slack
+        if steps == 0:
+            keep[0, i] = by_box
+            count += by_box
+            continue
+        for k in range(steps):
+            reach = 0.0
+            for j in range(n):
+                reach += W[k, j] * abs(C[i, j])
+            keep[k, i] = by_box and reach > slack
+            count += keep[k, i]
+    return keep, count
 
 
 def _one_row(P: Polyhedron) -> Polyhedron:

@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .constraints import Polyhedron
 
@@ -285,39 +286,15 @@ class CondensedQp:
         P: Polyhedron = sets
         if P.dim != dim:
             raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
-        if keep is not None and keep.shape == (P.num_facets,):  # the same rows at every step
-            A, low, up, live = _two_sided(P)
-            p = P.pairs
-            if p:
-                keep = np.concatenate((keep[:p] | keep[p : 2 * p], keep[2 * p :]))
-            keep = keep & live
-            A, low, up = A[keep], low[keep], up[keep]
-            G = np.matmul(A, M).reshape(-1, self.h * self.nu)  # step-major
-            off = c @ A.T
-            lo, hi = (low - off).reshape(-1), (up - off).reshape(-1)
-            scale = np.sqrt(np.einsum("ij,ij->i", G, G))
-            scale[scale == 0.0] = 1.0
-            return G / scale[:, None], lo / scale, hi / scale, scale
-        if keep is not None:  # rows per step: all of them mapped at once, then selected
-            if keep.shape != (n_steps, P.num_facets):
+        if keep is not None:
+            if keep.shape == (P.num_facets,):  # the same rows at every step
+                keep = keep[None, :]
+            elif keep.shape != (n_steps, P.num_facets):
                 raise ValueError(
                     f"constraint on {name!r}: keep must be ({P.num_facets},) or "
                     f"({n_steps}, {P.num_facets}), got {keep.shape}"
                 )
-            A, low, up, live = _two_sided(P)
-            p = P.pairs
-            if p:
-                keep = np.concatenate((keep[:, :p] | keep[:, p : 2 * p], keep[:, 2 * p :]), 1)
-            keep = keep & live
-            used = keep.any(axis=0)  # map only the rows some step keeps
-            if not used.all():
-                A, low, up, keep = A[used], low[used], up[used], keep[:, used]
-            G = np.matmul(A, M)[keep]  # (kept, h·nu), step-major like the tuple path
-            off = c @ A.T
-            lo, hi = (low[None, :] - off)[keep], (up[None, :] - off)[keep]
-            scale = np.sqrt(np.einsum("ij,ij->i", G, G))
-            scale[scale == 0.0] = 1.0
-            return G / scale[:, None], lo / scale, hi / scale, scale
+            return _mapped_rows(P.C, P.d, P.pairs, M, c, keep)
         key = (id(P), name, first, dt0 if first else 0.0, self._AB_key)
         hit = self._row_cache.get(key)
         if hit is None or hit[0] is not P:
@@ -396,3 +373,64 @@ _OPEN.setflags(write=False)
 def _open(n: int) -> np.ndarray:
     """``n`` lower bounds −inf (a read-only view when n is small: this runs every tick)."""
     return _OPEN[:n] if n <= _OPEN.size else np.full(n, -np.inf)
+
+
+@njit(cache=True)
+def _mapped_rows(C, d, pairs, M, c, keep):
+    """``(G, lo, hi, scale)`` of :meth:`CondensedQp.rows` for one polyhedron ``C y <= d``
+    with ``pairs`` two-sided rows, at the steps of ``M`` (n_steps, dim, h·nu) and ``c``
+    (n_steps, dim), keeping the rows that ``keep`` (1 or n_steps, rows) marks at each step
+    (a pair when either of its rows is marked) and that have a finite bound. Step-major,
+    each step's pairs first, then its one-sided rows: the order of :func:`_two_sided`.
+
+    One compiled call: at 1 kHz the numpy version's cost is its number of calls."""
+    n_steps, dim, width = M.shape
+    m = C.shape[0]
+    n_two = m - pairs  # two-sided rows: one per pair, then the rest
+    src = np.empty(n_two, dtype=np.int64)
+    up = np.empty(n_two)
+    low = np.empty(n_two)
+    for r in range(n_two):
+        i = r if r < pairs else r + pairs
+        src[r] = i
+        up[r] = d[i]
+        low[r] = -d[pairs + r] if r < pairs else -np.inf
+    use = np.zeros((n_steps, n_two), dtype=np.bool_)
+    count = 0
+    for k in range(n_steps):
+        kk = k if keep.shape[0] > 1 else 0
+        for r in range(n_two):
+            marked = keep[kk, src[r]] or (r < pairs and keep[kk, pairs + r])
+            if marked and (math.isfinite(up[r]) or math.isfinite(low[r])):
+                use[k, r] = True
+                count += 1
+    G = np.zeros((count, width))
+    lo = np.empty(count)
+    hi = np.empty(count)
+    scale = np.empty(count)
+    row = 0
+    for k in range(n_steps):
+        for r in range(n_two):
+            if not use[k, r]:
+                continue
+            i = src[r]
+            off = 0.0
+            for j in range(dim):
+                a = C[i, j]
+                if a != 0.0:
+                    off += a * c[k, j]
+                    for col in range(width):
+                        G[row, col] += a * M[k, j, col]
+            norm = 0.0
+            for col in range(width):
+                norm += G[row, col] * G[row, col]
+            norm = math.sqrt(norm)
+            if norm == 0.0:
+                norm = 1.0
+            for col in range(width):
+                G[row, col] /= norm
+            lo[row] = (low[r] - off) / norm
+            hi[row] = (up[r] - off) / norm
+            scale[row] = norm
+            row += 1
+    return G, lo, hi, scale
