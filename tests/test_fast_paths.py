@@ -368,3 +368,55 @@ def test_compiled_rows_match_the_rows_mapped_one_by_one():
     np.testing.assert_array_equal(G1, Gr)
     np.testing.assert_array_equal(lo1, lor)
     np.testing.assert_array_equal(hi1, hir)
+
+
+@pytest.mark.parametrize("posture_in_nullspace", [True, False])
+def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
+    """``TsidSolver.qp`` (one compiled call) against the module docstring's QP written
+    with numpy products, at random states, with and without the shrunk joint ranges."""
+    from drake_lmpc.control import TsidConfig, TsidSolver
+    from drake_lmpc.robot import shrunk_joint_bounds
+
+    dyn = PandaDynamics()
+    config = TsidConfig(posture_in_nullspace=posture_in_nullspace)
+    tsid = TsidSolver(config)
+    g, lim, dq = config.gains, FRANKA_LIMITS, config.joint_lookahead
+    rng = np.random.default_rng(17)
+    for R_q, R_qd in [(1.0, 1.0), (0.6, 0.5), (0.3, 1.0)]:
+        q_lo, q_hi = shrunk_joint_bounds(R_q)
+        mid, half = 0.5 * (q_lo + q_hi), 0.5 * (q_hi - q_lo)
+        q = rng.uniform(mid - 0.9 * half, mid + 0.9 * half)  # inside the shrunk range
+        qd = rng.uniform(-0.8, 0.8, 7) * lim.qd_max
+        s = dyn.snapshot(q, qd)
+        vdot_star = rng.normal(size=6)
+        tau_prev = rng.uniform(-0.5, 0.5, 7) * lim.tau_max
+        H, f, G, lo, hi = tsid.qp(s, vdot_star, tau_prev, R_q, R_qd)
+
+        Minv = np.linalg.inv(s.M)
+        A = s.J @ Minv
+        a0 = s.bias - A @ s.b
+        tau_reg = g.kq * (config.q_reg - s.q) - g.kqd * s.qd
+        if posture_in_nullspace:
+            N = np.eye(7) - s.J.T @ np.linalg.solve(s.J @ s.J.T + 1e-8 * np.eye(6), s.J)
+            M2 = (N @ Minv).T @ (N @ Minv)
+        else:
+            M2 = Minv @ Minv
+        np.testing.assert_allclose(H, 2 * (A.T @ A + g.w_reg * M2), rtol=1e-9, atol=1e-12)
+        f_ref = 2 * (A.T @ (a0 - vdot_star) - g.w_reg * M2 @ tau_reg)
+        np.testing.assert_allclose(f, f_ref, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(G, np.vstack((np.eye(7), Minv)), rtol=1e-9, atol=1e-12)
+        step = lim.taud_max * config.control_period
+        qdd_lo = np.maximum(2 * (lim.q_min - q - qd * dq) / dq**2, (-lim.qd_max - qd) / dq)
+        qdd_hi = np.minimum(2 * (lim.q_max - q - qd * dq) / dq**2, (lim.qd_max - qd) / dq)
+        if R_q < 1 or R_qd < 1:
+            hi_q = 2 * (q_hi - q - qd * dq) / dq**2
+            lo_q = 2 * (q_lo - q - qd * dq) / dq**2
+            v_hi = np.maximum(R_qd * lim.qd_max, qd - lim.qdd_max * dq)
+            v_lo = np.minimum(-R_qd * lim.qd_max, qd + lim.qdd_max * dq)
+            shrunk_hi = np.minimum(qdd_hi, np.minimum(hi_q, (v_hi - qd) / dq))
+            shrunk_lo = np.maximum(qdd_lo, np.maximum(lo_q, (v_lo - qd) / dq))
+            qdd_hi, qdd_lo = shrunk_hi, np.minimum(shrunk_lo, shrunk_hi)
+        tau_lo = np.maximum(-lim.tau_max, tau_prev - step)
+        tau_hi = np.minimum(lim.tau_max, tau_prev + step)
+        np.testing.assert_allclose(lo, np.concatenate((tau_lo, qdd_lo + Minv @ s.b)), rtol=1e-9)
+        np.testing.assert_allclose(hi, np.concatenate((tau_hi, qdd_hi + Minv @ s.b)), rtol=1e-9)

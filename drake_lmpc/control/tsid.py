@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .. import lie
 from ..qp import SolverSettings, make_backend, solve_checked
@@ -35,11 +36,12 @@ from ..robot import (
     shrunk_joint_bounds,
     spd_solve,
 )
-from .nullspace import nullspace_projector
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
 
 _EYE = np.eye(NQ)  # the torque rows of the constraint matrix
+_NO_INVERSE = np.zeros((0, 0))
+_NULLSPACE_DAMPING = 1e-8  # λ of N = I − J⁺J, as nullspace_projector's default
 
 
 def _gain(name, value, n):
@@ -152,6 +154,7 @@ class TsidSolver:
         self._backend = make_backend(NQ, self.config.solver)
         fb = self.config.solver.fallback_settings
         self._fallback = make_backend(NQ, fb) if fb is not None else None
+        self._shrunk_for = (None, None)
 
     def safe_torque(self, s: DynamicsSnapshot, tau_prev) -> np.ndarray:
         """Gravity compensation plus joint damping, within the torque and torque-rate limits."""
@@ -171,55 +174,35 @@ class TsidSolver:
         is braked at most at q̈_max (Table 5.4) — likewise for a velocity above R_q̇·q̇_M.
         The full limits (4.18–4.19) hold in every case.
         """
-        lim, dq = self.config.limits, self.config.joint_lookahead
-        q, qd = s.q, s.qd
-        lo = np.maximum(2.0 * (lim.q_min - q - qd * dq) / dq**2, (-lim.qd_max - qd) / dq)
-        hi = np.minimum(2.0 * (lim.q_max - q - qd * dq) / dq**2, (lim.qd_max - qd) / dq)
-        if R_q < 1.0 or R_qd < 1.0:
-            q_lo, q_hi = shrunk_joint_bounds(R_q, lim)
-            brake = lim.qdd_max
-            # position: the second-order prediction of (4.18) against the shrunk range,
-            # or, outside it, no further outward velocity (braking at most at q̈_max)
-            hi_q = np.where(
-                q > q_hi, np.maximum(-qd / dq, -brake), 2.0 * (q_hi - q - qd * dq) / dq**2
-            )
-            lo_q = np.where(
-                q < q_lo, np.minimum(-qd / dq, brake), 2.0 * (q_lo - q - qd * dq) / dq**2
-            )
-            # velocity: (4.19) against R_q̇·q̇_M, ramped down at q̈_max when above it
-            v_hi = np.maximum(R_qd * lim.qd_max, qd - brake * dq)
-            v_lo = np.minimum(-R_qd * lim.qd_max, qd + brake * dq)
-            hi = np.minimum(hi, np.minimum(hi_q, (v_hi - qd) / dq))
-            lo = np.maximum(lo, np.maximum(lo_q, (v_lo - qd) / dq))
-            lo = np.minimum(lo, hi)  # never tighter than the full limits make feasible
-        return lo, hi
+        lim = self.config.limits
+        shrink = R_q < 1.0 or R_qd < 1.0
+        q_lo, q_hi = self._shrunk(R_q)
+        return _acceleration_bounds(
+            s.q, s.qd, lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max,
+            self.config.joint_lookahead, shrink, q_lo, q_hi, R_qd,
+        )  # fmt: skip
+
+    def _shrunk(self, R_q: float):
+        """(5.90)'s bounds for ``R_q``, kept for the last value (it changes rarely)."""
+        if self._shrunk_for[0] != R_q:
+            self._shrunk_for = (R_q, shrunk_joint_bounds(R_q, self.config.limits))
+        return self._shrunk_for[1]
 
     def qp(self, s: DynamicsSnapshot, vdot_star, tau_prev, R_q: float = 1.0, R_qd: float = 1.0):
         """``H, f, G, lo, hi`` of ½τᵀHτ + fᵀτ, lo ≤ Gτ ≤ hi (the module docstring's QP)."""
         c, lim = self.config, self.config.limits
         g = c.gains
-        Minv, _ = spd_solve(s.M, _EYE)
-        Minv = 0.5 * (Minv + Minv.T)
-        A = s.J @ Minv  # v̇(τ) = A τ + a0
-        a0 = s.bias - A @ s.b
-        tau_reg = g.kq * (c.q_reg - s.q) - g.kqd * s.qd
-        if c.posture_in_nullspace:
-            N = nullspace_projector(s.J)
-            NMinv = N @ Minv
-            M2 = NMinv.T @ NMinv
-        else:
-            M2 = Minv @ Minv
-        H = 2.0 * (A.T @ A + g.w_reg * M2)
-        f = 2.0 * (A.T @ (a0 - vdot_star) - g.w_reg * M2 @ tau_reg)
-        dt = c.control_period
-        step = lim.taud_max * dt
-        tau_lo = np.maximum(-lim.tau_max, tau_prev - step)
-        tau_hi = np.minimum(lim.tau_max, tau_prev + step)
-        qdd_lo, qdd_hi = self.joint_acceleration_bounds(s, R_q, R_qd)
-        Minv_b = Minv @ s.b
-        G = np.concatenate((_EYE, Minv))
-        lo = np.concatenate((tau_lo, qdd_lo + Minv_b))
-        hi = np.concatenate((tau_hi, qdd_hi + Minv_b))
+        q_lo, q_hi = self._shrunk(R_q)
+        args = (
+            s.J, s.bias, s.b, s.q, s.qd, np.asarray(vdot_star, dtype=float),
+            np.asarray(tau_prev, dtype=float), c.q_reg, g.kq, g.kqd, g.w_reg,
+            c.posture_in_nullspace, lim.tau_max, lim.taud_max * c.control_period,
+            lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max, c.joint_lookahead,
+            R_q < 1.0 or R_qd < 1.0, q_lo, q_hi, R_qd,
+        )  # fmt: skip
+        ok, H, f, G, lo, hi = _tsid_qp(s.M, _NO_INVERSE, *args)
+        if not ok:  # M not positive definite by Cholesky (it always is for the Panda)
+            ok, H, f, G, lo, hi = _tsid_qp(s.M, spd_solve(s.M, _EYE)[0], *args)
         return H, f, G, lo, hi
 
     def solve(
@@ -245,3 +228,169 @@ class TsidSolver:
             # remove the solver's last ~1e-7 of excess exactly
             return TsidResult(np.clip(x, lo[:NQ], hi[:NQ]), True, "ok", total, vdot_star)
         return TsidResult(self.safe_torque(s, tau_prev), False, status, total, vdot_star)
+
+
+# --------------------------------------------------------------------------- compiled
+# The QP is rebuilt every control period from ~20 small matrix products: compiled, that is
+# one call instead of ~60 numpy calls, each of which pays its dispatch and a cold cache.
+
+
+@njit(cache=True)
+def _spd_inverse(A):
+    """``(ok, A⁻¹)`` of a symmetric positive-definite A by Cholesky; ok False otherwise."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        for i in range(j, n):
+            s = A[i, j]
+            for p in range(j):
+                s -= L[i, p] * L[j, p]
+            if i == j:
+                if not s > 0.0:
+                    return False, L
+                L[j, j] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    Linv = np.zeros((n, n))
+    for c in range(n):
+        for i in range(c, n):
+            s = 1.0 if i == c else 0.0
+            for p in range(c, i):
+                s -= L[i, p] * Linv[p, c]
+            Linv[i, c] = s / L[i, i]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for p in range(j, n):
+                s += Linv[p, i] * Linv[p, j]
+            out[i, j] = out[j, i] = s
+    return True, out
+
+
+@njit(cache=True)
+def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd):
+    """:meth:`TsidSolver.joint_acceleration_bounds`, joint by joint: (4.18–4.19), and with
+    ``shrink`` the range (q_lo, q_hi) of (5.90) and the velocity R_q̇·q̇_M (5.92)."""
+    n = q.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    for i in range(n):
+        lo[i] = max(2.0 * (q_min[i] - q[i] - qd[i] * dq) / dq**2, (-qd_max[i] - qd[i]) / dq)
+        hi[i] = min(2.0 * (q_max[i] - q[i] - qd[i] * dq) / dq**2, (qd_max[i] - qd[i]) / dq)
+        if not shrink:
+            continue
+        brake = qdd_max[i]
+        # position: the second-order prediction of (4.18) against the shrunk range, or,
+        # outside it, no further outward velocity (braking at most at q̈_max)
+        if q[i] > q_hi[i]:
+            hi_q = max(-qd[i] / dq, -brake)
+        else:
+            hi_q = 2.0 * (q_hi[i] - q[i] - qd[i] * dq) / dq**2
+        if q[i] < q_lo[i]:
+            lo_q = min(-qd[i] / dq, brake)
+        else:
+            lo_q = 2.0 * (q_lo[i] - q[i] - qd[i] * dq) / dq**2
+        # velocity: (4.19) against R_q̇·q̇_M, ramped down at q̈_max when above it
+        v_hi = max(R_qd * qd_max[i], qd[i] - brake * dq)
+        v_lo = min(-R_qd * qd_max[i], qd[i] + brake * dq)
+        hi[i] = min(hi[i], min(hi_q, (v_hi - qd[i]) / dq))
+        lo[i] = max(lo[i], max(lo_q, (v_lo - qd[i]) / dq))
+        lo[i] = min(lo[i], hi[i])  # never tighter than the full limits make feasible
+    return lo, hi
+
+
+@njit(cache=True)
+def _tsid_qp(
+    M, Minv_given, J, bias, b, q, qd, vdot_star, tau_prev, q_reg, kq, kqd, w_reg,
+    nullspace, tau_max, step, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd,
+):  # fmt: skip
+    """``(ok, H, f, G, lo, hi)`` of :meth:`TsidSolver.qp`; ``Minv_given`` (n × n) is M⁻¹
+    when M is not positive definite, else empty (M⁻¹ by Cholesky; ok False if it fails)."""
+    n, m = M.shape[0], J.shape[0]
+    empty = np.zeros((0, 0))
+    if Minv_given.shape[0] == n:
+        Minv = 0.5 * (Minv_given + Minv_given.T)
+    else:
+        ok, Minv = _spd_inverse(M)
+        if not ok:
+            return False, empty, np.zeros(0), empty, np.zeros(0), np.zeros(0)
+    A = np.zeros((m, n))  # v̇(τ) = A τ + a0
+    for i in range(m):
+        for j in range(n):
+            s = 0.0
+            for p in range(n):
+                s += J[i, p] * Minv[p, j]
+            A[i, j] = s
+    Minv_b = np.zeros(n)
+    for i in range(n):
+        for p in range(n):
+            Minv_b[i] += Minv[i, p] * b[p]
+    e = np.empty(m)  # a0 − v̇* = bias − J M⁻¹ b − v̇*
+    for i in range(m):
+        s = bias[i] - vdot_star[i]
+        for p in range(n):
+            s -= J[i, p] * Minv_b[p]
+        e[i] = s
+    tau_reg = np.empty(n)
+    for i in range(n):
+        tau_reg[i] = kq[i] * (q_reg[i] - q[i]) - kqd[i] * qd[i]
+    if nullspace:
+        # N = I − J⁺J, J⁺ = Jᵀ(JJᵀ + λI)⁻¹: N M⁻¹ = M⁻¹ − Jᵀ (JJᵀ + λI)⁻¹ (J M⁻¹)
+        JJt = np.empty((m, m))
+        for i in range(m):
+            for j in range(m):
+                s = _NULLSPACE_DAMPING if i == j else 0.0
+                for p in range(n):
+                    s += J[i, p] * J[j, p]
+                JJt[i, j] = s
+        ok, W = _spd_inverse(JJt)
+        if not ok:
+            return False, empty, np.zeros(0), empty, np.zeros(0), np.zeros(0)
+        WA = W @ A
+        B = Minv.copy()  # N M⁻¹
+        for i in range(n):
+            for j in range(n):
+                s = 0.0
+                for p in range(m):
+                    s += J[p, i] * WA[p, j]
+                B[i, j] -= s
+    else:
+        B = Minv
+    M2 = np.empty((n, n))  # (N M⁻¹)ᵀ(N M⁻¹), or M⁻¹M⁻¹
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for p in range(n):
+                s += B[p, i] * B[p, j]
+            M2[i, j] = M2[j, i] = s
+    H = np.empty((n, n))
+    f = np.empty(n)
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for p in range(m):
+                s += A[p, i] * A[p, j]
+            H[i, j] = H[j, i] = 2.0 * (s + w_reg * M2[i, j])
+        s = 0.0
+        for p in range(m):
+            s += A[p, i] * e[p]
+        r = 0.0
+        for p in range(n):
+            r += M2[i, p] * tau_reg[p]
+        f[i] = 2.0 * (s - w_reg * r)
+    qdd_lo, qdd_hi = _acceleration_bounds(
+        q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd
+    )
+    G = np.zeros((2 * n, n))
+    lo = np.empty(2 * n)
+    hi = np.empty(2 * n)
+    for i in range(n):
+        G[i, i] = 1.0
+        for j in range(n):
+            G[n + i, j] = Minv[i, j]
+        lo[i] = max(-tau_max[i], tau_prev[i] - step[i])
+        hi[i] = min(tau_max[i], tau_prev[i] + step[i])
+        lo[n + i] = qdd_lo[i] + Minv_b[i]
+        hi[n + i] = qdd_hi[i] + Minv_b[i]
+    return True, H, f, G, lo, hi
