@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
 
@@ -387,9 +388,26 @@ def solve_checked(backends, H, f, G, lo, hi, guess, tol: float):
         r = backend.solve(H, f, G, lo, hi, guess)
         total += r.solve_time
         status = r.status
-        if r.success and np.isfinite(r.x).all():
-            excess = np.maximum(G @ r.x - hi, lo - G @ r.x)
-            if (excess <= tol * np.maximum(1.0, np.maximum(np.abs(hi), np.abs(lo)))).all():
+        if r.success:
+            within = _within(G, r.x, lo, hi, tol)
+            if within:
                 return r.x, "ok", total
-            status = "constraint_violation"
+            status = "constraint_violation" if within is not None else "non_finite_solution"
     return None, status, total
+
+
+@njit(cache=True)
+def _within(G, x, lo, hi, tol):
+    """Whether ``lo − tol·max(1, |lo|, |hi|) <= G x <= hi + tol·max(1, |lo|, |hi|)`` row by
+    row; None when ``x`` is not finite."""
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return None
+    for i in range(G.shape[0]):
+        gx = 0.0
+        for j in range(G.shape[1]):
+            gx += G[i, j] * x[j]
+        slack = tol * max(1.0, max(abs(hi[i]), abs(lo[i])))
+        if not (gx - hi[i] <= slack and lo[i] - gx <= slack):
+            return False
+    return True

@@ -148,6 +148,27 @@ def test_twist_support_equals_the_box_image(dyn, q):
         assert lp_support_rows(P, u) == pytest.approx(expect, rel=1e-6, abs=1e-9)
 
 
+def test_capacity_sets_come_as_exact_pairs(dyn):
+    """Every capacity polyhedron says how many [A; −A] pairs it has, and the rows agree:
+    the family's layout (pairs = half the rows) and the fallback's (counted) alike."""
+    from drake_lmpc.mpc.constraints import paired_rows
+    from drake_lmpc.workspace.capacity import capacity_polyhedron
+
+    for q in (HOME_Q, np.array([0.3, 0.0, -0.4, -1.5, 0.2, 1.4, 0.1])):  # generic, aligned
+        m = measure(dyn, q)
+        for P in (
+            TwistCapacity().constraints(m).twist,
+            AccelerationCapacity().constraints(m).acceleration,
+            ReachableSet(R_q=0.6).constraints(m).pose,
+        ):
+            assert P.pairs == paired_rows(P.C) == P.num_facets // 2 > 0
+            np.testing.assert_array_equal(P.C[P.pairs :], -P.C[: P.pairs])
+    lo = -L.qd_max.copy()
+    lo[2] = L.qd_max[2]  # a zero-width interval: the general zonotope_hrep path
+    P = capacity_polyhedron(m.J, lo, L.qd_max)
+    assert P.pairs == paired_rows(P.C)
+
+
 def test_twist_factor_halves_the_support(dyn):
     m = measure(dyn, Q_GENERIC)
     full = TwistCapacity().constraints(m).twist

@@ -90,15 +90,13 @@ class TSIDController(LeafSystem):
         status = out[NQ : NQ + self._n_status]
         state_port, pose_port, twist_port, acc_port = self._inputs
         x = state_port.Eval(context)
-        X_ref = pose_port.Eval(context)
+        X_ref = pose_port.Eval(context).GetAsMatrix4()
         v_ref = twist_port.Eval(context)
         a_ref = acc_port.Eval(context)
         state_ok = np.isfinite(x).all()
         # a RigidTransform is only checked on construction in debug builds of Drake
         refs_ok = (
-            lie.is_pose_matrix(X_ref.GetAsMatrix4())
-            and np.isfinite(v_ref).all()
-            and np.isfinite(a_ref).all()
+            lie.is_pose_matrix(X_ref) and np.isfinite(v_ref).all() and np.isfinite(a_ref).all()
         )
         if not state_ok:
             # nothing to compute a torque from: hold the last one (it is within limits)
@@ -107,7 +105,7 @@ class TSIDController(LeafSystem):
             return
         s = self.dynamics.snapshot(x[:NQ], x[NQ:])
         if refs_ok:
-            r = self.solver.solve(
+            r = self.solver._solve(  # X_ref checked above
                 s,
                 X_ref,
                 v_ref,

@@ -208,9 +208,12 @@ class TsidSolver:
     def solve(
         self, s: DynamicsSnapshot, X_ref, v_ref, a_ref, tau_prev, R_q=1.0, R_qd=1.0
     ) -> TsidResult:
-        g = self.config.gains
         # s.X comes from the plant's kinematics: only the reference needs validating
-        X_ref = lie.as_pose(X_ref, "X_ref")
+        return self._solve(s, lie.as_pose(X_ref, "X_ref"), v_ref, a_ref, tau_prev, R_q, R_qd)
+
+    def _solve(self, s, X_ref, v_ref, a_ref, tau_prev, R_q, R_qd) -> TsidResult:
+        """:meth:`solve` for a validated 4×4 ``X_ref``."""
+        g = self.config.gains
         vdot_star = _desired_acceleration(s.X, s.v, X_ref, v_ref, a_ref, g.kp, g.kd)
         H, f, G, lo, hi = self.qp(s, vdot_star, tau_prev, R_q, R_qd)
         x, status, total = solve_checked(

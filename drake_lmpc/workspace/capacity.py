@@ -47,6 +47,7 @@ __all__ = [
     "NonKernelTwistLimit",
     "TwistCapacity",
     "capacity_hrep",
+    "capacity_polyhedron",
     "points_hrep",
     "translational_capacity_hrep",
 ]
@@ -65,6 +66,12 @@ def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
 
     The facet normals depend on J alone (:class:`ZonotopeFamily`): the twist,
     acceleration and jerk capacities of one measured Jacobian compute them once."""
+    P = capacity_polyhedron(J, lo, hi, bias, tol=tol)
+    return P.C, P.d
+
+
+def capacity_polyhedron(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL) -> Polyhedron:
+    """:func:`capacity_hrep` as a :class:`~drake_lmpc.mpc.Polyhedron` with its pairs."""
     J = np.asarray(J, dtype=float)
     lo_b, hi_b = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
     fast = (
@@ -76,7 +83,8 @@ def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
         and math.isfinite(lo_b.sum() + hi_b.sum() + J.sum())
     )
     if not fast:  # zero widths, or input for zonotope_hrep to check and name
-        return zonotope_hrep(J, lo, hi, bias, tol=tol)
+        C, d = zonotope_hrep(J, lo, hi, bias, tol=tol)  # checks its input, or raises
+        return Polyhedron._of_valid(C, d, paired_rows(C))
     key = (J.shape, J.tobytes(), tol)
     family = _FAMILIES.get(key)
     if family is None:
@@ -84,7 +92,8 @@ def capacity_hrep(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL):
             _FAMILIES.pop(next(iter(_FAMILIES)))
         family = _FAMILIES[key] = ZonotopeFamily(J, tol=tol)
     b = None if bias is None else np.asarray(bias, dtype=float)
-    return family._hrep_valid(lo_b, hi_b, b)
+    C, d = family._hrep_valid(lo_b, hi_b, b)
+    return Polyhedron._of_valid(C, d, C.shape[0] // 2)  # the family's rows: [A; −A]
 
 
 _FAMILIES: dict = {}
@@ -220,9 +229,7 @@ def _check_unit(cls: str, name: str, value, lo: float, hi: float, closed_hi: boo
 def _hrep(translation_only: bool, J, lo, hi, bias, tol) -> Polyhedron:
     if translation_only:
         return Polyhedron(*translational_capacity_hrep(J, lo, hi, bias, tol=tol))
-    # rows built from finite, checked inputs (capacity_hrep checks or zonotope_hrep raises)
-    C, d = capacity_hrep(J, lo, hi, bias, tol=tol)
-    return Polyhedron._of_valid(C, d, paired_rows(C))
+    return capacity_polyhedron(J, lo, hi, bias, tol=tol)
 
 
 # --------------------------------------------------------------------------- sources

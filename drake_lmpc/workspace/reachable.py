@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mpc.constraints import ConstraintSet, Polyhedron, paired_rows
+from ..mpc.constraints import ConstraintSet
 from ..robot import (
     FRANKA_LIMITS,
     KEPT_LOWER,
@@ -44,7 +44,7 @@ from ..robot import (
     shrunk_joint_bounds,
 )
 from .base import Measurement
-from .capacity import capacity_hrep
+from .capacity import capacity_polyhedron
 
 __all__ = [
     "KEPT_LOWER",
@@ -146,6 +146,5 @@ class ReachableSet:
     def constraints(self, m: Measurement) -> ConstraintSet:
         lo, hi = reachable_interval(m.q, self.q_lo, self.q_hi)
         # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias; its facet normals are those
-        # of the twist capacity of the same J (computed once per tick, capacity_hrep)
-        C, d = capacity_hrep(m.J, lo, hi, tol=self.tol)
-        return ConstraintSet(pose=Polyhedron._of_valid(C, d, paired_rows(C)))
+        # of the twist capacity of the same J (computed once per tick, capacity_polyhedron)
+        return ConstraintSet(pose=capacity_polyhedron(m.J, lo, hi, tol=self.tol))
