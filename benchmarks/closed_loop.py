@@ -86,18 +86,18 @@ def timed_blocks(sources=()):
 def qp_rows():
     """Record the number of (two-sided) rows of every MPC QP; yields the list."""
     rows = []
-    original = CondensedQp.constraints
+    original = CondensedQp.stack  # every QP's rows go through it
 
     def counted(self, *args, **kwargs):
         out = original(self, *args, **kwargs)
         rows.append(out[0].shape[0])
         return out
 
-    CondensedQp.constraints = counted
+    CondensedQp.stack = counted
     try:
         yield rows
     finally:
-        CondensedQp.constraints = original
+        CondensedQp.stack = original
 
 
 def target_pose() -> RigidTransform:

@@ -420,3 +420,36 @@ def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
         tau_hi = np.minimum(lim.tau_max, tau_prev + step)
         np.testing.assert_allclose(lo, np.concatenate((tau_lo, qdd_lo + Minv @ s.b)), rtol=1e-9)
         np.testing.assert_allclose(hi, np.concatenate((tau_hi, qdd_hi + Minv @ s.b)), rtol=1e-9)
+
+
+def test_binding_rows_are_the_rows_of_the_binding_mask():
+    """``CondensedQp.binding_rows`` (mask and rows in one compiled call) gives the rows of
+    ``rows(keep=_binding(...))``: with a box, with an enclosure per step, with both, and
+    none when nothing can bind."""
+    from drake_lmpc.mpc import AccelerationMPC, MpcConfig, Polyhedron
+    from drake_lmpc.mpc import base as mpc_base
+
+    rng = np.random.default_rng(8)
+    A = rng.normal(size=(5, 6))
+    P = Polyhedron(np.vstack((A, -A)), rng.uniform(0.05, 2.0, 10), pairs=5)
+    mpc = AccelerationMPC(MpcConfig())
+    qp = mpc._qp
+    qp.set_dynamics(mpc._A, mpc._B)
+    x0 = rng.normal(size=qp.nx)
+    u = rng.uniform(0.1, 1.0, 6)
+    box = (u, -u, True)
+    W = rng.uniform(0.0, 0.5, (qp.h, 6))
+    for bounds, enclosure in [(box, None), (None, W), (box, W), ((10 * u, -10 * u, True), None)]:
+        keep = mpc_base._binding(P, bounds, enclosure)
+        got = qp.binding_rows("twist", P, x0, None, None, bounds, enclosure)
+        if keep is False:
+            assert got[0].shape[0] == 0
+            continue
+        want = qp.rows("twist", P, x0, keep=keep if keep is not None else np.ones(10, bool))
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert qp.binding_rows("twist", P, x0, None, None, (u * 1e-3, -u * 1e-3, True), None)[
+        0
+    ].shape == (0, qp.h * qp.nu)
+    with pytest.raises(ValueError, match="enclosure must be"):
+        qp.binding_rows("twist", P, x0, None, None, None, W[:2])

@@ -7,7 +7,7 @@ from functools import cache
 import numpy as np
 from numba import njit
 
-from .condensed import Channel, CondensedQp
+from .condensed import Channel, CondensedQp, _binding_mask, reach_arguments
 from .config import MpcConfig
 from .constraints import ConstraintSet, Polyhedron
 from .qp import make_backend
@@ -156,7 +156,7 @@ class CondensedMpc:
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
         boxes = self._box_sets()
-        items = [(name, sets, None) for name, sets in boxes.items()]
+        blocks = [qp.rows(name, sets, x0, u_prev, first_rate_dt) for name, sets in boxes.items()]
         if constraints is not None:
             if not validated:
                 self._validate(constraints)
@@ -164,14 +164,18 @@ class CondensedMpc:
                 self._box_bounds = {n: _box_bounds(P) for n, P in boxes.items()}
             enclosures = self._enclosures(x0)
             for name, sets in constraints.items():
+                bounds = self._box_bounds.get(name)
                 if isinstance(sets, tuple):  # one per step (a relaxed twist set)
-                    items.append((name, _prune(sets, self._box_bounds.get(name)), None))
+                    sets = _prune(sets, bounds)
+                    blocks.append(qp.rows(name, sets, x0, u_prev, first_rate_dt))
                     continue
-                # rows that cannot bind stay out of the QP (a mask, no new polyhedron)
-                keep = _binding(sets, self._box_bounds.get(name), enclosures.get(name))
-                if keep is not False:
-                    items.append((name, sets, keep))
-        G, lo, hi, scale = qp.constraints(items, x0, u_prev, first_rate_dt)
+                # rows that cannot bind stay out of the QP (:func:`_binding`)
+                blocks.append(
+                    qp.binding_rows(
+                        name, sets, x0, u_prev, first_rate_dt, bounds, enclosures.get(name)
+                    )
+                )
+        G, lo, hi, scale = qp.stack(blocks)
         guess = self._warm_start(elapsed)
         settings = self.config.solver
         out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale)
@@ -266,12 +270,6 @@ def _prune(sets, bounds: tuple[np.ndarray, np.ndarray, bool] | None):
     return sets.select(keep)
 
 
-_NO_ENCLOSURE = np.zeros((0, 0))
-_NO_BOX = np.zeros(0)
-_NO_ENCLOSURE.setflags(write=False)
-_NO_BOX.setflags(write=False)
-
-
 def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
     """Which rows of ``P`` can bind: ``None`` for all of them, ``False`` for none, else a
     mask, (rows,) or (n_steps, rows). A row c·y <= d cannot bind when it holds on all of
@@ -285,52 +283,12 @@ def _binding(P: Polyhedron, bounds, W: np.ndarray | None):
     and sets far out of reach cost the QP no rows."""
     if P.num_facets == 0:
         return None
-    if bounds is None:
-        u = lo = _NO_BOX
-        box = 0
-    else:
-        u, lo, symmetric = bounds
-        box = 1 if symmetric else 2
-    keep, count = _binding_mask(P.C, P.d, u, lo, box, _NO_ENCLOSURE if W is None else W)
+    keep, count = _binding_mask(P.C, P.d, *reach_arguments(bounds, W))
     if count == 0:
         return False
     if count == keep.size:
         return None
     return keep[0] if W is None else keep
-
-
-@njit(cache=True)
-def _binding_mask(C, d, u, lo, box, W):
-    """The mask of :func:`_binding`, (n_steps or 1, rows), and how many it marks.
-    ``box``: 0 none, 1 symmetric (finite, l = −u), 2 any (a 0·inf product counts 0)."""
-    m, n = C.shape
-    steps = W.shape[0]
-    keep = np.ones((max(steps, 1), m), dtype=np.bool_)
-    count = 0
-    for i in range(m):
-        # NaN for d = +inf: such a row binds nowhere (it has no finite bound)
-        slack = d[i] - 1e-12 * max(1.0, abs(d[i]))
-        by_box = True
-        if box:
-            reach = 0.0
-            for j in range(n):
-                a = C[i, j]
-                if box == 1:
-                    reach += abs(a) * u[j]
-                elif a != 0.0:
-                    reach += max(a * u[j], a * lo[j])
-            by_box = reach > slack
-        if steps == 0:
-            keep[0, i] = by_box
-            count += by_box
-            continue
-        for k in range(steps):
-            reach = 0.0
-            for j in range(n):
-                reach += W[k, j] * abs(C[i, j])
-            keep[k, i] = by_box and reach > slack
-            count += keep[k, i]
-    return keep, count
 
 
 def _one_row(P: Polyhedron) -> Polyhedron:

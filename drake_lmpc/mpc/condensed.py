@@ -312,22 +312,54 @@ class CondensedQp:
         off = c @ A.T
         return G, (low - off).reshape(-1) / scale, (up - off).reshape(-1) / scale, scale
 
+    def binding_rows(
+        self, name: str, P: Polyhedron, x0, u_prev, first_rate_dt, bounds, W
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`rows` of the rows of ``P`` that can bind, in one compiled call: those
+        that hold on the box ``bounds = (u, l, symmetric)`` of the same variable (or
+        ``None``) or, at step k, on the enclosure ``|y| <= W[k]`` (or ``W = None``) are
+        left out (``CondensedMpc._binding`` gives the same mask)."""
+        ch = self.channels.get(name)
+        if ch is None:
+            raise ValueError(
+                f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
+            )
+        first = ch.kind == "rate" and u_prev is not None
+        dt0 = float(self.durations[0] if first_rate_dt is None else first_rate_dt)
+        M = self._maps(name, first, dt0 if first else 0.0)
+        if P.dim != M.shape[1]:
+            raise ValueError(f"constraint on {name!r} must be {M.shape[1]}-D, got {P.dim}-D")
+        if M.shape[0] == 0 or P.num_facets == 0:
+            empty = np.zeros(0)
+            return np.zeros((0, self.h * self.nu)), empty, empty, empty
+        if W is not None and W.shape != (M.shape[0], P.dim):
+            raise ValueError(
+                f"constraint on {name!r}: the enclosure must be ({M.shape[0]}, {P.dim}), "
+                f"got {W.shape}"
+            )
+        c = self._offsets(name, x0, u_prev, dt0)
+        return _binding_rows(P.C, P.d, P.pairs, M, c, *reach_arguments(bounds, W))
+
     def constraints(self, items, x0, u_prev=None, first_rate_dt: float | None = None):
         """Stack every ``(name, sets)`` or ``(name, sets, keep)`` (see :meth:`rows`) into
         unit-norm rows ``lo <= G U <= hi`` and their norms: ``(G, lo, hi, scale)``."""
-        Gs, los, his, scales = [], [], [], []
+        blocks = []
         for name, sets, *keep in items:
             if name not in self.channels:
                 raise ValueError(
                     f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
                 )
-            G, lo, hi, scale = self.rows(
-                name, sets, x0, u_prev, first_rate_dt, keep[0] if keep else None
+            blocks.append(
+                self.rows(name, sets, x0, u_prev, first_rate_dt, keep[0] if keep else None)
             )
-            Gs.append(G)
-            los.append(lo)
-            his.append(hi)
-            scales.append(scale)
+        return self.stack(blocks)
+
+    def stack(self, blocks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The ``(G, lo, hi, scale)`` blocks of :meth:`rows` as one."""
+        Gs = [b[0] for b in blocks]
+        los = [b[1] for b in blocks]
+        his = [b[2] for b in blocks]
+        scales = [b[3] for b in blocks]
         if not Gs:
             empty = np.zeros(0)
             return np.zeros((0, self.h * self.nu)), empty, empty, empty
@@ -434,3 +466,62 @@ def _mapped_rows(C, d, pairs, M, c, keep):
             scale[row] = norm
             row += 1
     return G, lo, hi, scale
+
+
+_NO_ENCLOSURE = np.zeros((0, 0))
+_NO_BOX = np.zeros(0)
+_NO_ENCLOSURE.setflags(write=False)
+_NO_BOX.setflags(write=False)
+
+
+def reach_arguments(bounds, W):
+    """``(u, l, box, W)`` for :func:`_binding_mask` from a box ``(u, l, symmetric)`` or
+    None, and an enclosure (n_steps, dim) or None."""
+    if bounds is None:
+        u = lo = _NO_BOX
+        box = 0
+    else:
+        u, lo, symmetric = bounds
+        box = 1 if symmetric else 2
+    return u, lo, box, _NO_ENCLOSURE if W is None else W
+
+
+@njit(cache=True)
+def _binding_mask(C, d, u, lo, box, W):
+    """The mask of :func:`_binding`, (n_steps or 1, rows), and how many it marks.
+    ``box``: 0 none, 1 symmetric (finite, l = −u), 2 any (a 0·inf product counts 0)."""
+    m, n = C.shape
+    steps = W.shape[0]
+    keep = np.ones((max(steps, 1), m), dtype=np.bool_)
+    count = 0
+    for i in range(m):
+        # NaN for d = +inf: such a row binds nowhere (it has no finite bound)
+        slack = d[i] - 1e-12 * max(1.0, abs(d[i]))
+        by_box = True
+        if box:
+            reach = 0.0
+            for j in range(n):
+                a = C[i, j]
+                if box == 1:
+                    reach += abs(a) * u[j]
+                elif a != 0.0:
+                    reach += max(a * u[j], a * lo[j])
+            by_box = reach > slack
+        if steps == 0:
+            keep[0, i] = by_box
+            count += by_box
+            continue
+        for k in range(steps):
+            reach = 0.0
+            for j in range(n):
+                reach += W[k, j] * abs(C[i, j])
+            keep[k, i] = by_box and reach > slack
+            count += keep[k, i]
+    return keep, count
+
+
+@njit(cache=True)
+def _binding_rows(C, d, pairs, M, c, u, lo, box, W):
+    """:func:`_mapped_rows` of the rows :func:`_binding_mask` keeps, in one call."""
+    keep, _ = _binding_mask(C, d, u, lo, box, W)
+    return _mapped_rows(C, d, pairs, M, c, keep)
