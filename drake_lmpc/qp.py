@@ -202,9 +202,11 @@ class DaqpQp:
         import daqp
 
         self._model = daqp.Model()
-        flag = self._model.setup(H, f, G, hi, lo, np.zeros(G.shape[0], dtype=np.intc))
+        sense = np.zeros(G.shape[0], dtype=np.intc)
+        flag = self._model.setup(_writable(H), f, _writable(G), hi, lo, sense)
         flag = flag[0] if isinstance(flag, tuple) else flag
-        self._H, self._G = H.copy(), G.copy()
+        self._H = H if not H.flags.writeable else H.copy()
+        self._G = G if not G.flags.writeable else G.copy()
         return flag >= 0
 
     def _solve_model(self, H, f, G, hi, lo, warm: bool):
@@ -215,13 +217,12 @@ class DaqpQp:
                 return None, -5
         else:
             mats = {}
-            # the ufunc comparison is a fraction of np.array_equal's cost at these sizes
-            if not (H == self._H).all():
-                mats["H"] = H
-                self._H = H.copy()
-            if not (G == self._G).all():
-                mats["A"] = G
-                self._G = G.copy()
+            if _changed(H, self._H):
+                mats["H"] = _writable(H)
+                self._H = H if not H.flags.writeable else H.copy()
+            if _changed(G, self._G):
+                mats["A"] = _writable(G)
+                self._G = G if not G.flags.writeable else G.copy()
             flag = self._model.update(f=f, bupper=hi, blower=lo, **mats)
             if flag is not None and flag < 0:
                 self._model = None
@@ -256,7 +257,7 @@ class DaqpQp:
             if exitflag < 0 and warm:  # never worse than a cold start
                 x, exitflag = self._solve_model(H, f, G, hi, lo, False)
         else:
-            args = (H, f, G, hi, lo)
+            args = (_writable(H), f, _writable(G), hi, lo)
             lam = self._lam if guess is not None and self._lam is not None else None
             if lam is not None and lam.shape != (m,):
                 lam = None
@@ -272,6 +273,22 @@ class DaqpQp:
             self._model = None  # the next solve starts from a fresh workspace
             return QpResult(None, False, status, dt)
         return QpResult(np.array(x, dtype=float), True, "ok", dt)
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a``, or a copy of it when it is read-only (the daqp binding takes writable buffers)."""
+    return a if a.flags.writeable else a.copy()
+
+
+def _changed(new: np.ndarray, old: np.ndarray) -> bool:
+    """Whether a matrix sent to the solver differs from the one it holds. A read-only
+    array is the caller's promise not to change it: the very same one is unchanged, and
+    another one of the same shape (the MPC's stacked rows are only rebuilt when their
+    blocks change) is taken as new without comparing its values."""
+    if not new.flags.writeable and new.shape == old.shape:
+        return new is not old
+    # the ufunc comparison is a fraction of np.array_equal's cost at these sizes
+    return not (new == old).all()
 
 
 def _pattern_csc(M: np.ndarray, mask: np.ndarray):

@@ -131,6 +131,7 @@ class CondensedQp:
             AtP = self.A_hat.T * P_diag
             self._AtP = AtP
             self._H = 2.0 * (AtP @ self.A_hat + np.diag(R_diag))
+            self._H.setflags(write=False)  # shared with the solver (read-only: unchanged)
             self._H_key = key
         f = 2.0 * self._AtP @ (self.B_hat @ x0 - X_target)
         return self._H, f
@@ -179,6 +180,7 @@ class CondensedQp:
             F_t = 2.0 * WS.reshape(h, q, nx, h * nu).sum(axis=1).transpose(0, 2, 1)
             F_t[-1] += 2.0 * AtP_h
             self._integral = (F_x, F_t)
+            self._H.setflags(write=False)  # shared with the solver (read-only: unchanged)
             self._H_key = key
         F_x, F_t = self._integral
         targets = np.asarray(X_target, dtype=float).reshape(h, nx)
@@ -368,7 +370,9 @@ class CondensedQp:
         refs = self._stack_refs
         same = refs is not None and len(refs) == len(Gs)
         if not (same and all(a is b for a, b in zip(refs, Gs, strict=True))):
-            self._stack = (np.vstack(Gs), np.concatenate(scales))
+            G = np.vstack(Gs)
+            G.setflags(write=False)  # a solver may tell it from the last one by identity
+            self._stack = (G, np.concatenate(scales))
             self._stack_refs = Gs
         return self._stack[0], np.concatenate(los), np.concatenate(his), self._stack[1]
 
