@@ -521,3 +521,22 @@ def test_compiled_normals_match_numpy_and_decline_what_they_cannot_prove(kin):
     G = U @ np.diag([1.0, 0.8, 0.5, 0.3, 0.2, 1e-8]) @ Vt
     assert not _full_rank_normals(G, 1e-9, _subsets(7, 5)[0])[0]
     assert zonotope_hrep(G, -1.0, 1.0, tol=1e-9)[0].shape[0] == 42
+
+
+def test_family_rows_of_a_symmetric_box_equal_those_of_its_bounds(kin):
+    """``ZonotopeFamily._box_rows(half, None, b)`` (the capacity sources' symmetric boxes)
+    gives the rows of ``_hrep_valid(−half, half, b)``, full-rank and flat alike."""
+    from drake_lmpc.workspace.polytopes import ZonotopeFamily
+
+    rng = np.random.default_rng(4)
+    J = kin.jacobian_body(np.array([0.3, -0.5, -0.4, -2.0, 0.5, 1.8, 0.9]))
+    u = rng.normal(size=6)
+    flat = J - np.outer(u, u @ J) / (u @ u)  # rank 5: equality rows too
+    for A in (J, flat):
+        family = ZonotopeFamily(A, tol=1e-6)
+        half = rng.uniform(0.1, 2.0, 7)
+        for b in (None, rng.normal(size=6)):
+            C, d = family._box_rows(half, None, b)
+            C0, d0 = family._hrep_valid(-half, half, b)
+            assert C is C0
+            np.testing.assert_allclose(d, d0, rtol=0, atol=1e-15)

@@ -122,17 +122,21 @@ class Polyhedron:
 
     def intersect(self, *others: Polyhedron) -> Polyhedron:
         """Row-stacked intersection (5.47–5.50, 5.73–5.76)."""
+        n = self.C.shape[1]
         for o in others:
-            if o.dim != self.dim:
-                raise ValueError(f"cannot intersect polyhedra of dimension {self.dim} and {o.dim}")
+            if o.C.shape[1] != n:
+                raise ValueError(f"cannot intersect polyhedra of dimension {n} and {o.dim}")
         parts = (self, *others)
-        C = np.vstack([P.C for P in parts])
+        # np.concatenate, not np.vstack: the same rows without vstack's Python-level wrapper
+        C = np.concatenate([P.C for P in parts])
         d = np.concatenate([P.d for P in parts])
-        if not any(P.pairs for P in parts):
+        shapes = tuple((P.C.shape[0], P.pairs) for P in parts)
+        pairs = sum(p for _, p in shapes)
+        if not pairs:
             return Polyhedron._of_valid(C, d)
         # the pairs of every part first ([A_1; A_2; ...; −A_1; −A_2; ...]), then the rest
-        order = _pair_order(tuple((P.num_facets, P.pairs) for P in parts))
-        return Polyhedron._of_valid(C[order], d[order], sum(P.pairs for P in parts))
+        order = _pair_order(shapes)
+        return Polyhedron._of_valid(C[order], d[order], pairs)
 
     def select(self, keep: np.ndarray) -> Polyhedron:
         """The rows where ``keep`` (m,) is True; a pair stays a pair when either of its
@@ -243,12 +247,15 @@ def intersection(sets) -> ConstraintSet:
     sets = list(sets)
     if not sets:
         return ConstraintSet()
+    by_name: dict = {}
+    for c in sets:
+        for name, value in c.items():
+            by_name.setdefault(name, []).append(value)
     merged = {}
     tupled = []
-    for name in _VARIABLES:
-        values = [v for v in (getattr(c, name) for c in sets) if v is not None]
-        if len(values) <= 1:
-            merged[name] = values[0] if values else None
+    for name, values in by_name.items():
+        if len(values) == 1:
+            merged[name] = values[0]
         elif all(isinstance(v, Polyhedron) for v in values):
             merged[name] = values[0].intersect(*values[1:])
         else:

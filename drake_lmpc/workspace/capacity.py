@@ -85,15 +85,30 @@ def capacity_polyhedron(J, lo, hi, bias=None, *, tol: float = DEFAULT_TOL) -> Po
     if not fast:  # zero widths, or input for zonotope_hrep to check and name
         C, d = zonotope_hrep(J, lo, hi, bias, tol=tol)  # checks its input, or raises
         return Polyhedron._of_valid(C, d, paired_rows(C))
+    b = None if bias is None else np.asarray(bias, dtype=float)
+    C, d = _family(J, tol)._hrep_valid(lo_b, hi_b, b)
+    return Polyhedron._of_valid(C, d, C.shape[0] // 2)  # the family's rows: [A; −A]
+
+
+def _family(J: np.ndarray, tol: float) -> ZonotopeFamily:
+    """The :class:`ZonotopeFamily` of J (it checks J), shared by the sets of one tick."""
     key = (J.shape, J.tobytes(), tol)
     family = _FAMILIES.get(key)
     if family is None:
         if len(_FAMILIES) >= 4:  # a few recent Jacobians: one tick asks about one
             _FAMILIES.pop(next(iter(_FAMILIES)))
         family = _FAMILIES[key] = ZonotopeFamily(J, tol=tol)
-    b = None if bias is None else np.asarray(bias, dtype=float)
-    C, d = family._hrep_valid(lo_b, hi_b, b)
-    return Polyhedron._of_valid(C, d, C.shape[0] // 2)  # the family's rows: [A; −A]
+    return family
+
+
+def _symmetric_capacity(J, hi: np.ndarray, bias, tol: float) -> Polyhedron:
+    """{J x + bias : |x| <= hi} for a source's own ``hi`` (checked > 0 when it was made):
+    the family's rows with the box's half-widths as they are."""
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 2 or J.shape[1] != hi.shape[0]:
+        return capacity_polyhedron(J, -hi, hi, bias, tol=tol)  # names the shape
+    C, d = _family(J, tol)._box_rows(hi, None, bias)
+    return Polyhedron._of_valid(C, d, C.shape[0] // 2)
 
 
 _FAMILIES: dict = {}
@@ -226,10 +241,14 @@ def _check_unit(cls: str, name: str, value, lo: float, hi: float, closed_hi: boo
     return x
 
 
-def _hrep(translation_only: bool, J, lo, hi, bias, tol) -> Polyhedron:
+def _hrep(translation_only: bool, J, hi, bias, tol) -> Polyhedron:
+    """The capacity set of the symmetric box |x| <= hi (the sources' boxes)."""
     if translation_only:
-        return Polyhedron(*translational_capacity_hrep(J, lo, hi, bias, tol=tol))
-    return capacity_polyhedron(J, lo, hi, bias, tol=tol)
+        return Polyhedron(*translational_capacity_hrep(J, -hi, hi, bias, tol=tol))
+    if (hi > 0.0).all():
+        b = None if bias is None else np.asarray(bias, dtype=float)
+        return _symmetric_capacity(J, hi, b, tol)
+    return capacity_polyhedron(J, -hi, hi, bias, tol=tol)  # zero widths: a flat set
 
 
 # --------------------------------------------------------------------------- sources
@@ -261,7 +280,7 @@ class TwistCapacity:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self._hi
-        return ConstraintSet(twist=_hrep(self.translation_only, m.J, -hi, hi, None, self.tol))
+        return ConstraintSet(twist=_hrep(self.translation_only, m.J, hi, None, self.tol))
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,7 +359,7 @@ class AccelerationCapacity:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self.limits.qdd_max
-        P = _hrep(self.translation_only, m.J, -hi, hi, self.bias(m), self.tol)
+        P = _hrep(self.translation_only, m.J, hi, self.bias(m), self.tol)
         return ConstraintSet(acceleration=P)
 
 
@@ -362,4 +381,4 @@ class JerkCapacity:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self.limits.qddd_max
-        return ConstraintSet(jerk=_hrep(self.translation_only, m.J, -hi, hi, None, self.tol))
+        return ConstraintSet(jerk=_hrep(self.translation_only, m.J, hi, None, self.tol))

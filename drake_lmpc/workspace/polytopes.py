@@ -583,14 +583,23 @@ class ZonotopeFamily:
         family's (read-only) array, the same for every box, with rows [F; N; −F; −N]
         (the same set as :meth:`hrep`'s, in another order): Σ_i |u·g_i| = |F A| (hi − lo)/2
         and u·c = F A (lo + hi)/2 (+ u·b)."""
-        width = self._absFA @ (0.5 * (hi - lo))
-        mid = 0.5 * (hi + lo)
-        u_c = self._FA @ mid
+        return self._box_rows(0.5 * (hi - lo), 0.5 * (hi + lo), b)
+
+    def _box_rows(self, half: np.ndarray, mid: np.ndarray | None, b=None):
+        """:meth:`_hrep_valid` for the box of half-widths ``half`` > 0 around ``mid``
+        (None: the origin, a symmetric box)."""
+        width = self._absFA @ half
+        if mid is None and b is None:
+            if self._NA is None:
+                return self._C, np.concatenate((width, width))
+            zero = np.zeros(self._NA.shape[0])
+            return self._C, np.concatenate((width, zero, width, zero))
+        u_c = self._FA @ mid if mid is not None else np.zeros(width.shape[0])
         if b is not None:
             u_c = u_c + self._F @ b
         if self._NA is None:
             return self._C, np.concatenate((u_c + width, width - u_c))
-        n_c = self._NA @ mid
+        n_c = self._NA @ mid if mid is not None else np.zeros(self._NA.shape[0])
         if b is not None:
             n_c = n_c + self._N @ b
         return self._C, np.concatenate((u_c + width, n_c, width - u_c, -n_c))
