@@ -294,16 +294,18 @@ def replay(cfg, name, ref: Reference, cell: Cell, budget: float, skip_after: flo
 
 
 def warm_up(backends) -> None:
-    """One untimed solve per backend on a small problem: loading and initialising the solver
-    libraries is a once-per-process cost, not a per-tick one."""
+    """Untimed solves per backend on a small problem, with and without polytopes: loading
+    the solver libraries and compiling the MPC's row kernels (numba, on first use) are
+    once-per-process costs, not per-tick ones."""
     cfg = horizon_config(5)
+    polytopes = PolytopeSchedule().at(0.0, np.zeros(6))
     for name in backends:
         try:
             mpc = AccelerationMPC(cfg.replace(solver=BACKENDS[name]))
         except (ImportError, RuntimeError):
             continue
-        for _ in range(2):
-            mpc.solve(np.eye(4), np.zeros(6), TARGET, np.zeros(6), None, PERIOD)
+        for cons in (None, polytopes, None, polytopes):
+            mpc.solve(np.eye(4), np.zeros(6), TARGET, np.zeros(6), cons, PERIOD)
 
 
 def qp_size(h: int, kind: str, facets: tuple[int, int]) -> tuple[int, int]:

@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from .. import lie
+from ..linalg import spd_inverse
 from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import (
     FRANKA_LIMITS,
@@ -239,39 +240,6 @@ class TsidSolver:
 
 
 @njit(cache=True)
-def _spd_inverse(A):
-    """``(ok, A⁻¹)`` of a symmetric positive-definite A by Cholesky; ok False otherwise."""
-    n = A.shape[0]
-    L = np.zeros((n, n))
-    for j in range(n):
-        for i in range(j, n):
-            s = A[i, j]
-            for p in range(j):
-                s -= L[i, p] * L[j, p]
-            if i == j:
-                if not s > 0.0:
-                    return False, L
-                L[j, j] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    Linv = np.zeros((n, n))
-    for c in range(n):
-        for i in range(c, n):
-            s = 1.0 if i == c else 0.0
-            for p in range(c, i):
-                s -= L[i, p] * Linv[p, c]
-            Linv[i, c] = s / L[i, i]
-    out = np.empty((n, n))
-    for i in range(n):
-        for j in range(i, n):
-            s = 0.0
-            for p in range(j, n):
-                s += Linv[p, i] * Linv[p, j]
-            out[i, j] = out[j, i] = s
-    return True, out
-
-
-@njit(cache=True)
 def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd):
     """:meth:`TsidSolver.joint_acceleration_bounds`, joint by joint: (4.18–4.19), and with
     ``shrink`` the range (q_lo, q_hi) of (5.90) and the velocity R_q̇·q̇_M (5.92)."""
@@ -315,7 +283,7 @@ def _tsid_qp(
     if Minv_given.shape[0] == n:
         Minv = 0.5 * (Minv_given + Minv_given.T)
     else:
-        ok, Minv = _spd_inverse(M)
+        ok, Minv = spd_inverse(M)
         if not ok:
             return False, empty, np.zeros(0), empty, np.zeros(0), np.zeros(0)
     A = np.zeros((m, n))  # v̇(τ) = A τ + a0
@@ -347,7 +315,7 @@ def _tsid_qp(
                 for p in range(n):
                     s += J[i, p] * J[j, p]
                 JJt[i, j] = s
-        ok, W = _spd_inverse(JJt)
+        ok, W = spd_inverse(JJt)
         if not ok:
             return False, empty, np.zeros(0), empty, np.zeros(0), np.zeros(0)
         WA = W @ A

@@ -91,6 +91,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ..linalg import cholesky, lower_inverse
+
 __all__ = [
     "ZonotopeFamily",
     "zonotope_generators",
@@ -330,29 +332,17 @@ def _full_rank_normals(G, tol, sub):
             return False, empty  # a zero generator: the caller drops those first
         trace += s
         norms[j] = math.sqrt(s)
-    L = np.zeros((m, m))
-    for j in range(m):
-        for i in range(j, m):
+    gram = np.empty((m, m))  # G Gᵀ (loops: G may be any view of a Jacobian)
+    for i in range(m):
+        for j in range(i + 1):
             s = 0.0
             for c in range(k):
                 s += G[i, c] * G[j, c]
-            for p in range(j):
-                s -= L[i, p] * L[j, p]
-            if i == j:
-                if not s > 0.0:
-                    return False, empty
-                L[j, j] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    fro2 = 0.0
-    Linv = np.zeros((m, m))
-    for c in range(m):
-        for i in range(c, m):
-            s = 1.0 if i == c else 0.0
-            for p in range(c, i):
-                s -= L[i, p] * Linv[p, c]
-            Linv[i, c] = s / L[i, i]
-            fro2 += Linv[i, c] * Linv[i, c]
+            gram[i, j] = gram[j, i] = s
+    ok, L = cholesky(gram)
+    if not ok:
+        return False, empty
+    fro2 = (lower_inverse(L) ** 2).sum()
     # The computed factor is exact for G Gᵀ + E with ‖E‖ <~ (k + m) ε tr(G Gᵀ) (forming the
     # product, then Cholesky): that much of the bound may be rounding, so it must exceed it.
     if not 1.0 / fro2 > (4.0 * tol * tol + 8.0 * (k + m) * _EPS) * trace:
