@@ -249,6 +249,7 @@ def _box_bounds(box) -> tuple[np.ndarray, np.ndarray, bool] | None:
     if box.num_facets != 2 * n or not np.array_equal(box.C, _box_rows(n)):
         return None
     u, lo = box.d[:n], -box.d[n:]
+    lo.setflags(write=False)  # like u (a view of the box): one compiled signature for both
     return u, lo, bool(np.isfinite(u).all() and np.array_equal(u, -lo))
 
 

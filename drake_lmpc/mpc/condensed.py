@@ -472,9 +472,10 @@ def _mapped_rows(C, d, pairs, M, c, keep):
     return G, lo, hi, scale
 
 
+# empty, so nothing can change them; writable like the enclosures of _enclosures() and read-
+# only like the boxes' bounds, so that the kernels see one array type per argument
 _NO_ENCLOSURE = np.zeros((0, 0))
 _NO_BOX = np.zeros(0)
-_NO_ENCLOSURE.setflags(write=False)
 _NO_BOX.setflags(write=False)
 
 
