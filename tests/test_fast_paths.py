@@ -453,3 +453,34 @@ def test_binding_rows_are_the_rows_of_the_binding_mask():
     ].shape == (0, qp.h * qp.nu)
     with pytest.raises(ValueError, match="enclosure must be"):
         qp.binding_rows("twist", P, x0, None, None, None, W[:2])
+
+
+def test_box_rows_are_the_rows_of_each_box_stacked():
+    """``CondensedQp.box_rows`` (one cached matrix, bounds moved by K·(x0, u_prev)) gives
+    the rows of ``rows()`` for each box in turn: state, input and rate boxes, with and
+    without the first rate step, an open bound left out; nothing for no boxes."""
+    from drake_lmpc.mpc import AccelerationMPC, ConstraintSet, MpcConfig, Polyhedron
+
+    mpc = AccelerationMPC(MpcConfig())
+    qp = mpc._qp
+    qp.set_dynamics(mpc._A, mpc._B)
+    rng = np.random.default_rng(12)
+    upper = rng.uniform(0.5, 2.0, 6)
+    upper[2] = np.inf  # open on one side: that pair keeps its other bound
+    boxes = ConstraintSet(
+        pose=Polyhedron.box(-rng.uniform(0.5, 2.0, 6), upper),
+        twist=Polyhedron.symmetric_box(rng.uniform(0.5, 2.0, 6)),
+        acceleration=Polyhedron.symmetric_box(rng.uniform(1.0, 5.0, 6)),
+        jerk=Polyhedron.symmetric_box(rng.uniform(10.0, 50.0, 6)),
+    )
+    for u_prev, dt in [(None, None), (rng.normal(size=6), 1e-3), (rng.normal(size=6), None)]:
+        for _ in range(3):
+            x0 = rng.normal(size=qp.nx)
+            got = qp.box_rows(boxes, x0, u_prev, dt)
+            want = qp.stack([qp.rows(n, P, x0, u_prev, dt) for n, P in boxes.items()])
+            for a, b in zip(got, want, strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+            # the open pair keeps its lower bound and an infinite upper one, at each step
+            assert np.isinf(got[1]).sum() == 0 and np.isposinf(got[2]).sum() == qp.h
+    G, lo, hi, scale = qp.box_rows(ConstraintSet(), np.zeros(qp.nx))
+    assert G.shape == (0, qp.h * qp.nu) and lo.shape == hi.shape == scale.shape == (0,)

@@ -156,7 +156,7 @@ class CondensedMpc:
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
         boxes = self._box_sets()
-        blocks = [qp.rows(name, sets, x0, u_prev, first_rate_dt) for name, sets in boxes.items()]
+        blocks = [qp.box_rows(boxes, x0, u_prev, first_rate_dt)]
         if constraints is not None:
             if not validated:
                 self._validate(constraints)

@@ -107,6 +107,8 @@ class CondensedQp:
         self._H = None
         self._map_cache: dict = {}
         self._row_cache: dict = {}
+        self._box_block = None  # (boxes, key, G, lo, hi, K, scale) of box_rows
+        self._no_input = np.zeros(nu)
         self._free_states = None  # (B̂, x0, B̂ x0) of the last solve
         self._stack_refs = None
         self._stack = None
@@ -313,6 +315,58 @@ class CondensedQp:
         _, A, low, up, G, scale = hit
         off = c @ A.T
         return G, (low - off).reshape(-1) / scale, (up - off).reshape(-1) / scale, scale
+
+    def box_rows(self, boxes, x0, u_prev=None, first_rate_dt=None):
+        """The :meth:`rows` of every polyhedron of ``boxes`` (the configuration's fixed
+        sets: a ConstraintSet of single polyhedra), stacked in their order. Their matrix
+        and the linear map K from (x0, u_prev) to the bounds' offsets are built once per
+        ``boxes`` object, dynamics and first rate step; a tick then moves every bound
+        with one product, lo − K z, hi − K z."""
+        dt0 = float(self.durations[0] if first_rate_dt is None else first_rate_dt)
+        first = u_prev is not None
+        key = (first, dt0, self._AB_key)
+        block = self._box_block
+        if block is None or block[0] is not boxes or block[1] != key:
+            block = self._box_block = (boxes, key, *self._box_map(boxes, first, dt0))
+        _, _, G, lo, hi, K, scale = block
+        z = np.concatenate((x0, np.asarray(u_prev, dtype=float) if first else self._no_input))
+        off = K @ z
+        return G, lo - off, hi - off, scale
+
+    def _box_map(self, boxes, first: bool, dt0: float):
+        """``(G, lo, hi, K, scale)`` of :meth:`box_rows`, divided by the row norms."""
+        h, nx, nu = self.h, self.nx, self.nu
+        B_steps = self.B_hat.reshape(h, nx, nx)
+        Gs, los, his, Ks = [], [], [], []
+        for name, P in boxes.items():
+            if isinstance(P, tuple):
+                raise ValueError(f"box_rows: {name!r} must be one polyhedron, not per step")
+            ch = self.channels[name]
+            rate_first = ch.kind == "rate" and first
+            M = self._maps(name, rate_first, dt0 if rate_first else 0.0)
+            A, low, up, live = _two_sided(P)
+            if not live.all():
+                A, low, up = A[live], low[live], up[live]
+            n_steps = M.shape[0]
+            Gs.append(np.matmul(A, M).reshape(-1, h * nu))
+            los.append(np.tile(low, n_steps))
+            his.append(np.tile(up, n_steps))
+            K = np.zeros((n_steps, A.shape[0], nx + nu))  # offsets A c_k of _offsets
+            if ch.kind == "state":
+                K[:, :, :nx] = np.matmul(A, B_steps[:, ch.rows, :])
+            elif rate_first:
+                K[0, :, nx:] = -A / dt0
+            Ks.append(K.reshape(-1, nx + nu))
+        if not Gs:
+            empty = np.zeros(0)
+            return np.zeros((0, h * nu)), empty, empty, np.zeros((0, nx + nu)), empty
+        G, K = np.concatenate(Gs), np.concatenate(Ks)
+        scale = np.sqrt(np.einsum("ij,ij->i", G, G))
+        scale[scale == 0.0] = 1.0
+        G = G / scale[:, None]
+        G.setflags(write=False)
+        lo, hi = np.concatenate(los) / scale, np.concatenate(his) / scale
+        return G, lo, hi, K / scale[:, None], scale
 
     def binding_rows(
         self, name: str, P: Polyhedron, x0, u_prev, first_rate_dt, bounds, W
