@@ -135,6 +135,58 @@ def test_wall_validation_and_normalisation():
     assert VirtualWalls([]).constraints(measurement(np.eye(4))) == ConstraintSet()
 
 
+def test_safety_box_and_wall_rows_and_a_pose_that_is_not_finite():
+    """The safety box (5.64–5.66) and a wall bound the lifted pose as the world box/plane
+    bounds the position p ≈ p0 + R0 ρ; a measured pose that is not finite is an error that
+    names the source, not NaN rows."""
+    from drake_lmpc.workspace import SafetyBox
+
+    rng = np.random.default_rng(3)
+    box = SafetyBox([-0.5, -0.6, 0.0], [0.7, 0.6, 0.9])
+    wall = VirtualWall([1.0, 1.0, 0.0], 0.5)
+    for _ in range(20):
+        X0 = lie.se3_exp(0.3 * rng.normal(size=6))
+        R0, p0 = X0[:3, :3], X0[:3, 3]
+        P = box.constraints(measurement(X0)).pose
+        W = wall.constraints(measurement(X0)).pose
+        assert P.pairs == 3
+        for _ in range(10):
+            xi = rng.normal(size=6)
+            p = p0 + R0 @ xi[:3]
+            inside = bool(((box.lower <= p) & (p <= box.upper)).all())
+            assert P.contains(xi) == inside
+            assert W.contains(xi) == (wall.normal @ p <= wall.offset)
+    X_bad = np.eye(4)
+    X_bad[0, 3] = np.nan
+    with pytest.raises(ValueError, match="SafetyBox: the measured pose is not finite"):
+        box.constraints(measurement(X_bad))
+    with pytest.raises(ValueError, match="VirtualWall: the measured pose is not finite"):
+        wall.constraints(measurement(X_bad))
+
+
+def test_reachable_set_paths_agree(dyn):
+    """The reachable set's box of positive widths (the family's rows directly) and a box
+    with a zero width (R_q = 0 and a joint at 0: the general zonotope) give the sets of
+    ``capacity_polyhedron`` on the same interval."""
+    from drake_lmpc.workspace import ReachableSet
+    from drake_lmpc.workspace.capacity import capacity_polyhedron
+    from drake_lmpc.workspace.reachable import reachable_interval
+
+    q_zero = np.asarray(HOME_Q) * 0.5
+    q_zero[0] = 0.0
+    for R_q, q, positive in [(0.6, np.asarray(HOME_Q) * 0.5, True), (0.0, q_zero, False)]:
+        src = ReachableSet(R_q=R_q)
+        lo, hi = reachable_interval(q, src.q_lo, src.q_hi)
+        assert bool((hi > lo).all()) is positive
+        X, J = dyn.ee_pose_and_jacobian(q)
+        m = Measurement(0.0, q, np.zeros(NQ), X.copy(), np.zeros(6), J.copy(), np.zeros((0, 3)))
+        P = src.constraints(m).pose
+        Q = capacity_polyhedron(J, lo, hi, tol=src.tol)
+        assert P.pairs == Q.pairs and P.num_facets == Q.num_facets > 0
+        np.testing.assert_allclose(P.C, Q.C, atol=1e-15)
+        np.testing.assert_allclose(P.d, Q.d, rtol=1e-12, atol=1e-15)
+
+
 # --------------------------------------------------------------------------- viability
 
 

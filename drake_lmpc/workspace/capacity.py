@@ -101,13 +101,14 @@ def _family(J: np.ndarray, tol: float) -> ZonotopeFamily:
     return family
 
 
-def _symmetric_capacity(J, hi: np.ndarray, bias, tol: float) -> Polyhedron:
-    """{J x + bias : |x| <= hi} for a source's own ``hi`` (checked > 0 when it was made):
-    the family's rows with the box's half-widths as they are."""
+def _box_capacity(J, half: np.ndarray, mid: np.ndarray | None, bias, tol: float) -> Polyhedron:
+    """{J x + bias : |x − mid| <= half} (``mid`` None: the origin) for finite half-widths
+    ``half`` > 0 that the caller has checked: the family's rows, the box as it is."""
     J = np.asarray(J, dtype=float)
-    if J.ndim != 2 or J.shape[1] != hi.shape[0]:
-        return capacity_polyhedron(J, -hi, hi, bias, tol=tol)  # names the shape
-    C, d = _family(J, tol)._box_rows(hi, None, bias)
+    if J.ndim != 2 or J.shape[1] != half.shape[0]:
+        lo, hi = (-half, half) if mid is None else (mid - half, mid + half)
+        return capacity_polyhedron(J, lo, hi, bias, tol=tol)  # names the shape
+    C, d = _family(J, tol)._box_rows(half, mid, bias)
     return Polyhedron._of_valid(C, d, C.shape[0] // 2)
 
 
@@ -247,7 +248,7 @@ def _hrep(translation_only: bool, J, hi, bias, tol) -> Polyhedron:
         return Polyhedron(*translational_capacity_hrep(J, -hi, hi, bias, tol=tol))
     if (hi > 0.0).all():
         b = None if bias is None else np.asarray(bias, dtype=float)
-        return _symmetric_capacity(J, hi, b, tol)
+        return _box_capacity(J, hi, None, b, tol)
     return capacity_polyhedron(J, -hi, hi, bias, tol=tol)  # zero widths: a flat set
 
 

@@ -44,7 +44,7 @@ from ..robot import (
     shrunk_joint_bounds,
 )
 from .base import Measurement
-from .capacity import capacity_polyhedron
+from .capacity import _box_capacity, capacity_polyhedron
 
 __all__ = [
     "KEPT_LOWER",
@@ -146,5 +146,9 @@ class ReachableSet:
     def constraints(self, m: Measurement) -> ConstraintSet:
         lo, hi = reachable_interval(m.q, self.q_lo, self.q_hi)
         # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias; its facet normals are those
-        # of the twist capacity of the same J (computed once per tick, capacity_polyhedron)
+        # of the twist capacity of the same J (computed once per tick)
+        if (hi > lo).all():  # finite and of positive width (NaN compares False)
+            return ConstraintSet(
+                pose=_box_capacity(m.J, 0.5 * (hi - lo), 0.5 * (hi + lo), None, self.tol)
+            )
         return ConstraintSet(pose=capacity_polyhedron(m.J, lo, hi, tol=self.tol))

@@ -12,6 +12,7 @@ which is re-computed from the measured pose every tick.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,4 +45,7 @@ class SafetyBox:
         C[:3, :3] = R0
         C[3:, :3] = -R0
         d = np.concatenate((self.upper - p0, p0 - self.lower))
-        return ConstraintSet(pose=Polyhedron(C, d, 3))  # rows [R0; −R0]: three pairs
+        # one sum is finite only if every entry is; the rows are then valid as they are
+        if not math.isfinite(C.sum() + d.sum()):
+            raise ValueError(f"SafetyBox: the measured pose is not finite: {m.X.tolist()}")
+        return ConstraintSet(pose=Polyhedron._of_valid(C, d, 3))  # [R0; −R0]: three pairs

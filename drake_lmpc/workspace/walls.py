@@ -13,6 +13,7 @@ distance to the wall in metres.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -57,7 +58,9 @@ class VirtualWall:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         C, d = self.row(m.X)
-        return ConstraintSet(pose=Polyhedron(C[None, :], [d]))
+        if not math.isfinite(C.sum() + d):  # one sum is finite only if every entry is
+            raise ValueError(f"VirtualWall: the measured pose is not finite: {m.X.tolist()}")
+        return ConstraintSet(pose=Polyhedron._of_valid(C[None, :], np.array([d])))
 
 
 @dataclass(frozen=True, eq=False)
