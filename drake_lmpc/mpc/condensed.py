@@ -106,7 +106,6 @@ class CondensedQp:
         self._H_args = (None, None)
         self._H = None
         self._map_cache: dict = {}
-        self._row_cache: dict = {}
         self._box_block = None  # (boxes, key, G, lo, hi, K, scale) of box_rows
         self._no_input = np.zeros(nu)
         self._free_states = None  # (B̂, x0, B̂ x0) of the last solve
@@ -254,8 +253,8 @@ class CondensedQp:
         The first rate step is ``(u_0 − u_prev)/first_rate_dt``: with ``first_rate_dt`` the
         time since ``u_prev`` was applied, it bounds the rate of the input actually executed.
         Unit-norm rows make solver tolerances mean the same for every constraint, whatever
-        its variable's units. A polyhedron used again (the configuration's boxes) reuses
-        its rows; only the bounds are recomputed.
+        its variable's units. The configuration's fixed boxes have their own cached block,
+        :meth:`box_rows`.
         """
         ch = self.channels[name]
         first = ch.kind == "rate" and u_prev is not None
@@ -272,49 +271,26 @@ class CondensedQp:
                     f"constraint on {name!r}: expected {n_steps} per-step polyhedra, "
                     f"got {len(sets)}"
                 )
-            Gs, los, his = [], [], []
+            blocks = []
             for k, P in enumerate(sets):
                 if P.dim != dim:
                     raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D")
-                A, low, up, live = _two_sided(P)
-                if not live.all():
-                    A, low, up = A[live], low[live], up[live]
-                off = A @ c[k]
-                Gs.append(A @ M[k])
-                los.append(low - off)
-                his.append(up - off)
-            G, lo, hi = np.vstack(Gs), np.concatenate(los), np.concatenate(his)
-            scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
-            scale[scale == 0.0] = 1.0
-            return G / scale[:, None], lo / scale, hi / scale, scale
+                every = np.ones((1, P.num_facets), dtype=bool)
+                blocks.append(_mapped_rows(P.C, P.d, P.pairs, M[k : k + 1], c[k : k + 1], every))
+            return tuple(np.concatenate(part) for part in zip(*blocks, strict=True))
         P: Polyhedron = sets
         if P.dim != dim:
             raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
-        if keep is not None:
-            if keep.shape == (P.num_facets,):  # the same rows at every step
-                keep = keep[None, :]
-            elif keep.shape != (n_steps, P.num_facets):
-                raise ValueError(
-                    f"constraint on {name!r}: keep must be ({P.num_facets},) or "
-                    f"({n_steps}, {P.num_facets}), got {keep.shape}"
-                )
-            return _mapped_rows(P.C, P.d, P.pairs, M, c, keep)
-        key = (id(P), name, first, dt0 if first else 0.0, self._AB_key)
-        hit = self._row_cache.get(key)
-        if hit is None or hit[0] is not P:
-            A, low, up, live = _two_sided(P)
-            if not live.all():
-                A, low, up = A[live], low[live], up[live]
-            G = np.matmul(A, M).reshape(-1, self.h * self.nu)
-            scale = np.sqrt(np.einsum("ij,ij->i", G, G))  # row norms, cheaper than linalg.norm
-            scale[scale == 0.0] = 1.0
-            hit = (P, A, low, up, G / scale[:, None], scale)
-            if len(self._row_cache) > 64:
-                self._row_cache.clear()
-            self._row_cache[key] = hit
-        _, A, low, up, G, scale = hit
-        off = c @ A.T
-        return G, (low - off).reshape(-1) / scale, (up - off).reshape(-1) / scale, scale
+        if keep is None:
+            keep = np.ones((1, P.num_facets), dtype=bool)
+        elif keep.shape == (P.num_facets,):  # the same rows at every step
+            keep = keep[None, :]
+        elif keep.shape != (n_steps, P.num_facets):
+            raise ValueError(
+                f"constraint on {name!r}: keep must be ({P.num_facets},) or "
+                f"({n_steps}, {P.num_facets}), got {keep.shape}"
+            )
+        return _mapped_rows(P.C, P.d, P.pairs, M, c, keep)
 
     def box_rows(self, boxes, x0, u_prev=None, first_rate_dt=None):
         """The :meth:`rows` of every polyhedron of ``boxes`` (the configuration's fixed
@@ -434,35 +410,12 @@ class CondensedQp:
 def _two_sided(P: Polyhedron):
     """``(A, low, up, live)``: the rows of ``P`` as ``low <= A y <= up``, one per pair
     (``Polyhedron.pairs``) and one per other row (``low = −inf``); ``live`` marks the rows
-    with a finite bound."""
+    with a finite bound. (:func:`_mapped_rows` does the same row by row.)"""
     C, d, p = P.C, P.d, P.pairs
-    if p and 2 * p == C.shape[0]:  # pairs only (a zonotope, a box): views, no copies
-        A, up, low = C[:p], d[:p], -d[p:]
-        # one sum is finite only if every bound is (d is never NaN or −inf)
-        if p <= _ALL.size and math.isfinite(d.sum()):
-            live = _ALL[:p]
-        else:
-            live = np.isfinite(up) | np.isfinite(low)
-    elif p:
-        A = np.concatenate((C[:p], C[2 * p :]))
-        up = np.concatenate((d[:p], d[2 * p :]))
-        low = np.concatenate((-d[p : 2 * p], _open(C.shape[0] - 2 * p)))
-        live = np.isfinite(up) | np.isfinite(low)
-    else:
-        A, up, low = C, d, _open(d.shape[0])
-        live = np.isfinite(up)
-    return A, low, up, live
-
-
-_ALL = np.ones(256, dtype=bool)
-_ALL.setflags(write=False)
-_OPEN = np.full(64, -np.inf)
-_OPEN.setflags(write=False)
-
-
-def _open(n: int) -> np.ndarray:
-    """``n`` lower bounds −inf (a read-only view when n is small: this runs every tick)."""
-    return _OPEN[:n] if n <= _OPEN.size else np.full(n, -np.inf)
+    A = np.concatenate((C[:p], C[2 * p :]))
+    up = np.concatenate((d[:p], d[2 * p :]))
+    low = np.concatenate((-d[p : 2 * p], np.full(C.shape[0] - 2 * p, -np.inf)))
+    return A, low, up, np.isfinite(up) | np.isfinite(low)
 
 
 @njit(cache=True)
