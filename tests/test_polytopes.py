@@ -508,9 +508,16 @@ def test_compiled_normals_match_numpy_and_decline_what_they_cannot_prove(kin):
             assert np.allclose(np.linalg.norm(F, axis=1), 1.0, atol=1e-14)
             assert same_up_to_sign(F, normals_by_numpy(G, tol))
     assert _full_rank_normals(parallel, 1e-6, _subsets(7, 5)[0])[1].shape[0] < 21
-    zero = cases[0].copy()
-    zero[:, 2] = 0.0  # zero generators are the caller's to drop: declined, not divided by
-    assert not _full_rank_normals(zero, 1e-6, _subsets(7, 5)[0])[0]
+    for length in (0.0, 1e-7):  # zero or negligible generators are the caller's to drop
+        short = cases[0].copy()
+        short[:, 2] *= length / np.linalg.norm(short[:, 2]) * np.abs(short).max()
+        assert not _full_rank_normals(short, 1e-6, _subsets(7, 5)[0])[0]
+        # the family (which tries the kernel on A itself) gives zonotope_hrep's set
+        from drake_lmpc.workspace.polytopes import ZonotopeFamily
+
+        C, d = ZonotopeFamily(short, tol=1e-6).hrep(-np.ones(7), np.ones(7))
+        C0, d0 = zonotope_hrep(short, -1.0, 1.0, tol=1e-6)
+        assert same_rows(np.column_stack([C, d]), np.column_stack([C0, d0]), 1e-9)
 
     U, _, Vt = np.linalg.svd(rng.normal(size=(6, 7)), full_matrices=False)
     for ratio, tol, proven in [(0.0, 1e-6, False), (1e-6, 1e-6, False), (3e-6, 1e-6, True)]:

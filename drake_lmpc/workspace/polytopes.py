@@ -302,14 +302,22 @@ def _unique_up_to_sign(U: np.ndarray, tol: float) -> np.ndarray:
 # computed in one compiled call: at 1 kHz the cost of the numpy version is its ~30 calls,
 # each paying for its own dispatch and a cold cache, not their arithmetic.
 _COMPILED_MAX_SUBSETS = 2048  # the duplicate screen is quadratic in the number of normals
+
+
+def _compiled_applies(m: int, k: int, method: str) -> bool:
+    """Whether :func:`_full_rank_normals` is tried for k generators in R^m."""
+    return method == "auto" and k >= m >= 2 and math.comb(k, m - 1) <= _COMPILED_MAX_SUBSETS
+
+
 _EPS = float(np.finfo(float).eps)
 
 
 @njit(cache=True)
 def _full_rank_normals(G, tol, sub):
     """``(ok, F)``: the unit facet normals of Σ_i [−1, 1] g_i, duplicates up to sign removed,
-    for nonzero generators G (m × k) of rank m, or ``ok = False`` (F empty) when the rank
-    is not certainly m; ``sub`` is :func:`_subsets` (k, m − 1)[0].
+    for generators G (m × k) of rank m none of which is negligible (‖g‖ > tol·max‖g‖), or
+    ``ok = False`` (F empty) otherwise or when the rank is not certainly m; ``sub`` is
+    :func:`_subsets` (k, m − 1)[0].
 
     Rank: with L the Cholesky factor of G Gᵀ, σ_min² >= 1/‖L⁻¹‖_F² and σ_max² <= tr(G Gᵀ),
     so 1/‖L⁻¹‖_F² > tol² tr(G Gᵀ) proves σ_min > tol σ_max, the SVD's full-rank test. The
@@ -328,10 +336,11 @@ def _full_rank_normals(G, tol, sub):
         s = 0.0
         for i in range(m):
             s += G[i, j] * G[i, j]
-        if not s > 0.0:
-            return False, empty  # a zero generator: the caller drops those first
         trace += s
         norms[j] = math.sqrt(s)
+    # a generator shorter than tol·max‖g‖ counts as zero (_reduce_generators drops it)
+    if not norms.min() > tol * norms.max():
+        return False, empty
     gram = np.empty((m, m))  # G Gᵀ (loops: G may be any view of a Jacobian)
     for i in range(m):
         for j in range(i + 1):
@@ -445,7 +454,11 @@ def _reduce(A, lo, hi, b, tol: float, method: str) -> _Reduced:
     return _reduce_generators(c, G, tol, method)
 
 
-def _reduce_generators(c: np.ndarray, G: np.ndarray, tol: float, method: str) -> _Reduced:
+def _reduce_generators(
+    c: np.ndarray, G: np.ndarray, tol: float, method: str, tried: bool = False
+) -> _Reduced:
+    """``tried``: the compiled full-rank path already declined ``G`` (it is tried again
+    only on the nonzero columns, when some column was zero)."""
     m = G.shape[0]
     norms = np.sqrt(np.einsum("ij,ij->j", G, G))
     big = norms.max()
@@ -456,7 +469,7 @@ def _reduce_generators(c: np.ndarray, G: np.ndarray, tol: float, method: str) ->
     if not nonzero.all():
         Gk, norms = G[:, nonzero], norms[nonzero]
     k = Gk.shape[1]
-    if method == "auto" and k >= m >= 2 and math.comb(k, m - 1) <= _COMPILED_MAX_SUBSETS:
+    if not (tried and Gk is G) and _compiled_applies(m, k, method):
         full, F = _full_rank_normals(Gk, tol, _subsets(k, m - 1)[0])
         if full:
             return _Reduced(c, G, Gk, np.eye(m), np.zeros((m, 0)), F)
@@ -537,7 +550,8 @@ class ZonotopeFamily:
         tol = _check_tol(tol)
         self.A = A
         m, n = A.shape
-        if method == "auto" and n >= m >= 2 and math.comb(n, m - 1) <= _COMPILED_MAX_SUBSETS:
+        tried = _compiled_applies(m, n, method)
+        if tried:
             full, F, C, FA, absFA = _full_rank_family(A, tol, _subsets(n, m - 1)[0])
             if full:  # the common case in one compiled call, the same rows as below
                 self._F, self._N, self._C, self._FA, self._absFA = F, C[:0], C, FA, absFA
@@ -545,7 +559,7 @@ class ZonotopeFamily:
                 self._NA = None
                 return
         # unit widths: the generators are the columns of A, centred at 0
-        z = _reduce_generators(np.zeros(m), A, tol, method)
+        z = _reduce_generators(np.zeros(m), A, tol, method, tried=tried)
         self._F, self._N = z.F, z.N.T
         # every box shares the rows: only the offsets depend on it, through F A and N A.
         # Ordered [F; N; −F; −N] (not zonotope_hrep's order): the first half negated is the
