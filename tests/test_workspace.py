@@ -72,6 +72,9 @@ def test_modulation_curve_with_the_thesis_values():
     d = np.linspace(0, 1.5, 3001)
     b = modulated_velocity_bound(d[:, None], 0.2, 1.0, m.V_m, m.V_M)
     assert (np.diff(b, axis=0) >= -1e-15).all() and np.abs(np.diff(b, axis=0)).max() < 1e-2
+    # one float distance (the analyzer's case) takes the branch of its case: the same bound
+    for k in range(0, d.size, 37):
+        np.testing.assert_array_equal(m.bound(float(d[k])), b[k])
 
 
 def test_modulation_validation():

@@ -39,6 +39,12 @@ __all__ = ["HumanVelocityModulation", "modulated_velocity_bound", "nearest_human
 def modulated_velocity_bound(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
     """(3.52) with the V_m floor: the bound for distance ``d`` (numpy broadcasting between
     ``d`` and ``V_m``/``V_M``; for a batch of distances pass ``d[:, None]``)."""
+    if isinstance(d, float):  # one distance (the analyzer's, every tick): the case it is in
+        if d <= d_m:
+            return np.array(V_m, dtype=float)
+        if d >= d_M:
+            return np.array(V_M, dtype=float)
+        return np.maximum(V_m, (d - d_m) / (d_M - d_m) * np.asarray(V_M, dtype=float))
     d = np.asarray(d, dtype=float)
     V_m = np.asarray(V_m, dtype=float)
     V_M = np.asarray(V_M, dtype=float)
@@ -110,13 +116,7 @@ class HumanVelocityModulation:
         # one Polyhedron (not per-step sets) so that the MPC can relax it into a bounded
         # deceleration when the measured twist already breaks it (mpc.constraints.recoverable)
         d = self.distance(m)
-        # (3.52) for one distance; V_m, V_M are checked positive and finite, and so is b
         if math.isnan(d):
             raise ValueError("HumanVelocityModulation: the distance to the nearest human is NaN")
-        if d <= self.d_m:
-            b = self.V_m
-        elif d >= self.d_M:
-            b = self.V_M
-        else:
-            b = np.maximum(self.V_m, (d - self.d_m) / (self.d_M - self.d_m) * self.V_M)
+        b = self.bound(d)  # V_m, V_M are checked positive and finite, and so is b
         return ConstraintSet(twist=Polyhedron._of_valid(_BOX_ROWS, np.concatenate((b, b)), 6))
