@@ -397,7 +397,7 @@ def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
         a0 = s.bias - A @ s.b
         tau_reg = g.kq * (config.q_reg - s.q) - g.kqd * s.qd
         if posture_in_nullspace:
-            N = np.eye(7) - s.J.T @ np.linalg.solve(s.J @ s.J.T + 1e-8 * np.eye(6), s.J)
+            N = nullspace_projector(s.J)  # I − J⁺J, the posture tasks' own
             M2 = (N @ Minv).T @ (N @ Minv)
         else:
             M2 = Minv @ Minv

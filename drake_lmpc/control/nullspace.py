@@ -4,8 +4,10 @@ import numpy as np
 
 from ..robot import damped_pinv
 
+NULLSPACE_DAMPING = 1e-8  # λ of J⁺ in the posture tasks' projector (m², rad²)
 
-def nullspace_projector(J: np.ndarray, damping: float = 1e-8) -> np.ndarray:
+
+def nullspace_projector(J: np.ndarray, damping: float = NULLSPACE_DAMPING) -> np.ndarray:
     """``N = I − J⁺J`` with the damped pseudo-inverse ``J⁺ = Jᵀ(JJᵀ + λI)⁻¹``
     (:func:`~drake_lmpc.robot.damped_pinv`), defined at singular configurations too."""
     P = damped_pinv(J, damping) @ J

@@ -37,12 +37,12 @@ from ..robot import (
     shrunk_joint_bounds,
     spd_solve,
 )
+from .nullspace import NULLSPACE_DAMPING
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
 
 _EYE = np.eye(NQ)  # the torque rows of the constraint matrix
 _NO_INVERSE = np.zeros((0, 0))
-_NULLSPACE_DAMPING = 1e-8  # λ of N = I − J⁺J, as nullspace_projector's default
 
 
 def _gain(name, value, n):
@@ -156,12 +156,14 @@ class TsidSolver:
         fb = self.config.solver.fallback_settings
         self._fallback = make_backend(NQ, fb) if fb is not None else None
         self._shrunk_for = (None, None)
+        # the most the torque may change in one control period (4.20)
+        self._rate_step = self.config.limits.taud_max * self.config.control_period
 
     def safe_torque(self, s: DynamicsSnapshot, tau_prev) -> np.ndarray:
         """Gravity compensation plus joint damping, within the torque and torque-rate limits."""
         lim = self.config.limits
         tau = -s.tau_g - self.config.safe_damping * s.qd
-        step = lim.taud_max * self.config.control_period
+        step = self._rate_step
         tau = np.clip(tau, tau_prev - step, tau_prev + step)
         return np.clip(tau, -lim.tau_max, lim.tau_max)
 
@@ -197,7 +199,7 @@ class TsidSolver:
         args = (
             s.J, s.bias, s.b, s.q, s.qd, np.asarray(vdot_star, dtype=float),
             np.asarray(tau_prev, dtype=float), c.q_reg, g.kq, g.kqd, g.w_reg,
-            c.posture_in_nullspace, lim.tau_max, lim.taud_max * c.control_period,
+            c.posture_in_nullspace, lim.tau_max, self._rate_step,
             lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max, c.joint_lookahead,
             R_q < 1.0 or R_qd < 1.0, q_lo, q_hi, R_qd,
         )  # fmt: skip
@@ -311,7 +313,7 @@ def _tsid_qp(
         JJt = np.empty((m, m))
         for i in range(m):
             for j in range(m):
-                s = _NULLSPACE_DAMPING if i == j else 0.0
+                s = NULLSPACE_DAMPING if i == j else 0.0
                 for p in range(n):
                     s += J[i, p] * J[j, p]
                 JJt[i, j] = s
