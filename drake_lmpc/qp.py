@@ -19,6 +19,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from .linalg import cholesky, lower_inverse
+
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
 
 
@@ -174,6 +176,12 @@ class DaqpQp:
     Rows keep their meaning from tick to tick, so the active set moves little and DAQP
     needs a few iterations instead of one per active constraint. A failed warm solve is
     retried cold; ``guess=None`` (e.g. after ``reset()``) solves cold.
+
+    A read-only H (the MPC's constant condensed cost) is solved in its Cholesky
+    coordinates: with H = L Lᵀ and u = L⁻ᵀ w the problem is min ½‖w‖² + (L⁻¹f)ᵀw s.t.
+    lo <= (G L⁻ᵀ) w <= hi, DAQP's own least-distance form. DAQP transforms new rows with
+    its H factor by plain loops; G L⁻ᵀ is one BLAS product, so changing rows every tick
+    (the analyzer's sets) cost about a third less per solve. The returned u = L⁻ᵀ w.
     """
 
     _EXIT = {
@@ -196,14 +204,20 @@ class DaqpQp:
         self._persistent = hasattr(daqp, "Model")
         self._model = None
         self._H = self._G = None
+        self._Ri = None  # L⁻ᵀ while the workspace is in H's Cholesky coordinates
 
     # ---- one workspace (daqp.Model)
     def _setup(self, H, f, G, hi, lo):
         import daqp
 
+        self._Ri = _cholesky_coordinates(H) if not H.flags.writeable else None
+        if self._Ri is not None:  # DAQP gets I, L⁻¹f and G L⁻ᵀ
+            Hs, f, Gs = np.eye(H.shape[0]), self._Ri.T @ f, G @ self._Ri
+        else:
+            Hs, Gs = _writable(H), _writable(G)
         self._model = daqp.Model()
         sense = np.zeros(G.shape[0], dtype=np.intc)
-        flag = self._model.setup(_writable(H), f, _writable(G), hi, lo, sense)
+        flag = self._model.setup(Hs, f, Gs, hi, lo, sense)
         flag = flag[0] if isinstance(flag, tuple) else flag
         self._H = H if not H.flags.writeable else H.copy()
         self._G = G if not G.flags.writeable else G.copy()
@@ -211,23 +225,34 @@ class DaqpQp:
 
     def _solve_model(self, H, f, G, hi, lo, warm: bool):
         same_shape = self._model is not None and self._G.shape == G.shape
+        # in Cholesky coordinates, a new H needs new coordinates: a fresh setup
+        if self._Ri is not None and same_shape and H is not self._H:
+            same_shape = False
         if not (warm and same_shape):
             if not self._setup(H, f, G, hi, lo):
                 self._model = None
                 return None, -5
         else:
             mats = {}
-            if _changed(H, self._H):
-                mats["H"] = _writable(H)
-                self._H = H if not H.flags.writeable else H.copy()
-            if _changed(G, self._G):
-                mats["A"] = _writable(G)
-                self._G = G if not G.flags.writeable else G.copy()
+            if self._Ri is not None:
+                f = self._Ri.T @ f
+                if _changed(G, self._G):
+                    mats["A"] = G @ self._Ri
+                    self._G = G if not G.flags.writeable else G.copy()
+            else:
+                if _changed(H, self._H):
+                    mats["H"] = _writable(H)
+                    self._H = H if not H.flags.writeable else H.copy()
+                if _changed(G, self._G):
+                    mats["A"] = _writable(G)
+                    self._G = G if not G.flags.writeable else G.copy()
             flag = self._model.update(f=f, bupper=hi, blower=lo, **mats)
             if flag is not None and flag < 0:
                 self._model = None
                 return None, flag
         x, _, exitflag, _ = self._model.solve()
+        if self._Ri is not None and exitflag >= 0:
+            x = self._Ri @ x
         return x, exitflag
 
     # ---- a fresh setup every solve (older daqp)
@@ -245,9 +270,7 @@ class DaqpQp:
     def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
         t0 = time.perf_counter()
         m = G.shape[0]
-        H = np.ascontiguousarray(H, dtype=np.float64)
-        G = np.ascontiguousarray(G, dtype=np.float64)
-        f = np.ascontiguousarray(f, dtype=np.float64)
+        H, G, f = _float64(H), _float64(G), _float64(f)
         # ufuncs, not np.clip: this runs twice per control tick
         hi = np.maximum(np.minimum(hi, _INF), -_INF, dtype=np.float64)
         lo = np.maximum(np.minimum(lo, _INF), -_INF, dtype=np.float64)
@@ -273,6 +296,24 @@ class DaqpQp:
             self._model = None  # the next solve starts from a fresh workspace
             return QpResult(None, False, status, dt)
         return QpResult(np.array(x, dtype=float), True, "ok", dt)
+
+
+def _float64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array: ``a`` itself when it is one already (a new
+    view, as ``np.ascontiguousarray`` can return, would hide that a read-only matrix is
+    the one the workspace holds)."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _cholesky_coordinates(H: np.ndarray) -> np.ndarray | None:
+    """``L⁻ᵀ`` for ``H = L Lᵀ`` (u = L⁻ᵀ w turns ½uᵀHu into ½‖w‖²), or None when H is
+    not positive definite (DAQP then sees H itself and reports it)."""
+    if H.ndim != 2 or H.shape[0] != H.shape[1] or not np.isfinite(H).all():
+        return None
+    ok, L = cholesky(H)
+    return lower_inverse(L).T if ok else None
 
 
 def _writable(a: np.ndarray) -> np.ndarray:

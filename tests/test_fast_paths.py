@@ -106,29 +106,41 @@ def test_spd_solve_matches_the_general_solve_and_falls_back():
     np.testing.assert_allclose(N @ N, N, atol=1e-6)
 
 
-def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change():
+def _frozen(a, read_only: bool):
+    a = np.array(a)
+    a.setflags(write=not read_only)
+    return a
+
+
+@pytest.mark.parametrize("read_only", [False, True])
+def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(read_only):
     """One DAQP workspace across changing f, bounds, H and G (and a shape change) gives
-    the solutions of an independent solver on each problem."""
+    the solutions of an independent solver on each problem. Read-only matrices are the
+    caller's constant ones: H is then solved in its Cholesky coordinates and a new H or
+    G object is taken as new."""
     rng = np.random.default_rng(7)
     n = 8
     daqp_qp = DaqpQp(n, SolverSettings("daqp"))
     reference = DrakeQp(n, SolverSettings("clarabel"))
     A = rng.normal(size=(n, n))
-    H = A @ A.T + np.eye(n)
-    G = rng.normal(size=(12, n))
+    H = _frozen(A @ A.T + np.eye(n), read_only)
+    G = _frozen(rng.normal(size=(12, n)), read_only)
     guess = None
     for k in range(12):
         f = 3.0 * rng.normal(size=n)
         hi = 0.5 + rng.random(G.shape[0])
         lo = np.where(rng.random(G.shape[0]) < 0.3, -np.inf, -hi)
         if k == 4:  # new matrix values, same shapes
-            H = H + np.diag(rng.random(n))
-            G = G + 0.1 * rng.normal(size=G.shape)
+            H = _frozen(H + np.diag(rng.random(n)), read_only)
+            G = _frozen(G + 0.1 * rng.normal(size=G.shape), read_only)
+        if k == 6:  # new rows only
+            G = _frozen(G + 0.1 * rng.normal(size=G.shape), read_only)
         if k == 8:  # more constraints
-            G = np.vstack((G, rng.normal(size=(3, n))))
+            G = _frozen(np.vstack((G, rng.normal(size=(3, n)))), read_only)
             hi = np.concatenate((hi, np.ones(3)))
             lo = np.concatenate((lo, -np.ones(3)))
         r = daqp_qp.solve(H, f, G, lo, hi, guess)
+        assert (daqp_qp._Ri is not None) == read_only
         ref = reference.solve(H, f, G, lo, hi)
         assert r.success and ref.success, (k, r.status, ref.status)
         np.testing.assert_allclose(r.x, ref.x, atol=1e-5)
@@ -139,6 +151,15 @@ def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change():
     r = daqp_qp.solve(H, f, G, lo, hi, guess)
     assert r.success
     np.testing.assert_allclose(r.x, reference.solve(H, f, G, lo, hi).x, atol=1e-5)
+
+
+def test_daqp_reports_a_read_only_cost_that_is_not_convex():
+    """A read-only H without a Cholesky factor has no Cholesky coordinates: DAQP sees H
+    itself and the solve fails as non-convex instead of returning a point."""
+    H = _frozen(np.diag([1.0, -1.0]), True)
+    G = _frozen(np.eye(2), True)
+    r = DaqpQp(2, SolverSettings("daqp")).solve(H, np.zeros(2), G, -np.ones(2), np.ones(2))
+    assert not r.success and r.status == "nonconvex"
 
 
 def test_tsid_controller_rejects_a_non_orthonormal_desired_pose():
