@@ -194,9 +194,9 @@ class ConstraintSet:
     velocity: StepSets | None = None
 
     def __post_init__(self):
-        for name in _VARIABLES:
-            value = getattr(self, name)
-            if value is None or isinstance(value, Polyhedron):
+        # the instance dict holds the fields in order: no getattr per field (1 kHz path)
+        for name, value in self.__dict__.items():
+            if value is None or type(value) is Polyhedron or isinstance(value, Polyhedron):
                 continue
             if isinstance(value, Sequence) and all(isinstance(p, Polyhedron) for p in value):
                 object.__setattr__(self, name, tuple(value))
@@ -206,12 +206,9 @@ class ConstraintSet:
                 f"got {type(value).__name__}"
             )
 
-    def items(self):
-        """``(name, sets)`` for every variable that has a constraint."""
-        for name in _VARIABLES:
-            value = getattr(self, name)
-            if value is not None:
-                yield name, value
+    def items(self) -> list:
+        """``(name, sets)`` for every variable that has a constraint, in field order."""
+        return [(name, value) for name, value in self.__dict__.items() if value is not None]
 
     def intersect(self, other: ConstraintSet) -> ConstraintSet:
         """Variable-wise intersection of two sets (per-step tuples must match in length)."""
@@ -249,8 +246,9 @@ def intersection(sets) -> ConstraintSet:
         return ConstraintSet()
     by_name: dict = {}
     for c in sets:
-        for name, value in c.items():
-            by_name.setdefault(name, []).append(value)
+        for name, value in c.__dict__.items():  # the fields, in order (see items())
+            if value is not None:
+                by_name.setdefault(name, []).append(value)
     merged = {}
     tupled = []
     for name, values in by_name.items():
