@@ -15,7 +15,8 @@ with a removable singularity at θ = 0 switches to its Taylor series below ``_SM
 θ → π where the ``vee(R − Rᵀ)`` formula loses the axis.
 
 Hot path note: these functions are called every control tick, so they are written for
-small fixed sizes with plain numpy and no per-call validation beyond the pose check.
+small fixed sizes in scalar floats, the pose inverse, relative pose, adjoint and pose check
+compiled, with no per-call validation beyond the pose check.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialAcceleration, SpatialVelocity
 
@@ -106,29 +108,35 @@ def as_pose(X, name: str = "X") -> np.ndarray:
 
 def is_pose_matrix(X: np.ndarray) -> bool:
     """Whether the 4×4 ``X`` is finite with an orthonormal, right-handed rotation and last
-    row ``[0, 0, 0, 1]`` (the checks of :func:`as_pose`, without raising). Scalar floats:
-    this runs on every pose that enters the 1 kHz loop."""
-    rows = X.tolist()
-    if rows[3] != [0.0, 0.0, 0.0, 1.0]:
+    row ``[0, 0, 0, 1]`` (the checks of :func:`as_pose`, without raising). Compiled: this
+    runs on every pose that enters the 1 kHz loop."""
+    X = np.asarray(X, dtype=float)
+    return X.shape == (4, 4) and _is_pose(X)
+
+
+@njit(cache=True)
+def _is_pose(X) -> bool:
+    if X[3, 0] != 0.0 or X[3, 1] != 0.0 or X[3, 2] != 0.0 or X[3, 3] != 1.0:
         return False
-    for row in rows[:3]:
-        for value in row:
-            if not math.isfinite(value):
+    for i in range(3):
+        for j in range(4):
+            if not math.isfinite(X[i, j]):
                 return False
-    (a0, a1, a2, _), (b0, b1, b2, _), (c0, c1, c2, _) = rows[:3]
-    # RᵀR − I from the columns (a0, b0, c0), (a1, b1, c1), (a2, b2, c2)
-    err = max(
-        abs(a0 * a0 + b0 * b0 + c0 * c0 - 1.0),
-        abs(a1 * a1 + b1 * b1 + c1 * c1 - 1.0),
-        abs(a2 * a2 + b2 * b2 + c2 * c2 - 1.0),
-        abs(a0 * a1 + b0 * b1 + c0 * c1),
-        abs(a0 * a2 + b0 * b2 + c0 * c2),
-        abs(a1 * a2 + b1 * b2 + c1 * c2),
-    )
+    # RᵀR − I, column by column
+    err = 0.0
+    for i in range(3):
+        for j in range(i, 3):
+            dot = X[0, i] * X[0, j] + X[1, i] * X[1, j] + X[2, i] * X[2, j]
+            err = max(err, abs(dot - (1.0 if i == j else 0.0)))
     if err > ORTHONORMAL_TOL:
         return False
     # orthonormal, so det = ±1: +1 for a rotation
-    return a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0) > 0.0
+    det = (
+        X[0, 0] * (X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
+        - X[0, 1] * (X[1, 0] * X[2, 2] - X[1, 2] * X[2, 0])
+        + X[0, 2] * (X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0])
+    )
+    return det > 0.0
 
 
 def _check_rotation(R: np.ndarray, name: str) -> None:
@@ -170,11 +178,27 @@ def se3_inverse(X) -> np.ndarray:
     return _inv(X)
 
 
+@njit(cache=True)
 def _inv(X: np.ndarray) -> np.ndarray:
-    Rt = X[:3, :3].T
-    out = np.eye(4)
-    out[:3, :3] = Rt
-    out[:3, 3] = -Rt @ X[:3, 3]
+    """``X⁻¹ = [Rᵀ, −Rᵀp; 0, 1]`` of a valid pose."""
+    out = np.zeros((4, 4))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = X[j, i]
+        out[i, 3] = -(X[0, i] * X[0, 3] + X[1, i] * X[1, 3] + X[2, i] * X[2, 3])
+    out[3, 3] = 1.0
+    return out
+
+
+@njit(cache=True)
+def _between(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A⁻¹B = [R_AᵀR_B, R_Aᵀ(p_B − p_A); 0, 1]`` of valid poses (B seen from A)."""
+    out = np.zeros((4, 4))
+    for i in range(3):
+        for j in range(4):
+            out[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+        out[i, 3] -= A[0, i] * A[0, 3] + A[1, i] * A[1, 3] + A[2, i] * A[2, 3]
+    out[3, 3] = 1.0
     return out
 
 
@@ -450,12 +474,19 @@ def Ad(X) -> np.ndarray:  # noqa: N802 - the thesis's name
     return _Ad(as_pose(X))
 
 
+@njit(cache=True)
 def _Ad(X: np.ndarray) -> np.ndarray:  # noqa: N802
-    R = X[:3, :3]
     out = np.zeros((6, 6))
-    out[:3, :3] = R
-    out[3:, 3:] = R
-    out[:3, 3:] = _skew(X[:3, 3]) @ R
+    p0, p1, p2 = X[0, 3], X[1, 3], X[2, 3]
+    for j in range(3):
+        r0, r1, r2 = X[0, j], X[1, j], X[2, j]
+        out[0, j] = out[3, j + 3] = r0
+        out[1, j] = out[4, j + 3] = r1
+        out[2, j] = out[5, j + 3] = r2
+        # the column j of p^ R: p × r_j
+        out[0, j + 3] = p1 * r2 - p2 * r1
+        out[1, j + 3] = p2 * r0 - p0 * r2
+        out[2, j + 3] = p0 * r1 - p1 * r0
     return out
 
 
@@ -537,7 +568,7 @@ def me2(xi) -> np.ndarray:
 
 def lift(X, X_ref) -> np.ndarray:
     """``ψ(X) = log(X_ref⁻¹ X)``: the pose as a tangent vector at ``X_ref`` (3.45, 4.47)."""
-    return _se3_log(_inv(as_pose(X_ref, "X_ref")) @ as_pose(X, "X"))
+    return _se3_log(_between(as_pose(X_ref, "X_ref"), as_pose(X, "X")))
 
 
 def retract(xi, X_ref) -> np.ndarray:
@@ -548,7 +579,7 @@ def retract(xi, X_ref) -> np.ndarray:
 def interpolate(X_a, X_b, alpha: float) -> np.ndarray:
     """``X_a exp(α log(X_a⁻¹ X_b))`` (4.59): the geodesic from X_a (α = 0) to X_b (α = 1)."""
     Xa = as_pose(X_a, "X_a")
-    delta = _se3_log(_inv(Xa) @ as_pose(X_b, "X_b"))
+    delta = _se3_log(_between(Xa, as_pose(X_b, "X_b")))
     return Xa @ _se3_exp(float(alpha) * delta)
 
 

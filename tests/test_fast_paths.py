@@ -47,13 +47,18 @@ def test_is_pose_matrix_rejects_what_as_pose_rejects():
     rng = np.random.default_rng(4)
     X = _random_pose(rng)
     assert lie.is_pose_matrix(X)
+    assert lie.is_pose_matrix(np.asfortranarray(X))  # Drake's GetAsMatrix4 layout
+    assert lie.is_pose_matrix(RigidTransform(X).GetAsMatrix4())
+    assert not lie.is_pose_matrix(X[:3])  # not 4×4: False, not an error
     bad = {
         "nan": X.copy(),
+        "inf": X.copy(),
         "scaled": X.copy(),
         "reflection": X.copy(),
         "last row": X.copy(),
     }
     bad["nan"][1, 3] = np.nan
+    bad["inf"][0, 1] = np.inf
     bad["scaled"][:3, :3] *= 1.01
     bad["reflection"][:3, 0] *= -1.0
     bad["last row"][3, 0] = 1e-3

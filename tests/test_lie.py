@@ -74,6 +74,28 @@ def test_Ad_matches_conjugation(xi, eta):
     np.testing.assert_allclose(lie.Ad(X) @ eta, expected, atol=1e-9)
 
 
+@given(twists(), twists())
+def test_compiled_inverse_and_relative_pose_match_numpy(a, b):
+    """The compiled X⁻¹ and A⁻¹B equal numpy's inverse and product, for C- and
+    Fortran-ordered input (Drake's GetAsMatrix4 is the latter)."""
+    A, B = lie.se3_exp(a), lie.se3_exp(b)
+    for X, Y in ((A, B), (np.asfortranarray(A), np.asfortranarray(B))):
+        np.testing.assert_allclose(lie._inv(X), np.linalg.inv(X), atol=1e-12)
+        np.testing.assert_allclose(lie._between(X, Y), np.linalg.inv(X) @ Y, atol=1e-12)
+        np.testing.assert_array_equal(lie._between(X, Y)[3], [0.0, 0.0, 0.0, 1.0])
+        np.testing.assert_allclose(lie.se3_inverse(X) @ X, np.eye(4), atol=1e-12)
+
+
+@given(twists())
+def test_Ad_is_the_block_matrix_of_its_definition(xi):
+    """Ad_X = [R, p^R; 0, R] (3.21–3.22), assembled from numpy blocks."""
+    X = lie.se3_exp(xi)
+    R, p = X[:3, :3], X[:3, 3]
+    expected = np.block([[R, lie.hat(p) @ R], [np.zeros((3, 3)), R]])
+    np.testing.assert_allclose(lie.Ad(X), expected, atol=1e-13)
+    np.testing.assert_allclose(lie._Ad(np.asfortranarray(X)), expected, atol=1e-13)
+
+
 def test_Ad_moves_a_body_twist_to_world_like_drake():
     X_WB = RigidTransform(RollPitchYaw(0.3, -0.7, 1.1), [0.4, -0.2, 0.5])
     V_B = np.array([0.1, -0.3, 0.2, 0.5, 0.4, -0.6])  # body twist [v; ω] in B

@@ -22,6 +22,7 @@ from drake_lmpc.workspace import (
     VirtualWalls,
     WorkspaceAnalyzer,
     modulated_velocity_bound,
+    nearest_human_distance,
     stopping_displacement,
     stopping_excursion,
     viable_joint_limits,
@@ -85,6 +86,19 @@ def test_modulation_validation():
     with pytest.raises(ValueError, match="V_m <= V_M"):
         HumanVelocityModulation(V_m=2.0)
     assert np.allclose(HumanVelocityModulation(V_M=0.5).V_M, 0.5)
+
+
+def test_nearest_human_distance_is_the_smallest_euclidean_norm():
+    """The compiled nearest distance = numpy's min ‖h_j − p‖; none is inf, a NaN is NaN."""
+    rng = np.random.default_rng(11)
+    for k in (1, 2, 5):
+        p, humans = rng.normal(size=3), rng.normal(size=(k, 3))
+        expected = np.linalg.norm(humans - p, axis=1).min()
+        assert nearest_human_distance(p, humans) == pytest.approx(expected, rel=1e-15)
+        assert nearest_human_distance(p, humans.reshape(-1)) == pytest.approx(expected)
+    assert nearest_human_distance(p, np.zeros((0, 3))) == np.inf
+    humans[1, 2] = np.nan
+    assert np.isnan(nearest_human_distance(p, humans))
 
 
 def test_nearest_of_several_humans_and_euclidean_distance(home_pose):

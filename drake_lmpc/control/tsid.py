@@ -133,7 +133,7 @@ def desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
 
 def _desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
     """(D.16) on validated 4×4 poses."""
-    E = lie._inv(X) @ X_ref
+    E = lie._between(X, X_ref)
     Ad = lie._Ad(E)
     return kp * lie._se3_log(E) + kd * (Ad @ v_ref - v) + Ad @ a_ref
 

@@ -162,7 +162,7 @@ class AccelerationMPC(CondensedMpc):
         v = finite_vector("v", v, 6)
         if a_prev is not None:
             a_prev = finite_vector("a_prev", a_prev, 6)
-        xi_t = lie._se3_log_near(lie._inv(X0) @ Xt, self._phi_hint)  # both validated
+        xi_t = lie._se3_log_near(lie._between(X0, Xt), self._phi_hint)  # both validated
         h = self.config.horizon_steps
         x0 = np.concatenate((np.zeros(6), v))
         X_goal = np.zeros((h, 12))

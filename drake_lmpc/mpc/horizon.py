@@ -156,7 +156,7 @@ class Horizon:
     def _delta(self, k: int) -> np.ndarray:
         d = self._deltas[k]
         if d is None:
-            d = lie._se3_log(lie._inv(self._pose(k)) @ self._pose(k + 1))
+            d = lie._se3_log(lie._between(self._pose(k), self._pose(k + 1)))
             self._deltas[k] = d
         return d
 

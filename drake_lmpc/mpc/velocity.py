@@ -82,7 +82,7 @@ class VelocityMPC(CondensedMpc):
         u_prev = v if v_prev is None else finite_vector("v_prev", v_prev, 6)
         h = self.config.horizon_steps
         tau = self.config.step_durations
-        xi0 = lie._se3_log_near(lie._inv(Xt) @ X, self._phi_hint)  # both validated
+        xi0 = lie._se3_log_near(lie._between(Xt, X), self._phi_hint)  # both validated
         # a twist set of the constraint set that the commanded twist breaks (a bound
         # lowered for a human): return at the rate bound
         c = self.config

@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
@@ -58,8 +59,20 @@ def nearest_human_distance(p, humans) -> float:
     humans = np.asarray(humans, dtype=float).reshape(-1, 3)
     if humans.shape[0] == 0:
         return np.inf
-    r = humans - np.asarray(p, dtype=float)
-    return math.sqrt(float(np.einsum("ij,ij->i", r, r).min()))
+    return _nearest(np.asarray(p, dtype=float), humans)
+
+
+@njit(cache=True)
+def _nearest(p, humans) -> float:
+    """min_j ‖humans_j − p‖ (a NaN anywhere gives NaN, as np.min would)."""
+    best = np.inf
+    for j in range(humans.shape[0]):
+        r0, r1, r2 = humans[j, 0] - p[0], humans[j, 1] - p[1], humans[j, 2] - p[2]
+        s = r0 * r0 + r1 * r1 + r2 * r2
+        if s != s:
+            return np.nan
+        best = min(best, s)
+    return math.sqrt(best)
 
 
 _BOX_ROWS = np.vstack((np.eye(6), -np.eye(6)))
