@@ -187,14 +187,21 @@ def test_reachable_set_paths_agree(dyn):
     ``capacity_polyhedron`` on the same interval."""
     from drake_lmpc.workspace import ReachableSet
     from drake_lmpc.workspace.capacity import capacity_polyhedron
-    from drake_lmpc.workspace.reachable import reachable_interval
+    from drake_lmpc.workspace.reachable import _reachable_box, reachable_interval
 
     q_zero = np.asarray(HOME_Q) * 0.5
     q_zero[0] = 0.0
-    for R_q, q, positive in [(0.6, np.asarray(HOME_Q) * 0.5, True), (0.0, q_zero, False)]:
+    q_out = np.asarray(HOME_Q) * 0.5
+    q_out[0] = 2.5  # beyond the shrunk upper bound 0.6 · 2.8973: the widened interval
+    cases = [(0.6, np.asarray(HOME_Q) * 0.5, True), (0.6, q_out, True), (0.0, q_zero, False)]
+    for R_q, q, positive in cases:
         src = ReachableSet(R_q=R_q)
         lo, hi = reachable_interval(q, src.q_lo, src.q_hi)
         assert bool((hi > lo).all()) is positive
+        ok, half, mid = _reachable_box(q, src.q_lo, src.q_hi)
+        assert ok is positive
+        np.testing.assert_allclose(half, 0.5 * (hi - lo), rtol=1e-15)
+        np.testing.assert_allclose(mid, 0.5 * (hi + lo), rtol=1e-15, atol=1e-16)
         X, J = dyn.ee_pose_and_jacobian(q)
         m = Measurement(0.0, q, np.zeros(NQ), X.copy(), np.zeros(6), J.copy(), np.zeros((0, 3)))
         P = src.constraints(m).pose

@@ -180,12 +180,14 @@ class CondensedQp:
             F_x = 2.0 * (np.einsum("nia,nij->aj", WS, S0) + AtP_h @ B_hat[-1])
             F_t = 2.0 * WS.reshape(h, q, nx, h * nu).sum(axis=1).transpose(0, 2, 1)
             F_t[-1] += 2.0 * AtP_h
+            # Σ_k F_k x_t,k as one product with the stacked targets
+            F_t = np.ascontiguousarray(F_t.transpose(1, 0, 2).reshape(h * nu, h * nx))
             self._integral = (F_x, F_t)
             self._H.setflags(write=False)  # shared with the solver (read-only: unchanged)
             self._H_key = key
         F_x, F_t = self._integral
-        targets = np.asarray(X_target, dtype=float).reshape(h, nx)
-        f = F_x @ x0 - np.einsum("kaj,kj->a", F_t, targets)
+        targets = np.asarray(X_target, dtype=float).reshape(h * nx)
+        f = F_x @ x0 - F_t @ targets
         return self._H, f
 
     def predict(self, x0, U) -> np.ndarray:

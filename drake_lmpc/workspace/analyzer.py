@@ -133,13 +133,17 @@ class WorkspaceAnalyzer(LeafSystem):
     def factors(self, context) -> dict[str, float]:
         """``{"R_q": ..., "R_qd": ...}`` in use: each input's current value clipped to
         [0, 1], or the last valid one when it is not finite or not connected."""
-        values = [float(v) for v in context.get_discrete_state(self._factors).get_value()]
+        return dict(zip(SCALING_FACTORS, self._factor_values(context), strict=True))
+
+    def _factor_values(self, context) -> tuple[float, float]:
+        """:meth:`factors` as the tuple (R_q, R_qd)."""
+        values = context.get_discrete_state(self._factors).get_value().tolist()
         for i, port in enumerate(self._factor_ports):
             if port.HasValue(context):
                 r = float(port.Eval(context)[0])
                 if math.isfinite(r):
                     values[i] = min(max(r, 0.0), 1.0)
-        return dict(zip(SCALING_FACTORS, values, strict=True))
+        return tuple(values)
 
     def humans(self, context) -> np.ndarray:
         """(k, 3) human positions in use: the input's current value, or the last valid one
@@ -158,13 +162,14 @@ class WorkspaceAnalyzer(LeafSystem):
 
     def active_sources(self, context) -> tuple:
         """The sources with the current factors applied (``with_factors``)."""
-        f = self.factors(context)
-        key = (f["R_q"], f["R_qd"])
-        if key not in self._specialised:
+        key = self._factor_values(context)
+        sources = self._specialised.get(key)
+        if sources is None:
             if len(self._specialised) > 16:
                 self._specialised.clear()
-            self._specialised[key] = tuple(with_factors(s, f) for s in self.sources)
-        return self._specialised[key]
+            f = dict(zip(SCALING_FACTORS, key, strict=True))
+            sources = self._specialised[key] = tuple(with_factors(s, f) for s in self.sources)
+        return sources
 
     def _calc_constraints(self, context, output):
         if not self.sources:  # nothing to measure for

@@ -242,14 +242,19 @@ def _check_unit(cls: str, name: str, value, lo: float, hi: float, closed_hi: boo
     return x
 
 
-def _hrep(translation_only: bool, J, hi, bias, tol) -> Polyhedron:
-    """The capacity set of the symmetric box |x| <= hi (the sources' boxes)."""
+def _hrep(translation_only: bool, J, hi, bias, tol, positive: bool | None = None) -> Polyhedron:
+    """The capacity set of the symmetric box |x| <= hi (the sources' boxes); ``positive``:
+    whether every half-width is > 0, when the caller knows it (a source's constant box)."""
     if translation_only:
         return Polyhedron(*translational_capacity_hrep(J, -hi, hi, bias, tol=tol))
-    if (hi > 0.0).all():
+    if positive if positive is not None else (hi > 0.0).all():
         b = None if bias is None else np.asarray(bias, dtype=float)
         return _box_capacity(J, hi, None, b, tol)
     return capacity_polyhedron(J, -hi, hi, bias, tol=tol)  # zero widths: a flat set
+
+
+def _all_positive(hi: np.ndarray) -> bool:
+    return bool((hi > 0.0).all())
 
 
 # --------------------------------------------------------------------------- sources
@@ -278,10 +283,11 @@ class TwistCapacity:
         _check_flag("TwistCapacity", "translation_only", self.translation_only)
         object.__setattr__(self, "tol", _check_unit("TwistCapacity", "tol", self.tol, 0, 1, False))
         object.__setattr__(self, "_hi", R * self.limits.qd_max)
+        object.__setattr__(self, "_positive", _all_positive(self._hi))  # R_q̇ = 0: flat
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        hi = self._hi
-        return ConstraintSet(twist=_hrep(self.translation_only, m.J, hi, None, self.tol))
+        P = _hrep(self.translation_only, m.J, self._hi, None, self.tol, self._positive)
+        return ConstraintSet(twist=P)
 
 
 @dataclass(frozen=True, eq=False)
@@ -351,6 +357,7 @@ class AccelerationCapacity:
         object.__setattr__(self, "tol", _check_unit(cls, "tol", self.tol, 0, 1, False))
         if self.keep_bias and self.dynamics is None:
             object.__setattr__(self, "dynamics", PandaDynamics())
+        object.__setattr__(self, "_positive", _all_positive(self.limits.qdd_max))
 
     def bias(self, m: Measurement) -> np.ndarray | None:
         """B_v̇ = J̇q̇ (body frame, [linear; angular]) or None when it is neglected (5.11)."""
@@ -360,7 +367,7 @@ class AccelerationCapacity:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self.limits.qdd_max
-        P = _hrep(self.translation_only, m.J, hi, self.bias(m), self.tol)
+        P = _hrep(self.translation_only, m.J, hi, self.bias(m), self.tol, self._positive)
         return ConstraintSet(acceleration=P)
 
 
@@ -379,7 +386,9 @@ class JerkCapacity:
         _check_limits("JerkCapacity", self.limits)
         _check_flag("JerkCapacity", "translation_only", self.translation_only)
         object.__setattr__(self, "tol", _check_unit("JerkCapacity", "tol", self.tol, 0, 1, False))
+        object.__setattr__(self, "_positive", _all_positive(self.limits.qddd_max))
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self.limits.qddd_max
-        return ConstraintSet(jerk=_hrep(self.translation_only, m.J, hi, None, self.tol))
+        P = _hrep(self.translation_only, m.J, hi, None, self.tol, self._positive)
+        return ConstraintSet(jerk=P)

@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..mpc.constraints import ConstraintSet
 from ..robot import (
@@ -144,11 +145,30 @@ class ReachableSet:
         object.__setattr__(self, "q_hi", hi)
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        lo, hi = reachable_interval(m.q, self.q_lo, self.q_hi)
         # ξ0 = 0 ⇒ dlog(ξ0) = I: the set is {J Δq}, no bias; its facet normals are those
         # of the twist capacity of the same J (computed once per tick)
-        if (hi > lo).all():  # finite and of positive width (NaN compares False)
-            return ConstraintSet(
-                pose=_box_capacity(m.J, 0.5 * (hi - lo), 0.5 * (hi + lo), None, self.tol)
-            )
+        q = m.q
+        if isinstance(q, np.ndarray) and q.shape == self.q_lo.shape and q.dtype == np.float64:
+            ok, half, mid = _reachable_box(q, self.q_lo, self.q_hi)
+            if ok:  # every width finite and > 0: the box as half-widths about its middle
+                return ConstraintSet(pose=_box_capacity(m.J, half, mid, None, self.tol))
+        lo, hi = reachable_interval(q, self.q_lo, self.q_hi)
         return ConstraintSet(pose=capacity_polyhedron(m.J, lo, hi, tol=self.tol))
+
+
+@njit(cache=True)
+def _reachable_box(q, q_lo, q_hi):
+    """``(ok, half, mid)`` of :func:`reachable_interval`'s box; ``ok`` is False when a
+    width is not finite and > 0 (NaN compares False), the case for the general path."""
+    n = q.shape[0]
+    half = np.empty(n)
+    mid = np.empty(n)
+    ok = True
+    for i in range(n):
+        lo = min(q_lo[i] - q[i], 0.0)
+        hi = max(q_hi[i] - q[i], 0.0)
+        if not (hi > lo and hi - lo < np.inf):
+            ok = False
+        half[i] = 0.5 * (hi - lo)
+        mid[i] = 0.5 * (hi + lo)
+    return ok, half, mid
