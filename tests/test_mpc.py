@@ -549,3 +549,18 @@ def test_broken_twist_set_returns_more_gently_when_braking_is_limited():
     assert np.all(np.diff(vx) <= 1e-9)  # braking all along the horizon ...
     assert vx[-1] < vx[0] - 0.05  # ... by a good part of the excess
     assert np.all(np.abs(hz.accelerations[:, 0]) <= a_lim[0] + 1e-7)
+
+
+@pytest.mark.parametrize("elapsed", [None, 0.0, 0.0004, 0.001, 0.0137, 10.0])
+def test_warm_start_is_the_previous_plan_shifted_by_the_elapsed_time(elapsed):
+    """The warm start at knot k is the previous input sequence read at t_k + elapsed,
+    linearly between its knots and held past its last one (np.interp per component)."""
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
+    c = mpc.config
+    h = c.horizon_steps
+    U = np.random.default_rng(3).normal(size=(h, 6))
+    mpc._U_prev = U.reshape(-1).copy()
+    knots = c.knot_times[:-1]
+    dt = c.step_durations[0] if elapsed is None else elapsed
+    expected = np.column_stack([np.interp(knots + dt, knots, U[:, j]) for j in range(6)])
+    np.testing.assert_allclose(mpc._warm_start(elapsed).reshape(h, 6), expected, atol=1e-14)

@@ -126,13 +126,15 @@ class CondensedMpc:
             knots = self.config.knot_times[:-1]
             t = np.clip(knots + dt, knots[0], knots[-1])
             i = np.minimum(np.searchsorted(knots, t, side="right") - 1, h - 2)
-            w = ((t - knots[i]) / (knots[i + 1] - knots[i]))[:, None]
-            lerp = (i, w)
+            w = (t - knots[i]) / (knots[i + 1] - knots[i])
+            # as one (h × h) matrix: the shifted sequence is one product
+            lerp = np.zeros((h, h))
+            lerp[np.arange(h), i] = 1.0 - w
+            lerp[np.arange(h), i + 1] += w
             if len(self._shift_cache) > 16:
                 self._shift_cache.clear()
             self._shift_cache[dt] = lerp
-        i, w = lerp
-        return ((1.0 - w) * U[i] + w * U[i + 1]).reshape(-1)
+        return (lerp @ U).reshape(-1)
 
     # ------------------------------------------------------------- the solve
     def _solve_qp(

@@ -390,19 +390,16 @@ class CondensedQp:
 
     def stack(self, blocks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The ``(G, lo, hi, scale)`` blocks of :meth:`rows` as one."""
-        Gs = [b[0] for b in blocks]
-        los = [b[1] for b in blocks]
-        his = [b[2] for b in blocks]
-        scales = [b[3] for b in blocks]
-        if not Gs:
+        if not blocks:
             empty = np.zeros(0)
             return np.zeros((0, self.h * self.nu)), empty, empty, empty
+        Gs, los, his, scales = zip(*blocks, strict=True)
         # the very same row blocks as last time (cached boxes, no new polyhedra): reuse the
         # stack; the blocks are held by _stack_refs, so identity cannot be a reused address
         refs = self._stack_refs
         same = refs is not None and len(refs) == len(Gs)
         if not (same and all(a is b for a, b in zip(refs, Gs, strict=True))):
-            G = np.vstack(Gs)
+            G = np.concatenate(Gs)  # every block is (rows, h·nu): no vstack wrapper needed
             G.setflags(write=False)  # a solver may tell it from the last one by identity
             self._stack = (G, np.concatenate(scales))
             self._stack_refs = Gs
