@@ -530,6 +530,33 @@ def test_compiled_normals_match_numpy_and_decline_what_they_cannot_prove(kin):
     assert zonotope_hrep(G, -1.0, 1.0, tol=1e-9)[0].shape[0] == 42
 
 
+def test_closed_form_normals_equal_the_eliminated_ones(kin, monkeypatch):
+    """For one generator more than dimensions (6 × 7), the closed-form normals
+    z_j Y_i − z_i Y_j of well-conditioned sets equal, sign included, those of the
+    per-subset elimination, which the same kernel (run as Python with the closed form
+    switched off) computes; so do the nearly flat subsets the closed form hands on."""
+    from drake_lmpc.workspace import polytopes
+    from drake_lmpc.workspace.polytopes import _full_rank_normals, _subsets
+
+    sub = _subsets(7, 5)[0]
+    rng = np.random.default_rng(8)
+    cases = [rng.normal(size=(6, 7)) for _ in range(20)]
+    cases += [kin.jacobian_body(q) for q in random_q(rng, 20)]
+    near_parallel = cases[0].copy()
+    near_parallel[:, 4] = cases[0][:, 2] + 1e-5 * rng.normal(size=6)  # thin subsets
+    cases.append(near_parallel)
+    closed = []
+    for G in cases:
+        full, F = _full_rank_normals(G, 1e-6, sub)
+        assert full
+        closed.append(F)
+    monkeypatch.setattr(polytopes, "_CLOSED_FORM_RATIO", np.inf)  # elimination only
+    for G, F in zip(cases, closed, strict=True):
+        full, F_elim = _full_rank_normals.py_func(G, 1e-6, sub)
+        assert full and F.shape == F_elim.shape
+        np.testing.assert_allclose(F, F_elim, atol=1e-12)
+
+
 def test_family_rows_of_a_symmetric_box_equal_those_of_its_bounds(kin):
     """``ZonotopeFamily._box_rows(half, None, b)`` (the capacity sources' symmetric boxes)
     gives the rows of ``_hrep_valid(−half, half, b)``, full-rank and flat alike."""

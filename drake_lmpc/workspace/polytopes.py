@@ -312,6 +312,14 @@ def _compiled_applies(m: int, k: int, method: str) -> bool:
 _EPS = float(np.finfo(float).eps)
 
 
+# The closed form is used while σ_min/σ_max > 1e-2 (proven by the Cholesky bound as
+# 1/‖L⁻¹‖_F² > 1e-4 tr(G Gᵀ)): it goes through (G Gᵀ)⁻¹, whose rounding grows with the
+# square of the condition number. A subset whose unit generators span less volume than
+# 1e-3 is eliminated instead (its normal is the sensitive one).
+_CLOSED_FORM_RATIO = 1e-4
+_CLOSED_FORM_VOLUME = 1e-3
+
+
 @njit(cache=True)
 def _full_rank_normals(G, tol, sub):
     """``(ok, F)``: the unit facet normals of Σ_i [−1, 1] g_i, duplicates up to sign removed,
@@ -326,7 +334,10 @@ def _full_rank_normals(G, tol, sub):
     for each subset, the null vector x of the (m−1) × m matrix of its unit generators
     (Gaussian elimination with complete pivoting); the generalised cross product is
     det(U₁)·x, so the subset's volume is |det U₁|·‖x‖, compared with ``tol`` as in
-    :func:`_primal_normals`. Duplicates: as :func:`_unique_up_to_sign`.
+    :func:`_primal_normals`. With k = m + 1 and σ_min/σ_max provably above 1e-2, each
+    subset's normal comes in closed form from the kernel of G instead
+    (:func:`_nullity_one`; the same vector, sign included), unless the subset is nearly
+    flat. Duplicates: as :func:`_unique_up_to_sign`.
     """
     m, k = G.shape
     empty = np.zeros((0, m))
@@ -351,7 +362,8 @@ def _full_rank_normals(G, tol, sub):
     ok, L = cholesky(gram)
     if not ok:
         return False, empty
-    fro2 = (lower_inverse(L) ** 2).sum()
+    Linv = lower_inverse(L)
+    fro2 = (Linv**2).sum()
     # The computed factor is exact for G Gᵀ + E with ‖E‖ <~ (k + m) ε tr(G Gᵀ) (forming the
     # product, then Cholesky): that much of the bound may be rounding, so it must exceed it.
     if not 1.0 / fro2 > (4.0 * tol * tol + 8.0 * (k + m) * _EPS) * trace:
@@ -361,8 +373,45 @@ def _full_rank_normals(G, tol, sub):
     R = np.empty((m - 1, m))
     perm = np.empty(m, dtype=np.int64)
     x = np.empty(m)
+    # One generator more than dimensions (the Panda's 6 × 7 J) and well conditioned: each
+    # normal in closed form (:func:`_nullity_one`) unless its subset is nearly flat.
+    closed = k == m + 1 and 1.0 / fro2 > _CLOSED_FORM_RATIO * trace
+    if closed:
+        z, Y, minors_norm = _nullity_one(G, Linv)
+        left_out = np.empty(2, dtype=np.int64)
+        in_subset = np.empty(k, dtype=np.bool_)
+        u = np.empty(m)
+        volume_min = max(_CLOSED_FORM_VOLUME, 2.0 * tol)
     count = 0
     for t in range(n_sub):
+        if closed:
+            in_subset[:] = False
+            product = 1.0
+            for a in range(m - 1):
+                in_subset[sub[t, a]] = True
+                product *= norms[sub[t, a]]
+            n = 0
+            for c in range(k):
+                if not in_subset[c]:
+                    left_out[n] = c
+                    n += 1
+            i, j = left_out[0], left_out[1]
+            length = 0.0
+            for r in range(m):
+                u[r] = z[j] * Y[r, i] - z[i] * Y[r, j]
+                length += u[r] * u[r]
+            length = math.sqrt(length)
+            # the unit generators' generalised cross product is ±‖D‖ u / Π‖g_s‖
+            if minors_norm * length / product > volume_min:
+                above = 0  # generators of the subset after i: the sign of det[g_S, g_i]
+                for a in range(m - 1):
+                    if sub[t, a] > i:
+                        above += 1
+                scale = (1.0 if (above + j) % 2 == 0 else -1.0) / length
+                for r in range(m):
+                    F[count, r] = u[r] * scale
+                count += 1
+                continue
         for a in range(m - 1):
             g = sub[t, a]
             for i in range(m):
@@ -426,6 +475,69 @@ def _full_rank_normals(G, tol, sub):
                 if math.sqrt(dist) <= tol:
                     keep[j] = False
     return True, F[:count][keep]
+
+
+@njit(cache=True)
+def _determinant(A):
+    """det A by Gaussian elimination with partial pivoting (A is overwritten)."""
+    n = A.shape[0]
+    det = 1.0
+    for c in range(n):
+        p = c
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > abs(A[p, c]):
+                p = i
+        if A[p, c] == 0.0:
+            return 0.0
+        if p != c:
+            for j in range(n):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+            det = -det
+        det *= A[c, c]
+        for i in range(c + 1, n):
+            f = A[i, c] / A[c, c]
+            for j in range(c + 1, n):
+                A[i, j] -= f * A[c, j]
+    return det
+
+
+@njit(cache=True)
+def _nullity_one(G, Linv):
+    """``(z, Y, ‖D‖)`` for G (m × (m + 1)) of rank m, ``Linv`` = L⁻¹ of G Gᵀ = L Lᵀ.
+
+    D_c = det(G without column c); z_c = (−1)^c D_c / ‖D‖ spans ker G (Cramer), and
+    ‖D‖² = det(G Gᵀ) (Cauchy–Binet). With Y = (G Gᵀ)⁻¹ G, the normal of the subset that
+    leaves out g_i and g_j (i < j) is u = z_j Y_i − z_i Y_j: u ⊥ g_s for every other s,
+    since Gᵀu = z_j e_i − z_i e_j + (z_i z_j − z_j z_i) z = z_j e_i − z_i e_j (GᵀY = I − z zᵀ).
+    Its generalised cross product det[g_S, ·] is (−1)^(n_i + j) ‖D‖ u, n_i the number
+    of subset generators after g_i: both give g_i the value (−1)^(n_i) D_j."""
+    m, k = G.shape
+    A = np.empty((m, m))
+    D = np.empty(k)
+    for c in range(k):
+        for r in range(m):
+            col = 0
+            for cc in range(k):
+                if cc != c:
+                    A[r, col] = G[r, cc]
+                    col += 1
+        D[c] = _determinant(A)
+    norm = math.sqrt((D * D).sum())
+    z = np.empty(k)
+    for c in range(k):
+        z[c] = (D[c] if c % 2 == 0 else -D[c]) / norm
+    # Y = (G Gᵀ)⁻¹ G = L⁻ᵀ (L⁻¹ G), L⁻¹ lower triangular (loops: G may be any view)
+    T = np.zeros((m, k))
+    for r in range(m):
+        for p in range(r + 1):
+            for c in range(k):
+                T[r, c] += Linv[r, p] * G[p, c]
+    Y = np.zeros((m, k))
+    for r in range(m):
+        for p in range(r, m):
+            for c in range(k):
+                Y[r, c] += Linv[p, r] * T[p, c]
+    return z, Y, norm
 
 
 @njit(cache=True)
