@@ -235,6 +235,7 @@ def vee(M) -> np.ndarray:
 # --------------------------------------------------------------------------- SO(3)
 
 
+@njit(cache=True)
 def _so3_coeffs(theta: float) -> tuple[float, float]:
     """``a = sin θ / θ`` and ``b = (1 − cos θ) / θ²``."""
     if theta < _SMALL:
@@ -243,6 +244,7 @@ def _so3_coeffs(theta: float) -> tuple[float, float]:
     return math.sin(theta) / theta, (1.0 - math.cos(theta)) / (theta * theta)
 
 
+@njit(cache=True)
 def _c_theta(theta: float) -> float:
     """``c = (θ − sin θ) / θ³``."""
     if theta < _SMALL:
@@ -264,13 +266,16 @@ def so3_exp(phi) -> np.ndarray:
 
 
 def _so3_log(R: np.ndarray) -> np.ndarray:
-    return np.array(_so3_log_f(R.tolist()))
+    return _so3_log_v(R)
 
 
-def _so3_log_f(R) -> tuple[float, float, float]:
-    """``log(R)^∨`` of a nested-list rotation, in floats (scalar math is several times
-    faster than numpy on 3×3 blocks, and these run several times per control tick)."""
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = (row[:3] for row in R[:3])
+@njit(cache=True)
+def _so3_log_v(R) -> np.ndarray:
+    """``log(R)^∨`` of the top-left 3×3 block of ``R`` (compiled: it runs several times per
+    control tick, on rotations and on 4×4 poses)."""
+    r00, r01, r02 = R[0, 0], R[0, 1], R[0, 2]
+    r10, r11, r12 = R[1, 0], R[1, 1], R[1, 2]
+    r20, r21, r22 = R[2, 0], R[2, 1], R[2, 2]
     # Shepperd's method: the largest of the four quaternion candidates is well conditioned.
     tr = r00 + r11 + r22
     if tr >= max(r00, r11, r22):
@@ -297,7 +302,9 @@ def _so3_log_f(R) -> tuple[float, float, float]:
         k = (2.0 / w) * (1.0 - n * n / (3.0 * w * w))
     else:
         k = 2.0 * math.atan2(n, w) / n
-    return k * v0, k * v1, k * v2
+    out = np.empty(3)
+    out[0], out[1], out[2] = k * v0, k * v1, k * v2
+    return out
 
 
 def so3_log(R) -> np.ndarray:
@@ -319,6 +326,7 @@ def so3_right_jacobian(phi) -> np.ndarray:
     return so3_left_jacobian(-_as_vec(phi, 3, "phi"))
 
 
+@njit(cache=True)
 def _so3_jr_inv_coeff(theta: float) -> float:
     """``1/θ² − (1 + cos θ)/(2θ sin θ)``, written with cot(θ/2) so it is finite at θ = π."""
     if theta < _SMALL:
@@ -348,9 +356,10 @@ def se3_exp(xi) -> np.ndarray:
     return _se3_exp(xi)
 
 
+@njit(cache=True)
 def _se3_exp(xi: np.ndarray) -> np.ndarray:
     # R = I + a K + b K², V = I + b K + c K² with K = φ^ and K² = φφᵀ − θ²I, in floats
-    r0, r1, r2, w0, w1, w2 = xi.tolist()
+    r0, r1, r2, w0, w1, w2 = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
     t2 = w0 * w0 + w1 * w1 + w2 * w2
     theta = math.sqrt(t2)
     a, b = _so3_coeffs(theta)
@@ -361,14 +370,15 @@ def _se3_exp(xi: np.ndarray) -> np.ndarray:
     v01, v10 = c * x01 - b * w2, c * x01 + b * w2
     v02, v20 = c * x02 + b * w1, c * x02 - b * w1
     v12, v21 = c * x12 - b * w0, c * x12 + b * w0
-    return np.array(
-        [
-            [1.0 + b * d0, b * x01 - a * w2, b * x02 + a * w1, v00 * r0 + v01 * r1 + v02 * r2],
-            [b * x01 + a * w2, 1.0 + b * d1, b * x12 - a * w0, v10 * r0 + v11 * r1 + v12 * r2],
-            [b * x02 - a * w1, b * x12 + a * w0, 1.0 + b * d2, v20 * r0 + v21 * r1 + v22 * r2],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
+    out = np.zeros((4, 4))
+    out[0, 0], out[0, 1], out[0, 2] = 1.0 + b * d0, b * x01 - a * w2, b * x02 + a * w1
+    out[1, 0], out[1, 1], out[1, 2] = b * x01 + a * w2, 1.0 + b * d1, b * x12 - a * w0
+    out[2, 0], out[2, 1], out[2, 2] = b * x02 - a * w1, b * x12 + a * w0, 1.0 + b * d2
+    out[0, 3] = v00 * r0 + v01 * r1 + v02 * r2
+    out[1, 3] = v10 * r0 + v11 * r1 + v12 * r2
+    out[2, 3] = v20 * r0 + v21 * r1 + v22 * r2
+    out[3, 3] = 1.0
+    return out
 
 
 def se3_exp_batch(xis) -> np.ndarray:
@@ -399,24 +409,21 @@ def se3_log(X) -> np.ndarray:
     return _se3_log(as_pose(X))
 
 
+@njit(cache=True)
 def _se3_log(X: np.ndarray) -> np.ndarray:
-    rows = X.tolist()
-    w0, w1, w2 = _so3_log_f(rows)
+    w = _so3_log_v(X)
+    w0, w1, w2 = w[0], w[1], w[2]
     t2 = w0 * w0 + w1 * w1 + w2 * w2
     k = _so3_jr_inv_coeff(math.sqrt(t2))
     # J_l⁻¹(φ) = I − ½φ^ + k·φ^²  (the left/right inverses differ only in the sign of ½φ^)
-    p0, p1, p2 = rows[0][3], rows[1][3], rows[2][3]
+    p0, p1, p2 = X[0, 3], X[1, 3], X[2, 3]
     x01, x02, x12 = k * w0 * w1, k * w0 * w2, k * w1 * w2
-    return np.array(
-        [
-            (1.0 + k * (w0 * w0 - t2)) * p0 + (x01 + 0.5 * w2) * p1 + (x02 - 0.5 * w1) * p2,
-            (x01 - 0.5 * w2) * p0 + (1.0 + k * (w1 * w1 - t2)) * p1 + (x12 + 0.5 * w0) * p2,
-            (x02 + 0.5 * w1) * p0 + (x12 - 0.5 * w0) * p1 + (1.0 + k * (w2 * w2 - t2)) * p2,
-            w0,
-            w1,
-            w2,
-        ]
-    )
+    out = np.empty(6)
+    out[0] = (1.0 + k * (w0 * w0 - t2)) * p0 + (x01 + 0.5 * w2) * p1 + (x02 - 0.5 * w1) * p2
+    out[1] = (x01 - 0.5 * w2) * p0 + (1.0 + k * (w1 * w1 - t2)) * p1 + (x12 + 0.5 * w0) * p2
+    out[2] = (x02 + 0.5 * w1) * p0 + (x12 - 0.5 * w0) * p1 + (1.0 + k * (w2 * w2 - t2)) * p2
+    out[3], out[4], out[5] = w0, w1, w2
+    return out
 
 
 def se3_log_near(X, phi_hint=None, max_angle: float = math.pi + 0.3) -> np.ndarray:

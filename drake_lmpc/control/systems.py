@@ -166,7 +166,7 @@ class EndEffectorSensor(LeafSystem):
     def _calc_pose(self, context, output):
         x = self.get_input_port(0).Eval(context)
         X, _ = self.kin.ee_pose_and_jacobian(x[:NQ])
-        output.set_value(RigidTransform(X))
+        output.get_mutable_value().SetFromIsometry3(X)  # in place (see TangentSpaceMPC)
 
     def _calc_twist(self, context, output: BasicVector):
         x = self.get_input_port(0).Eval(context)

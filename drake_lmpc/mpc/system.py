@@ -223,7 +223,8 @@ class TangentSpaceMPC(LeafSystem):
 
     def _calc_pose(self, context, output):
         hz, age = self._followed(context)
-        output.set_value(RigidTransform(hz.sample_pose(age)))
+        # in place: a 4×4 to Isometry3 costs half of building a RigidTransform
+        output.get_mutable_value().SetFromIsometry3(hz.sample_pose(age))
 
     def _calc_twist(self, context, output: BasicVector):
         hz, age = self._followed(context)
