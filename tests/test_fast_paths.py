@@ -250,12 +250,85 @@ def test_pose_rows_out_of_reach_of_the_twist_box_are_dropped_per_step(monkeypatc
     assert keep is not None and keep is not False and not keep[:, :40].any()
     assert not keep[0, 40] and keep[-1, 40]  # out of reach at the first knot only
     pruned = mpc.solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
-    monkeypatch.setattr(AccelerationMPC, "_enclosures", lambda self, x0: {})
+    monkeypatch.setattr(AccelerationMPC, "_enclosures", lambda self, *args: {})
     full = AccelerationMPC(config).solve(X, v, Xt, a_prev=np.zeros(6), constraints=sets)
     assert pruned.ok and full.ok
     np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)
     xi = np.array([lie.lift(pruned.poses[k], X) for k in range(1, pruned.steps + 1)])
     assert xi[:, 0].max() == pytest.approx(0.05, abs=1e-3)  # the wall binds
+
+
+def test_jerk_rows_out_of_reach_of_the_acceleration_box_are_dropped(monkeypatch):
+    """Between knots τ_k apart the jerk (u_{k+1} − u_k)/τ_k cannot leave 2ā/τ_k, and the
+    first step (u_0 − u_prev)/dt_0 cannot leave (ā + |u_prev|)/dt_0: a jerk polytope
+    (the capacity of the home Jacobian, thousands of m/s³) binds at the first step only.
+    Its later rows are dropped, the plan is the one of the full set, and every planned
+    jerk lies in the enclosure."""
+    from drake_lmpc.mpc import AccelerationMPC, ConstraintSet, MpcConfig
+    from drake_lmpc.mpc import base as mpc_base
+    from drake_lmpc.robot import HOME_Q, PandaDynamics
+    from drake_lmpc.workspace import JerkCapacity, Measurement
+
+    config = MpcConfig(solver=SolverSettings("daqp", fallback=None))
+    X_home, J = PandaDynamics().ee_pose_and_jacobian(np.asarray(HOME_Q))
+    m = Measurement(0.0, np.asarray(HOME_Q), np.zeros(7), X_home, np.zeros(6), J, np.zeros((0, 3)))
+    sets = ConstraintSet(jerk=JerkCapacity().constraints(m).jerk)
+    X = np.eye(4)
+    Xt = lie.se3_exp(np.array([0.3, -0.1, 0.2, 0.2, 0.0, -0.3]))
+    v = np.array([0.05, 0.0, -0.02, 0.0, 0.1, 0.0])
+    a_prev = np.array([1.0, -0.5, 0.2, 0.0, 2.0, -1.0])
+    dt0 = 1e-3
+    mpc = AccelerationMPC(config)
+    W = mpc._enclosures(np.concatenate((np.zeros(6), v)), a_prev, dt0)["jerk"]
+    assert W.shape == (config.horizon_steps, 6)
+    # (the acceleration box widened by the solver's feasibility tolerance)
+    first = (config.a_max + np.abs(a_prev)) / dt0
+    expected = np.vstack((first, 2.0 * config.a_max / config.step_durations[:-1, None]))
+    assert np.all(W >= expected)
+    np.testing.assert_allclose(W, expected, rtol=1e-5)
+    keep = mpc_base._binding(sets.jerk, None, W)
+    assert keep is not None and keep is not False
+    assert keep[0].any() and not keep[1:].any()  # the later steps cost no rows
+    pruned = mpc.solve(X, v, Xt, a_prev=a_prev, constraints=sets, rate_dt=dt0)
+    monkeypatch.setattr(AccelerationMPC, "_enclosures", lambda self, *args: {})
+    full = AccelerationMPC(config).solve(X, v, Xt, a_prev=a_prev, constraints=sets, rate_dt=dt0)
+    assert pruned.ok and full.ok
+    np.testing.assert_allclose(pruned.accelerations, full.accelerations, atol=1e-7)
+    # every planned jerk (the first step from a_prev, then between knots) is in the enclosure
+    jerks = np.vstack(((pruned.accelerations[0] - a_prev) / dt0, pruned.jerks[:-1]))
+    assert np.all(np.abs(jerks) <= W + 1e-9)
+
+
+def test_jerk_box_steps_the_acceleration_box_implies_cost_no_rows(monkeypatch):
+    """The configuration's jerk box between knots is implied by its acceleration box
+    (2ā/τ_k < j_max): those steps are left out of the cached box block, the first step
+    of each re-plan stays, and the plans are those with every row."""
+    from drake_lmpc.mpc import AccelerationMPC, MpcConfig
+
+    config = MpcConfig(solver=SolverSettings("daqp", fallback=None))
+    assert np.all(2.0 * config.a_max / config.step_durations[:-1, None] < config.j_max)
+    rng = np.random.default_rng(5)
+    cases = []
+    for _ in range(5):
+        Xt = lie.se3_exp(np.concatenate((0.3 * rng.normal(size=3), 0.5 * rng.normal(size=3))))
+        v = np.concatenate((0.1 * rng.normal(size=3), 0.3 * rng.normal(size=3)))
+        cases.append((Xt, v, rng.uniform(-1.0, 1.0, 6)))
+    rows = []
+
+    def plans():
+        mpc = AccelerationMPC(config)
+        out = [mpc.solve(np.eye(4), v, Xt, a_prev=a, rate_dt=1e-3) for Xt, v, a in cases]
+        rows.append(mpc._qp._box_block[2].shape[0])
+        return out
+
+    pruned = plans()
+    monkeypatch.setattr(AccelerationMPC, "_implied_box_steps", lambda self, name, first: None)
+    full = plans()
+    h = config.horizon_steps
+    assert rows[1] - rows[0] == 6 * (h - 1)  # the jerk rows of the steps between knots
+    for a, b in zip(pruned, full, strict=True):
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.accelerations, b.accelerations, atol=1e-7)
 
 
 def test_intersection_stacks_what_pairwise_intersect_stacks():

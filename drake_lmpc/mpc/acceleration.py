@@ -57,28 +57,61 @@ class AccelerationMPC(CondensedMpc):
         )
         self._phi_hint: np.ndarray | None = None
         self._pose_reach: np.ndarray | None = None
+        self._implied: dict = {}  # _implied_box_steps, per (first, name)
 
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
 
-    def _enclosures(self, x0) -> dict[str, np.ndarray]:
+    def _implied_box_steps(self, name: str, first: bool):
+        """The jerk box between knots: (u_{k+1} − u_k)/τ_k is within 2ā/τ_k (see
+        :meth:`_enclosures`), so where that is inside j_max for every component the step
+        needs no rows. The first step of a re-plan (from u_prev, over dt_0) always has them."""
+        c = self.config
+        if name != "jerk" or c.a_max is None or c.j_max is None:
+            return None
+        key = (first, "jerk")
+        mask = self._implied.get(key)
+        if mask is None:
+            abar = c.a_max + c.solver.feasibility_tol * np.maximum(1.0, c.a_max)
+            later = (2.0 * abar / c.step_durations[:-1, None] < c.j_max).all(axis=1)
+            mask = np.concatenate(([False], later)) if first else later
+            mask.setflags(write=False)
+            self._implied[key] = mask
+        return mask
+
+    def _enclosures(self, x0, u_prev=None, first_rate_dt=None) -> dict[str, np.ndarray]:
         """The lifted pose from the twist box (never relaxed, see :meth:`_recoverable_twist`):
         ξ0 = 0 and ξ̇ = v, with v linear over each interval (4.53), v_0 the measured twist
         and |v_k| <= v_max at the knots 1..h, so
 
             |ξ_k| <= τ_0 (|v_0| + v̄)/2 + v̄ (t_k − τ_0),   k = 1..h,
 
-        with v̄ = v_max widened by the solver's feasibility tolerance (a solution is
-        accepted that far outside its box). Far from a workspace or joint bound the
-        reachable set, the safety box and the walls then cost the QP no rows."""
+        and the jerk from the acceleration box: the first step (u_0 − u_prev)/dt_0 of
+        (4.42) within (ā + |u_prev|)/dt_0, every later one (u_{k+1} − u_k)/τ_k within
+        2ā/τ_k, far inside j_max for knots τ_k apart (only the first step, re-planned every
+        control period, is a real jerk bound). v̄, ā are v_max, a_max widened by the
+        solver's feasibility tolerance (a solution is accepted that far outside its box).
+        Far from a workspace or joint bound the reachable set, the safety box and the walls
+        then cost the QP no rows, nor does the jerk capacity past the first step."""
         c = self.config
-        if c.v_max is None:
-            return {}
-        if self._pose_reach is None:  # v̄ (t_k − τ_0/2): the part the measured twist leaves
-            vbar = c.v_max + c.solver.feasibility_tol * np.maximum(1.0, c.v_max)
-            t = c.knot_times[1:, None]
-            self._pose_reach = vbar * (t - 0.5 * c.step_durations[0])
-        return {"pose": self._pose_reach + 0.5 * c.step_durations[0] * np.abs(x0[6:])}
+        out = {}
+        tol = c.solver.feasibility_tol
+        if c.v_max is not None:
+            if self._pose_reach is None:  # v̄ (t_k − τ_0/2): the part the measured twist leaves
+                vbar = c.v_max + tol * np.maximum(1.0, c.v_max)
+                t = c.knot_times[1:, None]
+                self._pose_reach = vbar * (t - 0.5 * c.step_durations[0])
+            out["pose"] = self._pose_reach + 0.5 * c.step_durations[0] * np.abs(x0[6:])
+        if c.a_max is not None:
+            abar = c.a_max + tol * np.maximum(1.0, c.a_max)
+            later = 2.0 * abar / c.step_durations[:-1, None]  # (h − 1, 6)
+            if u_prev is None:
+                out["jerk"] = later
+            else:
+                dt0 = c.step_durations[0] if first_rate_dt is None else first_rate_dt
+                first = (abar + np.abs(u_prev)) / dt0
+                out["jerk"] = np.concatenate((first[None], later))
+        return out
 
     def _recoverable_twist(self, v, a_prev, rate_dt, constraints, rate: float = 1.0):
         """A twist set from ``constraints`` that the measured twist breaks (a velocity bound

@@ -82,7 +82,12 @@ class CondensedMpc:
     def _box_sets(self) -> ConstraintSet:
         return ConstraintSet()
 
-    def _enclosures(self, x0) -> dict[str, np.ndarray]:
+    def _implied_box_steps(self, name: str, first: bool):
+        """Which steps of the configuration's box on ``name`` its other boxes imply (a bool
+        per step), or None: those rows can never bind and stay out of the QP. None here."""
+        return None
+
+    def _enclosures(self, x0, u_prev=None, first_rate_dt=None) -> dict[str, np.ndarray]:
         """``{variable: W}`` with ``W`` (n_steps, dim): half-widths about 0 that every
         solution the QP accepts keeps the variable within, step by step, because of the
         configuration's boxes (e.g. the pose, integrated from a bounded twist). Rows of a
@@ -158,13 +163,13 @@ class CondensedMpc:
         # the configuration's boxes first, as they are (their rows are cached), then the
         # constraint set's polyhedra: the rows of both are stacked, i.e. intersected
         boxes = self._box_sets()
-        blocks = [qp.box_rows(boxes, x0, u_prev, first_rate_dt)]
+        blocks = [qp.box_rows(boxes, x0, u_prev, first_rate_dt, self._implied_box_steps)]
         if constraints is not None:
             if not validated:
                 self._validate(constraints)
             if self._box_bounds is None:  # the configuration's boxes never change
                 self._box_bounds = {n: _box_bounds(P) for n, P in boxes.items()}
-            enclosures = self._enclosures(x0)
+            enclosures = self._enclosures(x0, u_prev, first_rate_dt)
             for name, sets in constraints.items():
                 bounds = self._box_bounds.get(name)
                 if isinstance(sets, tuple):  # one per step (a relaxed twist set)

@@ -294,24 +294,26 @@ class CondensedQp:
             )
         return _mapped_rows(P.C, P.d, P.pairs, M, c, keep)
 
-    def box_rows(self, boxes, x0, u_prev=None, first_rate_dt=None):
+    def box_rows(self, boxes, x0, u_prev=None, first_rate_dt=None, implied=None):
         """The :meth:`rows` of every polyhedron of ``boxes`` (the configuration's fixed
         sets: a ConstraintSet of single polyhedra), stacked in their order. Their matrix
         and the linear map K from (x0, u_prev) to the bounds' offsets are built once per
         ``boxes`` object, dynamics and first rate step; a tick then moves every bound
-        with one product, lo − K z, hi − K z."""
+        with one product, lo − K z, hi − K z. ``implied(name, first)``: None, or which
+        steps of that box the other boxes imply (a bool per step; their rows are left out:
+        they can never bind)."""
         dt0 = float(self.durations[0] if first_rate_dt is None else first_rate_dt)
         first = u_prev is not None
-        key = (first, dt0, self._AB_key)
+        key = (first, dt0, self._AB_key, implied)
         block = self._box_block
         if block is None or block[0] is not boxes or block[1] != key:
-            block = self._box_block = (boxes, key, *self._box_map(boxes, first, dt0))
+            block = self._box_block = (boxes, key, *self._box_map(boxes, first, dt0, implied))
         _, _, G, lo, hi, K, scale = block
         z = np.concatenate((x0, np.asarray(u_prev, dtype=float) if first else self._no_input))
         off = K @ z
         return G, lo - off, hi - off, scale
 
-    def _box_map(self, boxes, first: bool, dt0: float):
+    def _box_map(self, boxes, first: bool, dt0: float, implied=None):
         """``(G, lo, hi, K, scale)`` of :meth:`box_rows`, divided by the row norms."""
         h, nx, nu = self.h, self.nx, self.nu
         B_steps = self.B_hat.reshape(h, nx, nx)
@@ -326,15 +328,19 @@ class CondensedQp:
             if not live.all():
                 A, low, up = A[live], low[live], up[live]
             n_steps = M.shape[0]
-            Gs.append(np.matmul(A, M).reshape(-1, h * nu))
-            los.append(np.tile(low, n_steps))
-            his.append(np.tile(up, n_steps))
             K = np.zeros((n_steps, A.shape[0], nx + nu))  # offsets A c_k of _offsets
             if ch.kind == "state":
                 K[:, :, :nx] = np.matmul(A, B_steps[:, ch.rows, :])
             elif rate_first:
                 K[0, :, nx:] = -A / dt0
-            Ks.append(K.reshape(-1, nx + nu))
+            steps = np.ones(n_steps, dtype=bool)
+            if implied is not None and (mask := implied(name, rate_first)) is not None:
+                steps = ~np.asarray(mask, dtype=bool).reshape(n_steps)
+            n_kept = int(steps.sum())
+            Gs.append(np.matmul(A, M[steps]).reshape(-1, h * nu))
+            los.append(np.tile(low, n_kept))
+            his.append(np.tile(up, n_kept))
+            Ks.append(K[steps].reshape(-1, nx + nu))
         if not Gs:
             empty = np.zeros(0)
             return np.zeros((0, h * nu)), empty, empty, np.zeros((0, nx + nu)), empty
