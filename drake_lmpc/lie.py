@@ -381,6 +381,19 @@ def _se3_exp(xi: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _times_exp(X: np.ndarray, xi: np.ndarray, s: float) -> np.ndarray:
+    """``X exp(s ξ^)`` (a pose moved along a scaled tangent vector) in one call."""
+    E = _se3_exp(s * xi)
+    out = np.zeros((4, 4))
+    for i in range(3):
+        for j in range(4):
+            out[i, j] = X[i, 0] * E[0, j] + X[i, 1] * E[1, j] + X[i, 2] * E[2, j]
+        out[i, 3] += X[i, 3]
+    out[3, 3] = 1.0
+    return out
+
+
 def se3_exp_batch(xis) -> np.ndarray:
     """``exp`` of every row of an (n, 6) array at once, as (n, 4, 4) (a retracted horizon)."""
     xis = np.asarray(xis, dtype=float)

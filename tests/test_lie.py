@@ -84,6 +84,9 @@ def test_compiled_inverse_and_relative_pose_match_numpy(a, b):
         np.testing.assert_allclose(lie._between(X, Y), np.linalg.inv(X) @ Y, atol=1e-12)
         np.testing.assert_array_equal(lie._between(X, Y)[3], [0.0, 0.0, 0.0, 1.0])
         np.testing.assert_allclose(lie.se3_inverse(X) @ X, np.eye(4), atol=1e-12)
+        for s in (0.0, 0.3, 1.0):
+            expected = X @ lie.se3_exp(s * b)
+            np.testing.assert_allclose(lie._times_exp(X, b, s), expected, atol=1e-12)
 
 
 @given(twists())

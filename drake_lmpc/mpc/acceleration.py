@@ -58,6 +58,7 @@ class AccelerationMPC(CondensedMpc):
         self._phi_hint: np.ndarray | None = None
         self._pose_reach: np.ndarray | None = None
         self._implied: dict = {}  # _implied_box_steps, per (first, name)
+        self._jerk_reach = None  # (ā, the enclosure of the later jerk steps, both stacked)
 
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
@@ -103,14 +104,18 @@ class AccelerationMPC(CondensedMpc):
                 self._pose_reach = vbar * (t - 0.5 * c.step_durations[0])
             out["pose"] = self._pose_reach + 0.5 * c.step_durations[0] * np.abs(x0[6:])
         if c.a_max is not None:
-            abar = c.a_max + tol * np.maximum(1.0, c.a_max)
-            later = 2.0 * abar / c.step_durations[:-1, None]  # (h − 1, 6)
+            if self._jerk_reach is None:  # ā and the steps between knots: the config's
+                abar = c.a_max + tol * np.maximum(1.0, c.a_max)
+                later = 2.0 * abar / c.step_durations[:-1, None]  # (h − 1, 6)
+                self._jerk_reach = abar, later, np.vstack((abar, later))
+            abar, later, stacked = self._jerk_reach
             if u_prev is None:
                 out["jerk"] = later
             else:
                 dt0 = c.step_durations[0] if first_rate_dt is None else first_rate_dt
-                first = (abar + np.abs(u_prev)) / dt0
-                out["jerk"] = np.concatenate((first[None], later))
+                W = stacked.copy()
+                W[0] = (abar + np.abs(u_prev)) / dt0
+                out["jerk"] = W
         return out
 
     def _recoverable_twist(self, v, a_prev, rate_dt, constraints, rate: float = 1.0):

@@ -179,7 +179,7 @@ class Horizon:
     def sample_pose(self, t: float) -> np.ndarray:
         """``X(t) = X_k exp(α δ_k)`` with ``δ_k = log(X_k⁻¹ X_{k+1})`` (4.59), as 4×4."""
         k, alpha = _lerp_index(self._knots, t)
-        return self._pose(k) @ lie._se3_exp(alpha * self._delta(k))
+        return lie._times_exp(self._pose(k), self._delta(k), alpha)
 
     def sample_twist(self, t: float) -> np.ndarray:
         """The twist of :meth:`sample` alone (4.58)."""

@@ -43,6 +43,24 @@ STATUS_FIELDS = (
 _T_SOLVE, _OK, _CONSEC, _SOLVE_TIME, _FAILS, _REJECTS, _FALLBACK = range(7)
 
 
+class _Followed:
+    """The abstract state: the horizon being followed and the time it was computed (one
+    state read gives both; ``status`` keeps that time too). Immutable, so Drake's state
+    copies share it."""
+
+    __slots__ = ("horizon", "t_solve")
+
+    def __init__(self, horizon: Horizon, t_solve: float):
+        self.horizon = horizon
+        self.t_solve = float(t_solve)
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
+
+
 def _standstill(X: np.ndarray, mpc, interpolation: str) -> Horizon:
     return Horizon.holding(mpc.config.knot_times, X, np.zeros(6), "standstill", 0.0, interpolation)
 
@@ -105,7 +123,7 @@ class TangentSpaceMPC(LeafSystem):
         )
 
         self._horizon_index = self.DeclareAbstractState(
-            AbstractValue.Make(_standstill(np.eye(4), mpc, self._interp))
+            AbstractValue.Make(_Followed(_standstill(np.eye(4), mpc, self._interp), 0.0))
         )
         self._status_index = self.DeclareDiscreteState(np.zeros(7))
 
@@ -137,9 +155,8 @@ class TangentSpaceMPC(LeafSystem):
 
     # ------------------------------------------------------------------ helpers
     def _followed(self, context) -> tuple[Horizon, float]:
-        hz = context.get_abstract_state(self._horizon_index).get_value()
-        t_solve = context.get_discrete_state(self._status_index).get_value()[_T_SOLVE]
-        return hz, context.get_time() - t_solve
+        f = context.get_abstract_state(self._horizon_index).get_value()
+        return f.horizon, context.get_time() - f.t_solve
 
     def _read_inputs(self, context):
         pose_port, twist_port, target_port = self._inputs
@@ -160,7 +177,7 @@ class TangentSpaceMPC(LeafSystem):
         inputs = self._read_inputs(context)
         X = inputs[0].GetAsMatrix4() if inputs is not None else np.eye(4)
         state.get_mutable_abstract_state(self._horizon_index).set_value(
-            _standstill(X, self.mpc, self._interp)
+            _Followed(_standstill(X, self.mpc, self._interp), status[_T_SOLVE])
         )
         state.get_mutable_discrete_state(self._status_index).set_value(status)
         self.mpc.reset()
@@ -210,7 +227,7 @@ class TangentSpaceMPC(LeafSystem):
             status[_CONSEC] = 0.0
             status[_T_SOLVE] = t
             status[_FALLBACK] = float(hz.solver != self.mpc.config.solver.solver)
-            state.get_mutable_abstract_state(self._horizon_index).set_value(hz)
+            state.get_mutable_abstract_state(self._horizon_index).set_value(_Followed(hz, t))
         else:
             status[_OK] = 0.0
             status[_CONSEC] += 1
@@ -219,7 +236,7 @@ class TangentSpaceMPC(LeafSystem):
 
     # ------------------------------------------------------------------ outputs
     def _calc_horizon(self, context, output):
-        output.set_value(context.get_abstract_state(self._horizon_index).get_value())
+        output.set_value(context.get_abstract_state(self._horizon_index).get_value().horizon)
 
     def _calc_pose(self, context, output):
         hz, age = self._followed(context)

@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
@@ -40,12 +41,22 @@ class SafetyBox:
         object.__setattr__(self, "upper", hi)
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        R0, p0 = m.X[:3, :3], m.X[:3, 3]
-        C = np.zeros((6, 6))
-        C[:3, :3] = R0
-        C[3:, :3] = -R0
-        d = np.concatenate((self.upper - p0, p0 - self.lower))
+        C, d = _box_rows(m.X, self.lower, self.upper)
         # one sum is finite only if every entry is; the rows are then valid as they are
         if not math.isfinite(C.sum() + d.sum()):
             raise ValueError(f"SafetyBox: the measured pose is not finite: {m.X.tolist()}")
         return ConstraintSet(pose=Polyhedron._of_valid(C, d, 3))  # [R0; −R0]: three pairs
+
+
+@njit(cache=True)
+def _box_rows(X, lower, upper):
+    """(5.66): ``C = [R0, 0; −R0, 0]`` and ``d = [p_M − p0; p0 − p_m]`` (one compiled call)."""
+    C = np.zeros((6, 6))
+    d = np.empty(6)
+    for i in range(3):
+        for j in range(3):
+            C[i, j] = X[i, j]
+            C[i + 3, j] = -X[i, j]
+        d[i] = upper[i] - X[i, 3]
+        d[i + 3] = X[i, 3] - lower[i]
+    return C, d

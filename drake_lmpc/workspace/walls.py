@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
@@ -51,16 +52,27 @@ class VirtualWall:
 
     def row(self, X0) -> tuple[np.ndarray, float]:
         """(5.66): the pose row ``[R0ᵀn, 0]`` and its bound ``c − n·p0``."""
-        R0, p0 = X0[:3, :3], X0[:3, 3]
-        C = np.zeros(6)
-        C[:3] = R0.T @ self.normal
-        return C, self.offset - self.normal @ p0
+        C, d = _wall_row(np.asarray(X0, dtype=float), self.normal, self.offset)
+        return C[0], float(d[0])
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        C, d = self.row(m.X)
-        if not math.isfinite(C.sum() + d):  # one sum is finite only if every entry is
+        C, d = _wall_row(m.X, self.normal, self.offset)
+        if not math.isfinite(C.sum() + d[0]):  # one sum is finite only if every entry is
             raise ValueError(f"VirtualWall: the measured pose is not finite: {m.X.tolist()}")
-        return ConstraintSet(pose=Polyhedron._of_valid(C[None, :], np.array([d])))
+        return ConstraintSet(pose=Polyhedron._of_valid(C, d))
+
+
+@njit(cache=True)
+def _wall_row(X, n, c):
+    """:meth:`VirtualWall.row` as a (1, 6) row and a (1,) bound, in one compiled call."""
+    C = np.zeros((1, 6))
+    d = np.empty(1)
+    s = c
+    for j in range(3):
+        C[0, j] = X[0, j] * n[0] + X[1, j] * n[1] + X[2, j] * n[2]
+        s -= n[j] * X[j, 3]
+    d[0] = s
+    return C, d
 
 
 @dataclass(frozen=True, eq=False)
