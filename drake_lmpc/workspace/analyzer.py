@@ -108,27 +108,36 @@ class WorkspaceAnalyzer(LeafSystem):
         self._specialised: dict[tuple[float, float], tuple] = {}
 
     def _latch(self, context, discrete_state):
-        counts = context.get_discrete_state(self._counts).get_value().copy()
+        # discrete_state starts as a copy of the current values: only what changes is set
+        counts = None  # copied from the context the first time one is counted
         if self.max_humans and self._humans_port.HasValue(context):
-            h = np.asarray(self._humans_port.Eval(context), dtype=float)
+            h = self._humans_port.Eval(context)
             if np.isfinite(h).all():
                 discrete_state.set_value(self._humans, h)
             else:
+                counts = context.get_discrete_state(self._counts).get_value().copy()
                 counts[0] += 1
-        factors = context.get_discrete_state(self._factors).get_value().copy()
+        factors = None
         for i, port in enumerate(self._factor_ports):
             if not port.HasValue(context):
                 continue
+            if factors is None:
+                factors = context.get_discrete_state(self._factors).get_value().copy()
             r = float(port.Eval(context)[0])
+            if math.isfinite(r) and 0.0 <= r <= 1.0:
+                factors[i] = r
+                continue
+            if counts is None:
+                counts = context.get_discrete_state(self._counts).get_value().copy()
             if not math.isfinite(r):
                 counts[1] += 1
                 continue
-            if not 0.0 <= r <= 1.0:
-                counts[2] += 1
-                r = min(max(r, 0.0), 1.0)
-            factors[i] = r
-        discrete_state.set_value(self._factors, factors)
-        discrete_state.set_value(self._counts, counts)
+            counts[2] += 1
+            factors[i] = min(max(r, 0.0), 1.0)
+        if factors is not None:
+            discrete_state.set_value(self._factors, factors)
+        if counts is not None:
+            discrete_state.set_value(self._counts, counts)
 
     def factors(self, context) -> dict[str, float]:
         """``{"R_q": ..., "R_qd": ...}`` in use: each input's current value clipped to
