@@ -267,11 +267,19 @@ def main(argv=None) -> int:
         if r["analyzer_sources_ms"] and r["mpc_rate_hz"] == 1000:
             parts = ", ".join(f"{k} {v:.3f}" for k, v in r["analyzer_sources_ms"].items())
             print(f"analyzer per source, ms per tick (MPC at 1 kHz): {parts}")
-    best = max(r["realtime_factor"] for r in runs if r["mpc_rate_hz"] == 1000)
-    print(
-        f"target real-time factor >= 1.0 with the MPC at 1 kHz: best {best:.2f} -> "
-        f"{'met' if best >= 1.0 else 'not met'}"
-    )
+    # the closed-loop issue's target, for the default cascade and with every ch. 5 set
+    for label, with_sets in (("default cascade", False), ("every ch. 5 set", True)):
+        rtfs = [
+            r["realtime_factor"]
+            for r in runs
+            if r["mpc_rate_hz"] == 1000 and bool(r["analyzer_sources_ms"]) is with_sets
+        ]
+        if rtfs:
+            best = max(rtfs)
+            print(
+                f"target real-time factor >= 1.0 with the MPC at 1 kHz, {label}: best "
+                f"{best:.2f} -> {'met' if best >= 1.0 else 'not met'}"
+            )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"plant_step_ms": plant_ms, "runs": runs}, f, indent=2)

@@ -46,7 +46,8 @@ def test_closed_loop_benchmark_runs_and_times_every_block_and_source(tmp_path):
     )
     assert "daqp + ch5 sets" in proc.stdout
     assert "analyzer per source, ms per tick (MPC at 1 kHz): TwistCapacity" in proc.stdout
-    assert "target real-time factor >= 1.0 with the MPC at 1 kHz" in proc.stdout
+    for label in ("default cascade", "every ch. 5 set"):
+        assert f"target real-time factor >= 1.0 with the MPC at 1 kHz, {label}" in proc.stdout
     runs = json.loads(out.read_text())["runs"]
     assert [(r["mpc_rate_hz"], bool(r["analyzer_sources_ms"])) for r in runs] == [
         (1000, False),
