@@ -361,6 +361,30 @@ def test_intersection_stacks_what_pairwise_intersect_stacks():
     assert stacked.velocity is None and intersection([]) == ConstraintSet()
 
 
+def test_compiled_intersect_stacks_rows_in_the_pair_order():
+    """``Polyhedron.intersect`` of contiguous parts (the compiled pass) gives the rows of
+    the numpy path (non-contiguous parts): pairs of every part, negations, the rest."""
+    from drake_lmpc.mpc import Polyhedron
+
+    rng = np.random.default_rng(14)
+
+    def part(p, extra):
+        A = rng.normal(size=(p, 3))
+        C = np.vstack((A, -A, rng.normal(size=(extra, 3))))
+        return Polyhedron(C, rng.random(2 * p + extra) + 0.1, p)
+
+    parts = [part(2, 1), part(0, 3), part(3, 0), part(1, 2)]
+    fast = parts[0].intersect(*parts[1:])
+    # the same sets as strided views: the numpy path
+    views = [Polyhedron._of_valid(np.asfortranarray(P.C), P.d, P.pairs) for P in parts]
+    assert not views[0].C.flags.c_contiguous
+    slow = views[0].intersect(*views[1:])
+    assert fast.pairs == slow.pairs == 6
+    np.testing.assert_array_equal(fast.C, slow.C)
+    np.testing.assert_array_equal(fast.d, slow.d)
+    np.testing.assert_array_equal(fast.C[6:12], -fast.C[:6])
+
+
 def test_polyhedron_pairs_are_checked_and_kept_by_intersect_and_select():
     from drake_lmpc.mpc import Polyhedron
     from drake_lmpc.mpc.constraints import paired_rows

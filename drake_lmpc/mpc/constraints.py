@@ -20,6 +20,7 @@ from dataclasses import dataclass, fields
 from functools import cache
 
 import numpy as np
+from numba import njit
 
 __all__ = ["ConstraintSet", "Polyhedron", "intersection", "paired_rows", "recoverable"]
 
@@ -127,6 +128,11 @@ class Polyhedron:
             if o.C.shape[1] != n:
                 raise ValueError(f"cannot intersect polyhedra of dimension {n} and {o.dim}")
         parts = (self, *others)
+        if all(P.C.flags.c_contiguous and P.d.flags.c_contiguous for P in parts):
+            # one compiled pass (the analyzer intersects every tick)
+            Cs = tuple(P.C for P in parts)
+            C, d, pairs = _stacked(Cs, tuple(P.d for P in parts), tuple(P.pairs for P in parts))
+            return Polyhedron._of_valid(C, d, pairs)
         # np.concatenate, not np.vstack: the same rows without vstack's Python-level wrapper
         C = np.concatenate([P.C for P in parts])
         d = np.concatenate([P.d for P in parts])
@@ -157,6 +163,34 @@ class Polyhedron:
 
     def contains(self, y, tol: float = 1e-9) -> bool:
         return self.violation(y) <= tol
+
+
+@njit(cache=True)
+def _stacked(Cs, ds, pairs):
+    """The rows of :meth:`Polyhedron.intersect` in its order — every part's pairs, their
+    negations, then the other rows — and the number of pairs."""
+    n = Cs[0].shape[1]
+    total = 0
+    p_all = 0
+    for i in range(len(Cs)):
+        total += Cs[i].shape[0]
+        p_all += pairs[i]
+    C = np.empty((total, n))
+    d = np.empty(total)
+    r = 0
+    for half in range(2):  # the pairs' first rows, then their negations
+        for i in range(len(Cs)):
+            p = pairs[i]
+            for a in range(half * p, (half + 1) * p):
+                C[r] = Cs[i][a]
+                d[r] = ds[i][a]
+                r += 1
+    for i in range(len(Cs)):
+        for a in range(2 * pairs[i], Cs[i].shape[0]):
+            C[r] = Cs[i][a]
+            d[r] = ds[i][a]
+            r += 1
+    return C, d, p_all
 
 
 @cache
