@@ -50,6 +50,7 @@ from pydrake.multibody.tree import (
 )
 from scipy.linalg.lapack import dposv
 
+from drake_lmpc.arrays import equal
 from drake_lmpc.lie import drake_to_thesis
 
 __all__ = [
@@ -322,7 +323,7 @@ class PandaKinematics:
         q = np.asarray(q, dtype=float)
         if q.shape != (NQ,):
             raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
-        if not (q == self._q).all():  # a ufunc: cheaper than np.array_equal, same answer here
+        if not equal(q, self._q):  # compiled: cheaper than np.array_equal, same answer
             self.plant.SetPositions(self._context, self.model.model_instance, q)
             self._q[:] = q
 
@@ -427,7 +428,7 @@ class PandaDynamics:
     def _kinematics(self, q: np.ndarray) -> None:
         """Positions into the context and the EE pose/Jacobian, unless ``q`` is unchanged
         (several blocks of one tick ask about the same state)."""
-        if not (q == self._q).all():  # a ufunc: cheaper than np.array_equal, same answer here
+        if not equal(q, self._q):  # compiled: cheaper than np.array_equal, same answer
             self.plant.SetPositions(self._context, q)
             self._q = q.copy()
             self._qd = None
@@ -459,7 +460,7 @@ class PandaDynamics:
         if q.shape != (NQ,) or qd.shape != (NQ,):
             raise ValueError(f"q and qd must have shape ({NQ},), got {q.shape}, {qd.shape}")
         self._kinematics(q)
-        if self._snap is not None and (qd == self._qd).all():
+        if self._snap is not None and equal(qd, self._qd):
             return self._snap
         plant, ctx = self.plant, self._context
         plant.SetVelocities(ctx, qd)

@@ -43,6 +43,29 @@ def test_lazily_retracted_horizon_matches_the_retracted_poses():
         Horizon(times, None, twists, acc, jerks)
 
 
+def test_compiled_predicates_agree_with_numpy():
+    """``all_finite`` and ``equal`` answer as ``np.isfinite(a).all()`` and
+    ``np.array_equal(a, b)`` on vectors, strided views and matrices (NaN equals nothing)."""
+    from drake_lmpc.arrays import all_finite, equal
+
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=14)
+    cases = [a, a[::2], a.reshape(2, 7), a.reshape(2, 7).T, a[:0]]
+    for x in cases:
+        assert all_finite(x) == bool(np.isfinite(x).all())
+        assert equal(x, x.copy())
+        if x.size > 1:
+            assert not equal(x, x[:1])
+    for bad in (np.nan, np.inf, -np.inf):
+        b = a.copy()
+        b[5] = bad
+        assert not all_finite(b) and not all_finite(b.reshape(7, 2))
+        assert equal(b, b.copy()) is np.array_equal(b, b.copy())  # NaN: False; inf: True
+    c = a.copy()
+    c[-1] += 1e-15 * abs(c[-1]) + 1e-300
+    assert not equal(a, c) and not equal(a, a.reshape(2, 7))
+
+
 def test_is_pose_matrix_rejects_what_as_pose_rejects():
     rng = np.random.default_rng(4)
     X = _random_pose(rng)

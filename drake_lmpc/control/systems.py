@@ -16,6 +16,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from .. import lie
+from ..arrays import all_finite
 from ..robot import NQ, PandaDynamics
 from .tsid import TsidConfig, TsidSolver
 
@@ -93,11 +94,9 @@ class TSIDController(LeafSystem):
         X_ref = pose_port.Eval(context).GetAsMatrix4()
         v_ref = twist_port.Eval(context)
         a_ref = acc_port.Eval(context)
-        state_ok = np.isfinite(x).all()
+        state_ok = all_finite(x)
         # a RigidTransform is only checked on construction in debug builds of Drake
-        refs_ok = (
-            lie.is_pose_matrix(X_ref) and np.isfinite(v_ref).all() and np.isfinite(a_ref).all()
-        )
+        refs_ok = lie.is_pose_matrix(X_ref) and all_finite(v_ref) and all_finite(a_ref)
         if not state_ok:
             # nothing to compute a torque from: hold the last one (it is within limits)
             status[0], status[1], status[4] = 0.0, status[1] + 1, status[4] + 1

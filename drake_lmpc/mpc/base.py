@@ -7,6 +7,7 @@ from functools import cache
 import numpy as np
 from numba import njit
 
+from ..arrays import all_finite
 from .condensed import Channel, CondensedQp, _binding_mask, reach_arguments
 from .config import MpcConfig
 from .constraints import ConstraintSet, Polyhedron
@@ -320,6 +321,6 @@ def finite_vector(name: str, value, n: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.shape != (n,):
         raise ValueError(f"{name} must be a {n}-vector, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..arrays import equal
 from .constraints import Polyhedron
 
 __all__ = ["GAUSS_LEGENDRE_3", "Channel", "CondensedQp", "prediction_matrices"]
@@ -230,7 +231,7 @@ class CondensedQp:
         if ch.kind == "state":
             # B̂ x0 once per solve: pose and twist rows both need it
             memo = self._free_states
-            if memo is None or memo[0] is not self.B_hat or not (memo[1] == x0).all():
+            if memo is None or memo[0] is not self.B_hat or not equal(memo[1], x0):
                 x0 = np.array(x0, dtype=float)
                 memo = self._free_states = (
                     self.B_hat,

@@ -21,6 +21,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from .. import lie
+from ..arrays import all_finite
 from .acceleration import AccelerationMPC
 from .constraints import ConstraintSet
 from .horizon import Horizon
@@ -163,7 +164,7 @@ class TangentSpaceMPC(LeafSystem):
         X = _valid_pose(pose_port.Eval(context))
         v = twist_port.Eval(context)
         Xt = _valid_pose(target_port.Eval(context))
-        if X is None or Xt is None or not np.isfinite(v).all():
+        if X is None or Xt is None or not all_finite(v):
             return None
         constraints = None
         if self._constraints_port.HasValue(context):

@@ -32,6 +32,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from ..arrays import all_finite
 from ..mpc.constraints import ConstraintSet, intersection
 from ..robot import NQ, PandaDynamics
 from .base import ConstraintSource, Measurement
@@ -112,7 +113,7 @@ class WorkspaceAnalyzer(LeafSystem):
         counts = None  # copied from the context the first time one is counted
         if self.max_humans and self._humans_port.HasValue(context):
             h = self._humans_port.Eval(context)
-            if np.isfinite(h).all():
+            if all_finite(h):
                 discrete_state.set_value(self._humans, h)
             else:
                 counts = context.get_discrete_state(self._counts).get_value().copy()
@@ -159,7 +160,7 @@ class WorkspaceAnalyzer(LeafSystem):
         when it is not finite or not connected."""
         if self.max_humans and self._humans_port.HasValue(context):
             h = self._humans_port.Eval(context)
-            if np.isfinite(h).all():
+            if all_finite(h):
                 return np.array(h, dtype=float).reshape(-1, 3)
         return context.get_discrete_state(self._humans).get_value().reshape(-1, 3)
 
