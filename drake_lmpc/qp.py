@@ -271,9 +271,7 @@ class DaqpQp:
         t0 = time.perf_counter()
         m = G.shape[0]
         H, G, f = _float64(H), _float64(G), _float64(f)
-        # ufuncs, not np.clip: this runs twice per control tick
-        hi = np.maximum(np.minimum(hi, _INF), -_INF, dtype=np.float64)
-        lo = np.maximum(np.minimum(lo, _INF), -_INF, dtype=np.float64)
+        lo, hi = _clamped(_float64(lo), _float64(hi))  # DAQP takes ±1e20 for "none"
         if self._persistent:
             warm = guess is not None
             x, exitflag = self._solve_model(H, f, G, hi, lo, warm)
@@ -296,6 +294,14 @@ class DaqpQp:
             self._model = None  # the next solve starts from a fresh workspace
             return QpResult(None, False, status, dt)
         return QpResult(np.array(x, dtype=float), True, "ok", dt)
+
+
+@njit(cache=True)
+def _clamped(lo, hi):
+    """Copies of ``lo`` and ``hi`` within ±_INF (an infinite bound becomes ±1e20)."""
+    lo_c = np.minimum(np.maximum(lo, -_INF), _INF)
+    hi_c = np.minimum(np.maximum(hi, -_INF), _INF)
+    return lo_c, hi_c
 
 
 def _float64(a) -> np.ndarray:
