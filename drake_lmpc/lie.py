@@ -71,6 +71,7 @@ _SMALL_Q = 0.1
 ORTHONORMAL_TOL = 1e-6
 
 _I3 = np.eye(3)
+_SWAP_HALVES = np.array([3, 4, 5, 0, 1, 2])  # [angular; linear] ↔ [linear; angular]
 _I6 = np.eye(6)
 
 
@@ -611,7 +612,7 @@ def drake_to_thesis(M) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     if M.shape[0] != 6:
         raise ValueError(f"expected 6 rows ([angular; linear]), got shape {M.shape}")
-    return np.concatenate((M[3:], M[:3]), axis=0)
+    return M[_SWAP_HALVES]  # one gather (a copy), not two slices and a concatenate
 
 
 def thesis_to_drake(M) -> np.ndarray:
@@ -619,7 +620,7 @@ def thesis_to_drake(M) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     if M.shape[0] != 6:
         raise ValueError(f"expected 6 rows ([linear; angular]), got shape {M.shape}")
-    return np.concatenate((M[3:], M[:3]), axis=0)
+    return M[_SWAP_HALVES]
 
 
 def spatial_velocity_to_twist(V: SpatialVelocity) -> np.ndarray:
