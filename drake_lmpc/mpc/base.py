@@ -49,6 +49,7 @@ class CondensedMpc:
         self._weights = None
         self._shift_cache: dict = {}
         self._box_bounds: dict | None = None
+        self._dims: dict | None = None  # each constrained variable's dimension
 
     # ------------------------------------------------------------- overridable pieces
     def _weight_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,15 +103,20 @@ class CondensedMpc:
             raise TypeError(
                 f"constraints must be a ConstraintSet, got {type(constraints).__name__}"
             )
+        dims = self._dims
+        if dims is None:  # each variable's dimension, once
+            dims = self._dims = {
+                name: len(range(self.nx)[ch.rows]) if ch.kind == "state" else self.nu
+                for name, ch in self.channels.items()
+            }
         for name, sets in constraints.items():
-            ch = self.channels.get(name)
-            if ch is None:
+            dim = dims.get(name)
+            if dim is None:
                 raise ValueError(
                     f"this MPC has no variable {name!r}; it constrains {sorted(self.channels)}"
                 )
-            dim = len(range(self.nx)[ch.rows]) if ch.kind == "state" else self.nu
             for P in sets if isinstance(sets, tuple) else (sets,):
-                if P.dim != dim:
+                if P.C.shape[1] != dim:
                     raise ValueError(f"constraint on {name!r} must be {dim}-D, got {P.dim}-D")
 
     # ------------------------------------------------------------- warm start
