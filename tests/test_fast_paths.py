@@ -384,6 +384,20 @@ def test_intersection_stacks_what_pairwise_intersect_stacks():
     assert stacked.velocity is None and intersection([]) == ConstraintSet()
 
 
+def test_constraint_sets_of_checked_parts_equal_validated_ones():
+    """``ConstraintSet._of_valid`` (the sources' and intersection's constructor) builds
+    the set the validating constructor does: the same fields, in field order."""
+    from drake_lmpc.mpc import ConstraintSet, Polyhedron
+
+    P = Polyhedron.box(-np.ones(6), np.ones(6))
+    steps = (P, P)
+    for kw in ({}, {"twist": P}, {"jerk": P, "pose": steps}):
+        fast, checked = ConstraintSet._of_valid(**kw), ConstraintSet(**kw)
+        assert fast == checked and hash(fast) == hash(checked)
+        assert list(vars(fast)) == list(vars(checked))
+        assert fast.items() == checked.items()
+
+
 def test_compiled_intersect_stacks_rows_in_the_pair_order():
     """``Polyhedron.intersect`` of contiguous parts (the compiled pass) gives the rows of
     the numpy path (non-contiguous parts): pairs of every part, negations, the rest."""

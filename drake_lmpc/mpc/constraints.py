@@ -240,6 +240,16 @@ class ConstraintSet:
                 f"got {type(value).__name__}"
             )
 
+    @classmethod
+    def _of_valid(cls, **sets) -> ConstraintSet:
+        """A set of polyhedra (or per-step tuples of them) already checked (a source's
+        own rows, or the parts of other sets): no per-field checks."""
+        out = object.__new__(cls)
+        fields_ = out.__dict__
+        fields_.update(_NO_SETS)  # every field, in order, then the given ones in place
+        fields_.update(sets)
+        return out
+
     def items(self) -> list:
         """``(name, sets)`` for every variable that has a constraint, in field order."""
         return [(name, value) for name, value in self.__dict__.items() if value is not None]
@@ -270,6 +280,7 @@ class ConstraintSet:
 
 
 _VARIABLES = tuple(f.name for f in fields(ConstraintSet))
+_NO_SETS = dict.fromkeys(_VARIABLES)
 
 
 def intersection(sets) -> ConstraintSet:
@@ -292,7 +303,7 @@ def intersection(sets) -> ConstraintSet:
             merged[name] = values[0].intersect(*values[1:])
         else:
             tupled.append(name)
-    out = ConstraintSet(**merged)
+    out = ConstraintSet._of_valid(**merged)  # the parts of checked sets
     for name in tupled:  # rare (a relaxed per-step set): the pairwise rule
         for c in sets:
             if getattr(c, name) is not None:

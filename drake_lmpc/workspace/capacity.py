@@ -287,7 +287,7 @@ class TwistCapacity:
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         P = _hrep(self.translation_only, m.J, self._hi, None, self.tol, self._positive)
-        return ConstraintSet(twist=P)
+        return ConstraintSet._of_valid(twist=P)
 
 
 @dataclass(frozen=True, eq=False)
@@ -368,7 +368,7 @@ class AccelerationCapacity:
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self.limits.qdd_max
         P = _hrep(self.translation_only, m.J, hi, self.bias(m), self.tol, self._positive)
-        return ConstraintSet(acceleration=P)
+        return ConstraintSet._of_valid(acceleration=P)
 
 
 @dataclass(frozen=True, eq=False)
@@ -391,4 +391,4 @@ class JerkCapacity:
     def constraints(self, m: Measurement) -> ConstraintSet:
         hi = self.limits.qddd_max
         P = _hrep(self.translation_only, m.J, hi, None, self.tol, self._positive)
-        return ConstraintSet(jerk=P)
+        return ConstraintSet._of_valid(jerk=P)

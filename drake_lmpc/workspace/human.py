@@ -132,4 +132,5 @@ class HumanVelocityModulation:
         if math.isnan(d):
             raise ValueError("HumanVelocityModulation: the distance to the nearest human is NaN")
         b = self.bound(d)  # V_m, V_M are checked positive and finite, and so is b
-        return ConstraintSet(twist=Polyhedron._of_valid(_BOX_ROWS, np.concatenate((b, b)), 6))
+        P = Polyhedron._of_valid(_BOX_ROWS, np.concatenate((b, b)), 6)
+        return ConstraintSet._of_valid(twist=P)

@@ -151,7 +151,8 @@ class ReachableSet:
         if isinstance(q, np.ndarray) and q.shape == self.q_lo.shape and q.dtype == np.float64:
             ok, half, mid = _reachable_box(q, self.q_lo, self.q_hi)
             if ok:  # every width finite and > 0: the box as half-widths about its middle
-                return ConstraintSet(pose=_box_capacity(m.J, half, mid, None, self.tol))
+                P = _box_capacity(m.J, half, mid, None, self.tol)
+                return ConstraintSet._of_valid(pose=P)
         lo, hi = reachable_interval(q, self.q_lo, self.q_hi)
         return ConstraintSet(pose=capacity_polyhedron(m.J, lo, hi, tol=self.tol))
 

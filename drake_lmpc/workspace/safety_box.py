@@ -45,7 +45,8 @@ class SafetyBox:
         # one sum is finite only if every entry is; the rows are then valid as they are
         if not math.isfinite(C.sum() + d.sum()):
             raise ValueError(f"SafetyBox: the measured pose is not finite: {m.X.tolist()}")
-        return ConstraintSet(pose=Polyhedron._of_valid(C, d, 3))  # [R0; −R0]: three pairs
+        # [R0; −R0]: three pairs
+        return ConstraintSet._of_valid(pose=Polyhedron._of_valid(C, d, 3))
 
 
 @njit(cache=True)

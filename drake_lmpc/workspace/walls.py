@@ -59,7 +59,7 @@ class VirtualWall:
         C, d = _wall_row(m.X, self.normal, self.offset)
         if not math.isfinite(C.sum() + d[0]):  # one sum is finite only if every entry is
             raise ValueError(f"VirtualWall: the measured pose is not finite: {m.X.tolist()}")
-        return ConstraintSet(pose=Polyhedron._of_valid(C, d))
+        return ConstraintSet._of_valid(pose=Polyhedron._of_valid(C, d))
 
 
 @njit(cache=True)
