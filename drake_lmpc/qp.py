@@ -210,7 +210,10 @@ class DaqpQp:
     def _setup(self, H, f, G, hi, lo):
         import daqp
 
-        self._Ri = _cholesky_coordinates(H) if not H.flags.writeable else None
+        if H.flags.writeable:
+            self._Ri = None
+        elif self._Ri is None or H is not self._H:  # the same constant H keeps its factor
+            self._Ri = _cholesky_coordinates(H)
         if self._Ri is not None:  # DAQP gets I, L⁻¹f and G L⁻ᵀ
             Hs, f, Gs = np.eye(H.shape[0]), self._Ri.T @ f, G @ self._Ri
         else:
