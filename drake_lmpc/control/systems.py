@@ -156,19 +156,19 @@ class EndEffectorSensor(LeafSystem):
     def __init__(self, dynamics: PandaDynamics | None = None):
         super().__init__()
         self.kin = dynamics if dynamics is not None else PandaDynamics()
-        self.DeclareVectorInputPort("state", 2 * NQ)
+        self._state_port = self.DeclareVectorInputPort("state", 2 * NQ)
         self.DeclareAbstractOutputPort(
             "ee_pose", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose
         )
         self.DeclareVectorOutputPort("ee_twist", 6, self._calc_twist)
 
     def _calc_pose(self, context, output):
-        x = self.get_input_port(0).Eval(context)
+        x = self._state_port.Eval(context)  # the port object, not a lookup per call
         X, _ = self.kin.ee_pose_and_jacobian(x[:NQ])
         output.get_mutable_value().SetFromIsometry3(X)  # in place (see TangentSpaceMPC)
 
     def _calc_twist(self, context, output: BasicVector):
-        x = self.get_input_port(0).Eval(context)
+        x = self._state_port.Eval(context)
         _, J = self.kin.ee_pose_and_jacobian(x[:NQ])
         output.SetFromVector(J @ x[NQ:])
 
@@ -195,9 +195,11 @@ class DiffIKController(LeafSystem):
         self.config = config if config is not None else DiffIkConfig()
         self.solver = DiffIkSolver(self.config)
         self.kin = dynamics if dynamics is not None else PandaDynamics()
-        self.DeclareVectorInputPort("state", 2 * NQ)
-        self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform()))
-        self.DeclareVectorInputPort("desired_twist", 6)
+        self._inputs = (
+            self.DeclareVectorInputPort("state", 2 * NQ),
+            self.DeclareAbstractInputPort("desired_pose", AbstractValue.Make(RigidTransform())),
+            self.DeclareVectorInputPort("desired_twist", 6),
+        )
         n = len(DIFFIK_STATUS_FIELDS)
         self._n = n
         self._state = self.DeclareDiscreteState(2 * NQ + n)
@@ -218,9 +220,10 @@ class DiffIKController(LeafSystem):
     def _update(self, context, discrete_state):
         out = context.get_discrete_state(self._state).get_value().copy()
         q_des, qd_prev, status = out[:NQ], out[NQ : 2 * NQ], out[2 * NQ :]
-        x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
-        X_ref = self.get_input_port(1).Eval(context).GetAsMatrix4()
-        v_ref = np.asarray(self.get_input_port(2).Eval(context), dtype=float)
+        state_port, pose_port, twist_port = self._inputs
+        x = np.asarray(state_port.Eval(context), dtype=float)
+        X_ref = pose_port.Eval(context).GetAsMatrix4()
+        v_ref = np.asarray(twist_port.Eval(context), dtype=float)
         if np.isfinite(x).all() and np.isfinite(X_ref).all() and np.isfinite(v_ref).all():
             q = x[:NQ]
             X, J = self.kin.ee_pose_and_jacobian(q)
