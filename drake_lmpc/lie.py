@@ -612,7 +612,7 @@ def drake_to_thesis(M) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     if M.shape[0] != 6:
         raise ValueError(f"expected 6 rows ([angular; linear]), got shape {M.shape}")
-    return M[_SWAP_HALVES]  # one gather (a copy), not two slices and a concatenate
+    return M.take(_SWAP_HALVES, axis=0)  # one gather (a copy), not slices and a concatenate
 
 
 def thesis_to_drake(M) -> np.ndarray:
@@ -620,7 +620,7 @@ def thesis_to_drake(M) -> np.ndarray:
     M = np.asarray(M, dtype=float)
     if M.shape[0] != 6:
         raise ValueError(f"expected 6 rows ([linear; angular]), got shape {M.shape}")
-    return M[_SWAP_HALVES]
+    return M.take(_SWAP_HALVES, axis=0)
 
 
 def spatial_velocity_to_twist(V: SpatialVelocity) -> np.ndarray:
