@@ -91,6 +91,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ..arrays import all_finite
 from ..linalg import cholesky, lower_inverse
 
 __all__ = [
@@ -120,7 +121,7 @@ def _as_array(value, name: str, *ndims: int) -> np.ndarray:
         raise ValueError(f"{name} must be a numeric array: {exc}") from None
     if a.ndim not in ndims:
         raise ValueError(f"{name} must be {' or '.join(map(str, ndims))}-D, got shape {a.shape}")
-    if not np.isfinite(a).all():
+    if not all_finite(a):
         raise ValueError(f"{name} has non-finite entries")
     return a
 
