@@ -574,3 +574,9 @@ def test_family_rows_of_a_symmetric_box_equal_those_of_its_bounds(kin):
             C0, d0 = family._hrep_valid(-half, half, b)
             assert C is C0
             np.testing.assert_allclose(d, d0, rtol=0, atol=1e-15)
+            # and the set of hrep (the generators' own path), about the origin and a middle
+            for mid in (np.zeros(7), rng.normal(size=7)):
+                C1, d1 = family._box_rows(half, mid, b)
+                C2, d2 = family.hrep(mid - half, mid + half, b)
+                rows = np.column_stack([C1, d1])
+                assert same_rows(rows, np.column_stack([C2, d2]), 1e-12)

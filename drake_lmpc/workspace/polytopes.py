@@ -705,10 +705,12 @@ class ZonotopeFamily:
     def _box_rows(self, half: np.ndarray, mid: np.ndarray | None, b=None):
         """:meth:`_hrep_valid` for the box of half-widths ``half`` > 0 around ``mid``
         (None: the origin, a symmetric box)."""
+        if self._NA is None and b is None:  # full-dimensional, no bias: one compiled call
+            return self._C, _box_offsets(
+                self._FA, self._absFA, half, _NO_MID if mid is None else mid
+            )
         width = self._absFA @ half
         if mid is None and b is None:
-            if self._NA is None:
-                return self._C, np.concatenate((width, width))
             zero = np.zeros(self._NA.shape[0])
             return self._C, np.concatenate((width, zero, width, zero))
         u_c = self._FA @ mid if mid is not None else np.zeros(width.shape[0])
@@ -720,6 +722,27 @@ class ZonotopeFamily:
         if b is not None:
             n_c = n_c + self._N @ b
         return self._C, np.concatenate((u_c + width, n_c, width - u_c, -n_c))
+
+
+_NO_MID = np.zeros(0)  # a symmetric box of _box_offsets
+
+
+@njit(cache=True)
+def _box_offsets(FA, absFA, half, mid):
+    """``[F A mid + |F A| half; |F A| half − F A mid]`` (``mid`` empty: the origin), the
+    offsets of a full-dimensional family's rows [F; −F] for the box around ``mid``."""
+    f, n = FA.shape
+    d = np.empty(2 * f)
+    for i in range(f):
+        w = 0.0
+        c = 0.0
+        for j in range(n):
+            w += absFA[i, j] * half[j]
+            if mid.shape[0]:
+                c += FA[i, j] * mid[j]
+        d[i] = c + w
+        d[f + i] = w - c
+    return d
 
 
 def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:
