@@ -74,6 +74,15 @@ def test_desired_acceleration_is_the_pd_law():
     e = np.array([0.01, 0, 0, 0, 0, 0.02])
     expected = 150.0 * e + 24.5 * (0 - v) + lie.Ad(lie.se3_exp(e)) @ a_ref
     np.testing.assert_allclose(got, expected, atol=1e-12)
+    # a reference twist (moved from X_ref to X by Ad) and per-component gains
+    rng = np.random.default_rng(2)
+    v_ref, a_ref = rng.normal(size=6), rng.normal(size=6)
+    kp, kd = rng.uniform(50, 200, 6), rng.uniform(5, 30, 6)
+    E = lie.se3_inverse(X) @ X_ref
+    Ad = lie.Ad(E)
+    expected = kp * lie.se3_log(E) + kd * (Ad @ v_ref - v) + Ad @ a_ref
+    got = desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd)
+    np.testing.assert_allclose(got, expected, atol=1e-12)
 
 
 @pytest.mark.parametrize("solver", ["osqp", "daqp"])

@@ -126,16 +126,26 @@ def desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
 
     ``v_ref``/``a_ref`` are body quantities at ``X_ref``; ``Ad(X⁻¹X_ref)`` moves them to X.
     """
+    six = np.ones(6)  # a scalar gain applies to every component
+    vectors = [np.asarray(a, dtype=float) * six for a in (v, v_ref, a_ref, kp, kd)]
     return _desired_acceleration(
-        lie.as_pose(X), v, lie.as_pose(X_ref, "X_ref"), v_ref, a_ref, kp, kd
+        lie.as_pose(X), vectors[0], lie.as_pose(X_ref, "X_ref"), *vectors[1:]
     )
 
 
+@njit(cache=True)
 def _desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
-    """(D.16) on validated 4×4 poses."""
+    """(D.16) on validated 4×4 poses, in one compiled call."""
     E = lie._between(X, X_ref)
     Ad = lie._Ad(E)
-    return kp * lie._se3_log(E) + kd * (Ad @ v_ref - v) + Ad @ a_ref
+    xi = lie._se3_log(E)
+    out = np.empty(6)
+    for i in range(6):
+        s = kp[i] * xi[i] - kd[i] * v[i]
+        for j in range(6):
+            s += Ad[i, j] * (kd[i] * v_ref[j] + a_ref[j])
+        out[i] = s
+    return out
 
 
 @dataclass(frozen=True)
