@@ -242,7 +242,10 @@ class TsidSolver:
         if x is not None:
             # the torque and torque-rate boxes (the first NQ rows) are hardware limits:
             # remove the solver's last ~1e-7 of excess exactly
-            return TsidResult(np.clip(x, lo[:NQ], hi[:NQ]), True, "ok", total, vdot_star)
+            tau = np.minimum(
+                np.maximum(x, lo[:NQ]), hi[:NQ]
+            )  # ufuncs: np.clip's wrapper costs more
+            return TsidResult(tau, True, "ok", total, vdot_star)
         return TsidResult(self.safe_torque(s, tau_prev), False, status, total, vdot_star)
 
 
