@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from numba import njit
 
 from .. import lie
 from .base import CondensedMpc, finite_vector, symmetric_box
@@ -47,7 +48,6 @@ class AccelerationMPC(CondensedMpc):
     def __init__(self, config: MpcConfig | None = None):
         super().__init__(config if config is not None else MpcConfig())
         tau = self.config.step_durations
-        self._tau_col = tau[:, None]
         self._A, self._B = zip(*(double_integrator(t, 6) for t in tau), strict=True)
         c = self.config
         self._boxes = ConstraintSet(
@@ -233,10 +233,8 @@ class AccelerationMPC(CondensedMpc):
         if out.U is None:
             return Horizon.holding(times, X0, v, out.status, out.solve_time)
         self._phi_hint = xi_t[3:].copy()
-        U = out.U.reshape(h, 6)
-        states = np.concatenate((x0[None], self._qp.predict(x0, out.U)))
-        acc = np.concatenate((U, U[-1:]))
-        jerks = (acc[1:] - acc[:-1]) / self._tau_col
+        qp = self._qp
+        states, acc, jerks = _knots(qp.A_hat, qp.B_hat, x0, out.U, self.config.step_durations)
         hz = Horizon(  # retracted X0 exp(ξ_k) (4.50) when the poses are read
             times,
             None,
@@ -254,3 +252,32 @@ class AccelerationMPC(CondensedMpc):
         if phi1 @ phi1 < np.pi**2:
             hz.set_first_delta(states[1, :6])  # δ_0 = log(exp(ξ_1)) = ξ_1: no log needed
         return hz
+
+
+@njit(cache=True)
+def _knots(A_hat, B_hat, x0, U, tau):
+    """The plan at the knots in one compiled call: states [x0; Â U + B̂ x0] (h + 1, 12), the
+    accelerations u_0..u_{h−1} with the last one held (h + 1, 6) and the jerks
+    (u_{k+1} − u_k)/τ_k (h, 6), the last one zero."""
+    h = tau.shape[0]
+    nx = x0.shape[0]
+    nu = U.shape[0] // h
+    states = np.empty((h + 1, nx))
+    states[0] = x0
+    for r in range(h * nx):
+        s = 0.0
+        for j in range(U.shape[0]):
+            s += A_hat[r, j] * U[j]
+        for j in range(nx):
+            s += B_hat[r, j] * x0[j]
+        states[1 + r // nx, r % nx] = s
+    acc = np.empty((h + 1, nu))
+    for k in range(h):
+        for i in range(nu):
+            acc[k, i] = U[k * nu + i]
+    acc[h] = acc[h - 1]
+    jerks = np.empty((h, nu))
+    for k in range(h):
+        for i in range(nu):
+            jerks[k, i] = (acc[k + 1, i] - acc[k, i]) / tau[k]
+    return states, acc, jerks
