@@ -35,6 +35,15 @@ def test_lazily_retracted_horizon_matches_the_retracted_poses():
     for t in np.linspace(-0.1, 0.9, 23):
         np.testing.assert_allclose(lazy.sample_pose(t), eager.sample_pose(t), atol=1e-12)
     np.testing.assert_allclose(lazy.poses, eager.poses, atol=1e-14)
+    # twists and (linear) accelerations: np.interp per component, clamped to the horizon
+    for t in np.linspace(-0.1, 0.9, 23):
+        for got, rows in (
+            (lazy.sample_twist(t), twists),
+            (lazy.sample_acceleration(t, "linear"), acc),
+        ):
+            want = [np.interp(t, times, rows[:, j]) for j in range(6)]
+            np.testing.assert_allclose(got, want, atol=1e-12)
+    np.testing.assert_allclose(lazy.sample_pose(0.0), origin, atol=0)  # ξ_0 = 0: X0 itself
     assert lazy.sample_pose(0.0) is not origin  # the caller's array is neither shared ...
     assert origin.flags.writeable  # ... nor frozen
     with pytest.raises(AttributeError, match="immutable"):

@@ -6,6 +6,7 @@ import bisect
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from pydrake.math import RigidTransform
 
 from .. import lie
@@ -22,6 +23,15 @@ def _lerp_index(times, t: float) -> tuple[int, float]:
         return len(times) - 2, 1.0
     k = bisect.bisect_right(times, t) - 1
     return k, (t - times[k]) / (times[k + 1] - times[k])
+
+
+@njit(cache=True)
+def _lerp_rows(A, k, alpha):
+    """``A[k] + α (A[k+1] − A[k])`` in one call (it runs for every sampled output)."""
+    out = np.empty(A.shape[1])
+    for i in range(A.shape[1]):
+        out[i] = A[k, i] + alpha * (A[k + 1, i] - A[k, i])
+    return out
 
 
 class Horizon:
@@ -52,6 +62,7 @@ class Horizon:
         "_lifted",
         "_deltas",
         "_knots",
+        "_lifted_at_origin",
     )
 
     def __init__(
@@ -104,6 +115,8 @@ class Horizon:
         # δ_k of (4.59), computed when an interval is first sampled
         set_(self, "_deltas", [None] * (n - 1))
         set_(self, "_knots", times.tolist())
+        # ξ_0 = 0 (the acceleration MPC lifts at its first knot): the first pose is X0
+        set_(self, "_lifted_at_origin", lifted is not None and not lifted[0].any())
 
     @classmethod
     def holding(
@@ -145,7 +158,7 @@ class Horizon:
         if self._poses is not None:
             return self._poses[k]
         xi = self._lifted[k]
-        if not xi.any():  # the first knot of a plan lifted at it: X0 itself
+        if k == 0 and self._lifted_at_origin:  # a plan lifted at its first knot: X0 itself
             return self._origin
         return self._origin @ lie._se3_exp(xi)
 
@@ -184,16 +197,14 @@ class Horizon:
     def sample_twist(self, t: float) -> np.ndarray:
         """The twist of :meth:`sample` alone (4.58)."""
         k, alpha = _lerp_index(self._knots, t)
-        return self.twists[k] + alpha * (self.twists[k + 1] - self.twists[k])
+        return _lerp_rows(self.twists, k, alpha)
 
     def sample_acceleration(self, t: float, interpolation: str | None = None) -> np.ndarray:
         """The acceleration of :meth:`sample` alone (``interpolation`` overrides the
         horizon's own ``"hold"``/``"linear"``)."""
         k, alpha = _lerp_index(self._knots, t)
         if (interpolation or self.acceleration_interpolation) == "linear":
-            return self.accelerations[k] + alpha * (
-                self.accelerations[k + 1] - self.accelerations[k]
-            )
+            return _lerp_rows(self.accelerations, k, alpha)
         return self.accelerations[k + 1] if alpha >= 1.0 else self.accelerations[k]
 
     def sample(self, t: float) -> tuple[RigidTransform, np.ndarray, np.ndarray]:
