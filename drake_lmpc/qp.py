@@ -447,7 +447,7 @@ def solve_checked(backends, H, f, G, lo, hi, guess, tol: float):
     Returns ``(x or None, status, total solve time)``.
     """
     total, status = 0.0, "infeasible_bounds"
-    if not (lo <= hi).all():
+    if not _ordered(lo, hi):
         return None, status, total
     for backend in backends:
         if backend is None:
@@ -461,6 +461,15 @@ def solve_checked(backends, H, f, G, lo, hi, guess, tol: float):
                 return r.x, "ok", total
             status = "constraint_violation" if within is not None else "non_finite_solution"
     return None, status, total
+
+
+@njit(cache=True)
+def _ordered(lo, hi) -> bool:
+    """Whether lo <= hi entry by entry (a NaN bound is not)."""
+    for i in range(lo.shape[0]):
+        if not lo[i] <= hi[i]:
+            return False
+    return True
 
 
 @njit(cache=True)

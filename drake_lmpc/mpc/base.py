@@ -217,7 +217,7 @@ class CondensedMpc:
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x
-        if not np.isfinite(U).all():
+        if not all_finite(U):
             return SolveOutcome(None, "non_finite_solution", result.solve_time, np.inf, name)
         violation = _violation(G, U, lo_true, hi_true, scale) if G.shape[0] else 0.0
         if violation > self.config.solver.feasibility_tol:
