@@ -7,7 +7,7 @@ costs a fraction of that, and the loop checks some twenty of them per tick.
 
 from numba import njit
 
-__all__ = ["all_finite", "equal"]
+__all__ = ["all_finite", "all_zero", "equal", "exceeds"]
 
 
 @njit(cache=True)
@@ -29,3 +29,25 @@ def equal(a, b) -> bool:
         if not x[i] == y[i]:
             return False
     return True
+
+
+@njit(cache=True)
+def all_zero(a) -> bool:
+    """Whether every entry of ``a`` is zero (``not a.any()``)."""
+    for v in a.flat:
+        if v != 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def exceeds(C, y, d) -> bool:
+    """Whether ``C y <= d`` fails in some row (``(C @ y > d).any()``, without the
+    temporaries)."""
+    for i in range(C.shape[0]):
+        s = 0.0
+        for j in range(C.shape[1]):
+            s += C[i, j] * y[j]
+        if s > d[i]:
+            return True
+    return False

@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from .arrays import equal
 from .linalg import cholesky, lower_inverse
 
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
@@ -337,8 +338,7 @@ def _changed(new: np.ndarray, old: np.ndarray) -> bool:
     blocks change) is taken as new without comparing its values."""
     if not new.flags.writeable and new.shape == old.shape:
         return new is not old
-    # the ufunc comparison is a fraction of np.array_equal's cost at these sizes
-    return not (new == old).all()
+    return not equal(new, old)  # compiled: no temporary, stops at the first difference
 
 
 def _pattern_csc(M: np.ndarray, mask: np.ndarray):

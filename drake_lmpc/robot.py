@@ -39,6 +39,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
@@ -378,7 +379,9 @@ class DynamicsSnapshot:
     ``M q̈ = τ − b`` (4.1 with f = 0); ``tau_g`` the generalized gravity forces (holding
     torque is ``−tau_g``); ``X`` (4×4) the EE pose; ``v`` its body twist ``[v; ω]``;
     ``J`` the body Jacobian (``v = J q̇``); ``bias`` the body-twist acceleration bias,
-    ``v̇ = J q̈ + bias``.
+    ``v̇ = J q̈ + bias``. The arrays are the model's cached values, shared by every block
+    that asks about the same state: treat them as read-only (``q``, ``qd``, ``v``, ``b``
+    and ``bias`` are).
     """
 
     q: np.ndarray
@@ -431,6 +434,7 @@ class PandaDynamics:
         if not equal(q, self._q):  # compiled: cheaper than np.array_equal, same answer
             self.plant.SetPositions(self._context, q)
             self._q = q.copy()
+            self._q.setflags(write=False)  # shared with the snapshots at q
             self._qd = None
             self._snap = None
             self._X = self._ee.CalcPoseInWorld(self._context).GetAsMatrix4()
@@ -466,20 +470,43 @@ class PandaDynamics:
         plant.SetVelocities(ctx, qd)
         M = plant.CalcMassMatrix(ctx)
         tau_g = plant.CalcGravityGeneralizedForces(ctx)
-        b = plant.CalcBiasTerm(ctx) - tau_g + self.damping * qd
         bias_drake = plant.CalcBiasSpatialAcceleration(
             ctx, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
         ).get_coeffs()
-        J = self._J
-        v = J @ qd
-        bias = drake_to_thesis(bias_drake)
-        w, u = v[3:], v[:3]  # classical → body-twist derivative: minus ω × v
-        bias[0] -= w[1] * u[2] - w[2] * u[1]
-        bias[1] -= w[2] * u[0] - w[0] * u[2]
-        bias[2] -= w[0] * u[1] - w[1] * u[0]
-        self._qd = qd.copy()
-        self._snap = DynamicsSnapshot(q.copy(), qd.copy(), M, b, tau_g, self._X, v, J, bias)
+        terms = _snapshot_terms(
+            self._J, qd, bias_drake, plant.CalcBiasTerm(ctx), tau_g, self.damping
+        )
+        terms.setflags(write=False)  # v, bias and b are views of it, shared with the snapshot
+        qd = terms[19:]
+        self._qd = qd
+        self._snap = DynamicsSnapshot(
+            self._q, qd, M, terms[12:19], tau_g, self._X, terms[:6], self._J, terms[6:12]
+        )
         return self._snap
+
+
+@njit(cache=True)
+def _snapshot_terms(J, qd, bias_drake, Cv, tau_g, damping):
+    """``[v (6); bias (6); b (7); q̇ (7)]`` of :meth:`PandaDynamics.snapshot` in one call:
+    ``v = J q̇``; Drake's ``J̇q̇`` (``[angular; linear]``, the classical acceleration bias)
+    reordered to ``[linear; angular]`` with ``ω × v`` taken off its linear part (the
+    body-twist derivative); ``b = C q̇ − τ_g + D q̇``; and a copy of ``q̇``."""
+    out = np.empty(26)
+    for i in range(6):
+        acc = 0.0
+        for j in range(7):
+            acc += J[i, j] * qd[j]
+        out[i] = acc
+    u0, u1, u2, w0, w1, w2 = out[0], out[1], out[2], out[3], out[4], out[5]
+    out[6] = bias_drake[3] - (w1 * u2 - w2 * u1)
+    out[7] = bias_drake[4] - (w2 * u0 - w0 * u2)
+    out[8] = bias_drake[5] - (w0 * u1 - w1 * u0)
+    for i in range(3):
+        out[9 + i] = bias_drake[i]
+    for j in range(7):
+        out[12 + j] = Cv[j] - tau_g[j] + damping[j] * qd[j]
+        out[19 + j] = qd[j]
+    return out
 
 
 # --------------------------------------------------------------------------- Jacobian algebra

@@ -75,6 +75,60 @@ def test_compiled_predicates_agree_with_numpy():
     assert not equal(a, c) and not equal(a, a.reshape(2, 7))
 
 
+def test_compiled_row_predicates_agree_with_numpy():
+    """``all_zero`` is ``not a.any()`` and ``exceeds(C, y, d)`` is ``(C @ y > d).any()``,
+    NaN included (a NaN row exceeds nothing)."""
+    from drake_lmpc.arrays import all_zero, exceeds
+
+    rng = np.random.default_rng(10)
+    for x in (np.zeros(6), np.zeros((2, 3)), np.eye(3)[1], np.array([0.0, -0.0, 1e-300])):
+        assert all_zero(x) == (not x.any())
+    for _ in range(200):
+        C, y = rng.normal(size=(9, 6)), rng.normal(size=6)
+        d = C @ y + rng.normal(scale=0.5, size=9)
+        assert exceeds(C, y, d) == bool((C @ y > d).any())
+        d[:] = np.nan
+        assert not exceeds(C, y, d)
+
+
+def test_snapshot_terms_are_drakes_quantities_reordered():
+    """The compiled terms of ``PandaDynamics.snapshot`` against Drake's calls combined
+    with numpy: v = J q̇, b = C q̇ − τ_g + D q̇, and the body-twist bias (Drake's J̇q̇ in
+    [linear; angular] minus ω × v on its linear part); the arrays it shares are read-only."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from drake_lmpc.lie import drake_to_thesis
+
+    dyn = PandaDynamics()
+    plant, ctx = dyn.plant, dyn.plant.CreateDefaultContext()
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        q = HOME_Q + rng.uniform(-0.5, 0.5, 7)
+        qd = rng.uniform(-1.0, 1.0, 7)
+        s = dyn.snapshot(q, qd)
+        plant.SetPositions(ctx, q)
+        plant.SetVelocities(ctx, qd)
+        ee, world = dyn.model.ee_frame, plant.world_frame()
+        kv = JacobianWrtVariable.kV
+        J = drake_to_thesis(plant.CalcJacobianSpatialVelocity(ctx, kv, ee, np.zeros(3), world, ee))
+        v = J @ qd
+        bias = drake_to_thesis(
+            plant.CalcBiasSpatialAcceleration(ctx, kv, ee, np.zeros(3), world, ee).get_coeffs()
+        )
+        bias[:3] -= np.cross(v[3:], v[:3])
+        tau_g = plant.CalcGravityGeneralizedForces(ctx)
+        b = plant.CalcBiasTerm(ctx) - tau_g + dyn.damping * qd
+        np.testing.assert_allclose(s.v, v, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s.bias, bias, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s.b, b, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(s.q, q)
+        np.testing.assert_array_equal(s.qd, qd)
+        for name in ("q", "qd", "v", "b", "bias"):
+            assert not getattr(s, name).flags.writeable, name
+        qd[0] += 1.0  # the caller's array stays the caller's
+        assert s.qd[0] != qd[0]
+
+
 def test_is_pose_matrix_rejects_what_as_pose_rejects():
     rng = np.random.default_rng(4)
     X = _random_pose(rng)

@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from .. import lie
+from ..arrays import exceeds
 from .base import CondensedMpc, finite_vector, symmetric_box
 from .condensed import Channel, double_integrator
 from .config import MpcConfig
@@ -142,7 +143,7 @@ class AccelerationMPC(CondensedMpc):
         if c.a_max is None or constraints is None or not isinstance(constraints.twist, Polyhedron):
             return constraints
         P = constraints.twist
-        if not (P.C @ v > P.d).any():  # the measured twist is inside: nothing to relax
+        if not exceeds(P.C, v, P.d):  # the measured twist is inside: nothing to relax
             return constraints
         tau = c.step_durations
         # over the first interval u_0 is within j_max·rate_dt of a_prev: component i can drop

@@ -10,6 +10,7 @@ from numba import njit
 from pydrake.math import RigidTransform
 
 from .. import lie
+from ..arrays import all_zero
 
 __all__ = ["Horizon", "PositionHorizon"]
 
@@ -116,7 +117,7 @@ class Horizon:
         set_(self, "_deltas", [None] * (n - 1))
         set_(self, "_knots", times.tolist())
         # ξ_0 = 0 (the acceleration MPC lifts at its first knot): the first pose is X0
-        set_(self, "_lifted_at_origin", lifted is not None and not lifted[0].any())
+        set_(self, "_lifted_at_origin", lifted is not None and all_zero(lifted[0]))
 
     @classmethod
     def holding(

@@ -41,9 +41,8 @@ class SafetyBox:
         object.__setattr__(self, "upper", hi)
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        C, d = _box_rows(m.X, self.lower, self.upper)
-        # one sum is finite only if every entry is; the rows are then valid as they are
-        if not math.isfinite(C.sum() + d.sum()):
+        C, d, finite = _box_rows(m.X, self.lower, self.upper)
+        if not finite:  # else the rows are valid as they are
             raise ValueError(f"SafetyBox: the measured pose is not finite: {m.X.tolist()}")
         # [R0; −R0]: three pairs
         return ConstraintSet._of_valid(pose=Polyhedron._of_valid(C, d, 3))
@@ -51,13 +50,17 @@ class SafetyBox:
 
 @njit(cache=True)
 def _box_rows(X, lower, upper):
-    """(5.66): ``C = [R0, 0; −R0, 0]`` and ``d = [p_M − p0; p0 − p_m]`` (one compiled call)."""
+    """(5.66): ``C = [R0, 0; −R0, 0]`` and ``d = [p_M − p0; p0 − p_m]``, and whether they
+    are finite (one compiled call)."""
     C = np.zeros((6, 6))
     d = np.empty(6)
+    total = 0.0  # finite only if every entry is
     for i in range(3):
         for j in range(3):
             C[i, j] = X[i, j]
             C[i + 3, j] = -X[i, j]
+            total += X[i, j]
         d[i] = upper[i] - X[i, 3]
         d[i + 3] = X[i, 3] - lower[i]
-    return C, d
+        total += d[i] + d[i + 3]
+    return C, d, math.isfinite(total)

@@ -52,27 +52,30 @@ class VirtualWall:
 
     def row(self, X0) -> tuple[np.ndarray, float]:
         """(5.66): the pose row ``[R0ᵀn, 0]`` and its bound ``c − n·p0``."""
-        C, d = _wall_row(np.asarray(X0, dtype=float), self.normal, self.offset)
+        C, d, _ = _wall_row(np.asarray(X0, dtype=float), self.normal, self.offset)
         return C[0], float(d[0])
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        C, d = _wall_row(m.X, self.normal, self.offset)
-        if not math.isfinite(C.sum() + d[0]):  # one sum is finite only if every entry is
+        C, d, finite = _wall_row(m.X, self.normal, self.offset)
+        if not finite:
             raise ValueError(f"VirtualWall: the measured pose is not finite: {m.X.tolist()}")
         return ConstraintSet._of_valid(pose=Polyhedron._of_valid(C, d))
 
 
 @njit(cache=True)
 def _wall_row(X, n, c):
-    """:meth:`VirtualWall.row` as a (1, 6) row and a (1,) bound, in one compiled call."""
+    """:meth:`VirtualWall.row` as a (1, 6) row and a (1,) bound, and whether both are
+    finite, in one compiled call."""
     C = np.zeros((1, 6))
     d = np.empty(1)
     s = c
+    total = 0.0  # finite only if every entry is
     for j in range(3):
         C[0, j] = X[0, j] * n[0] + X[1, j] * n[1] + X[2, j] * n[2]
+        total += C[0, j]
         s -= n[j] * X[j, 3]
     d[0] = s
-    return C, d
+    return C, d, math.isfinite(total + s)
 
 
 @dataclass(frozen=True, eq=False)
