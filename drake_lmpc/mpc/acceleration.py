@@ -201,7 +201,12 @@ class AccelerationMPC(CondensedMpc):
         v = finite_vector("v", v, 6)
         if a_prev is not None:
             a_prev = finite_vector("a_prev", a_prev, 6)
-        xi_t = lie._se3_log_near(lie._between(X0, Xt), self._phi_hint)  # both validated
+        return self._solve(X0, v, Xt, a_prev, constraints, elapsed, rate_dt)
+
+    def _solve(self, X0, v, Xt, a_prev, constraints, elapsed, rate_dt) -> Horizon:
+        """:meth:`solve` for validated inputs: 4×4 poses, finite 6-vectors (``a_prev``
+        may be None); TangentSpaceMPC checks its input ports itself."""
+        xi_t = lie._se3_log_near(lie._between(X0, Xt), self._phi_hint)
         h = self.config.horizon_steps
         x0 = np.concatenate((np.zeros(6), v))
         X_goal = np.zeros((h, 12))

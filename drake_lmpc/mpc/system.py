@@ -66,11 +66,11 @@ def _standstill(X: np.ndarray, mpc, interpolation: str) -> Horizon:
     return Horizon.holding(mpc.config.knot_times, X, np.zeros(6), "standstill", 0.0, interpolation)
 
 
-def _valid_pose(X: RigidTransform) -> RigidTransform | None:
-    """``X`` if finite with an orthonormal rotation (release builds of Drake do not check
-    what a RigidTransform is built from), else None. The MPC reads a RigidTransform
-    without validating it again."""
-    return X if lie.is_pose_matrix(X.GetAsMatrix4()) else None
+def _valid_pose(X: RigidTransform) -> np.ndarray | None:
+    """``X`` as a 4×4 matrix if finite with an orthonormal rotation (release builds of
+    Drake do not check what a RigidTransform is built from), else None."""
+    M = X.GetAsMatrix4()
+    return M if lie.is_pose_matrix(M) else None
 
 
 class TangentSpaceMPC(LeafSystem):
@@ -176,7 +176,7 @@ class TangentSpaceMPC(LeafSystem):
         status = np.zeros(7)
         status[_T_SOLVE] = context.get_time()
         inputs = self._read_inputs(context)
-        X = inputs[0].GetAsMatrix4() if inputs is not None else np.eye(4)
+        X = inputs[0] if inputs is not None else np.eye(4)
         state.get_mutable_abstract_state(self._horizon_index).set_value(
             _Followed(_standstill(X, self.mpc, self._interp), status[_T_SOLVE])
         )
@@ -202,25 +202,13 @@ class TangentSpaceMPC(LeafSystem):
         if self._uses_acceleration:
             a_prev = self._executed_acceleration(hz_old, age)
             # a_prev was applied one period ago, even after a streak of failed solves
-            hz = self.mpc.solve(
-                X,
-                v,
-                Xt,
-                a_prev=a_prev,
-                constraints=constraints,
-                elapsed=elapsed,
-                rate_dt=self.execution_period,
+            hz = self.mpc._solve(  # the inputs are checked (_read_inputs)
+                X, v, Xt, a_prev, constraints, elapsed, self.execution_period
             )
         else:
             # the rate bound (3.49) is on the command: from the twist being executed
-            hz = self.mpc.solve(
-                X,
-                v,
-                Xt,
-                constraints=constraints,
-                elapsed=elapsed,
-                rate_dt=self.execution_period,
-                v_prev=hz_old.sample_twist(age),
+            hz = self.mpc._solve(
+                X, v, Xt, constraints, elapsed, self.execution_period, hz_old.sample_twist(age)
             )
         status[_SOLVE_TIME] = hz.solve_time
         if hz.ok:

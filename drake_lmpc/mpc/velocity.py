@@ -79,7 +79,13 @@ class VelocityMPC(CondensedMpc):
         X = lie.as_pose(X, "X")
         Xt = lie.as_pose(X_target, "X_target")
         v = finite_vector("v", v, 6)
-        u_prev = v if v_prev is None else finite_vector("v_prev", v_prev, 6)
+        v_prev = None if v_prev is None else finite_vector("v_prev", v_prev, 6)
+        return self._solve(X, v, Xt, constraints, elapsed, rate_dt, v_prev)
+
+    def _solve(self, X, v, Xt, constraints, elapsed, rate_dt, v_prev) -> Horizon:
+        """:meth:`solve` for validated inputs: 4×4 poses, finite 6-vectors (``v_prev``
+        may be None); TangentSpaceMPC checks its input ports itself."""
+        u_prev = v if v_prev is None else v_prev
         h = self.config.horizon_steps
         tau = self.config.step_durations
         xi0 = lie._se3_log_near(lie._between(Xt, X), self._phi_hint)  # both validated
