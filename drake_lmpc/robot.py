@@ -457,6 +457,14 @@ class PandaDynamics:
         self._kinematics(q)
         return self._X, self._J
 
+    def ee_kinematics(self, q, qd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(X_WE as 4×4, body Jacobian, body twist J q̇)`` at ``(q, q̇)``; the twist is the
+        snapshot's when one was taken at this state, so the blocks of one tick share it."""
+        X, J = self.ee_pose_and_jacobian(q)
+        if self._snap is not None and equal(qd, self._qd):
+            return X, J, self._snap.v
+        return X, J, J @ np.asarray(qd, dtype=float)
+
     def snapshot(self, q, qd) -> DynamicsSnapshot:
         """The :class:`DynamicsSnapshot` at ``(q, q̇)`` (the last one again if unchanged)."""
         q = np.asarray(q, dtype=float)

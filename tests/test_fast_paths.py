@@ -129,6 +129,22 @@ def test_snapshot_terms_are_drakes_quantities_reordered():
         assert s.qd[0] != qd[0]
 
 
+def test_ee_kinematics_shares_the_snapshots_twist():
+    """``PandaDynamics.ee_kinematics`` gives (X, J, J q̇) before any snapshot, the
+    snapshot's own twist at its state, and a fresh product at another q̇."""
+    dyn = PandaDynamics()
+    rng = np.random.default_rng(13)
+    q, qd = HOME_Q + rng.uniform(-0.3, 0.3, 7), rng.uniform(-1.0, 1.0, 7)
+    X, J, v = dyn.ee_kinematics(q, qd)
+    np.testing.assert_allclose(v, J @ qd, rtol=1e-14, atol=1e-14)
+    s = dyn.snapshot(q, qd)
+    assert dyn.ee_kinematics(q.copy(), qd.copy())[2] is s.v
+    qd2 = qd + 0.1
+    v2 = dyn.ee_kinematics(q, qd2)[2]
+    np.testing.assert_allclose(v2, s.J @ qd2, rtol=1e-14, atol=1e-14)
+    np.testing.assert_array_equal(dyn.ee_kinematics(q, qd2)[0], s.X)
+
+
 def test_is_pose_matrix_rejects_what_as_pose_rejects():
     rng = np.random.default_rng(4)
     X = _random_pose(rng)

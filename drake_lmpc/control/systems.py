@@ -169,8 +169,7 @@ class EndEffectorSensor(LeafSystem):
 
     def _calc_twist(self, context, output: BasicVector):
         x = self._state_port.Eval(context)
-        _, J = self.kin.ee_pose_and_jacobian(x[:NQ])
-        output.SetFromVector(J @ x[NQ:])
+        output.SetFromVector(self.kin.ee_kinematics(x[:NQ], x[NQ:])[2])
 
 
 #: Entries of ``DiffIKController``'s ``status`` port.

@@ -279,7 +279,9 @@ class CondensedQp:
                 if P.dim != dim:
                     raise ValueError(f"constraint on {name!r} step {k} must be {dim}-D")
                 every = np.ones((1, P.num_facets), dtype=bool)
-                blocks.append(_mapped_rows(P.C, P.d, P.pairs, M[k : k + 1], c[k : k + 1], every))
+                blocks.append(
+                    _split(_mapped_rows(P.C, P.d, P.pairs, M[k : k + 1], c[k : k + 1], every))
+                )
             return tuple(np.concatenate(part) for part in zip(*blocks, strict=True))
         P: Polyhedron = sets
         if P.dim != dim:
@@ -293,7 +295,7 @@ class CondensedQp:
                 f"constraint on {name!r}: keep must be ({P.num_facets},) or "
                 f"({n_steps}, {P.num_facets}), got {keep.shape}"
             )
-        return _mapped_rows(P.C, P.d, P.pairs, M, c, keep)
+        return _split(_mapped_rows(P.C, P.d, P.pairs, M, c, keep))
 
     def box_rows(self, boxes, x0, u_prev=None, first_rate_dt=None, implied=None):
         """The :meth:`rows` of every polyhedron of ``boxes`` (the configuration's fixed
@@ -379,7 +381,7 @@ class CondensedQp:
                 f"got {W.shape}"
             )
         c = self._offsets(name, x0, u_prev, dt0)
-        return _binding_rows(P.C, P.d, P.pairs, M, c, *reach_arguments(bounds, W))
+        return _split(_binding_rows(P.C, P.d, P.pairs, M, c, *reach_arguments(bounds, W)), False)
 
     def constraints(self, items, x0, u_prev=None, first_rate_dt: float | None = None):
         """Stack every ``(name, sets)`` or ``(name, sets, keep)`` (see :meth:`rows`) into
@@ -426,7 +428,8 @@ def _two_sided(P: Polyhedron):
 
 @njit(cache=True)
 def _mapped_rows(C, d, pairs, M, c, keep):
-    """``(G, lo, hi, scale)`` of :meth:`CondensedQp.rows` for one polyhedron ``C y <= d``
+    """``[G | lo | hi | scale]`` (:func:`_split`) of :meth:`CondensedQp.rows` for one
+    polyhedron ``C y <= d``
     with ``pairs`` two-sided rows, at the steps of ``M`` (n_steps, dim, h·nu) and ``c``
     (n_steps, dim), keeping the rows that ``keep`` (1 or n_steps, rows) marks at each step
     (a pair when either of its rows is marked) and that have a finite bound. Step-major,
@@ -453,10 +456,8 @@ def _mapped_rows(C, d, pairs, M, c, keep):
             if marked and (math.isfinite(up[r]) or math.isfinite(low[r])):
                 use[k, r] = True
                 count += 1
-    G = np.zeros((count, width))
-    lo = np.empty(count)
-    hi = np.empty(count)
-    scale = np.empty(count)
+    # one array [G | lo | hi | scale]: each array a compiled call returns costs a boxing
+    out = np.zeros((count, width + 3))
     row = 0
     for k in range(n_steps):
         for r in range(n_two):
@@ -469,20 +470,20 @@ def _mapped_rows(C, d, pairs, M, c, keep):
                 if a != 0.0:
                     off += a * c[k, j]
                     for col in range(width):
-                        G[row, col] += a * M[k, j, col]
+                        out[row, col] += a * M[k, j, col]
             norm = 0.0
             for col in range(width):
-                norm += G[row, col] * G[row, col]
+                norm += out[row, col] * out[row, col]
             norm = math.sqrt(norm)
             if norm == 0.0:
                 norm = 1.0
             for col in range(width):
-                G[row, col] /= norm
-            lo[row] = (low[r] - off) / norm
-            hi[row] = (up[r] - off) / norm
-            scale[row] = norm
+                out[row, col] /= norm
+            out[row, width] = (low[r] - off) / norm
+            out[row, width + 1] = (up[r] - off) / norm
+            out[row, width + 2] = norm
             row += 1
-    return G, lo, hi, scale
+    return out
 
 
 # empty, so nothing can change them; writable like the enclosures of _enclosures() and read-
@@ -536,6 +537,14 @@ def _binding_mask(C, d, u, lo, box, W):
             keep[k, i] = by_box and reach > slack
             count += keep[k, i]
     return keep, count
+
+
+def _split(out: np.ndarray, contiguous: bool = True):
+    """``(G, lo, hi, scale)`` of a :func:`_mapped_rows` array; ``G`` a view of it unless
+    ``contiguous`` (stacking copies it anyway)."""
+    w = out.shape[1] - 3
+    G = np.ascontiguousarray(out[:, :w]) if contiguous else out[:, :w]
+    return G, out[:, w], out[:, w + 1], out[:, w + 2]
 
 
 @njit(cache=True)

@@ -124,14 +124,19 @@ class Polyhedron:
     def intersect(self, *others: Polyhedron) -> Polyhedron:
         """Row-stacked intersection (5.47–5.50, 5.73–5.76)."""
         n = self.C.shape[1]
-        for o in others:
-            if o.C.shape[1] != n:
-                raise ValueError(f"cannot intersect polyhedra of dimension {n} and {o.dim}")
         parts = (self, *others)
-        if all(P.C.flags.c_contiguous and P.d.flags.c_contiguous for P in parts):
-            # one compiled pass (the analyzer intersects every tick)
-            Cs = tuple(P.C for P in parts)
-            C, d, pairs = _stacked(Cs, tuple(P.d for P in parts), tuple(P.pairs for P in parts))
+        Cs, ds, ps = [], [], []  # one loop (the analyzer intersects every tick)
+        contiguous = True
+        for P in parts:
+            C, d = P.C, P.d
+            if C.shape[1] != n:
+                raise ValueError(f"cannot intersect polyhedra of dimension {n} and {P.dim}")
+            contiguous = contiguous and C.flags.c_contiguous and d.flags.c_contiguous
+            Cs.append(C)
+            ds.append(d)
+            ps.append(P.pairs)
+        if contiguous:  # one compiled pass
+            C, d, pairs = _stacked(tuple(Cs), tuple(ds), tuple(ps))
             return Polyhedron._of_valid(C, d, pairs)
         # np.concatenate, not np.vstack: the same rows without vstack's Python-level wrapper
         C = np.concatenate([P.C for P in parts])

@@ -167,8 +167,8 @@ class WorkspaceAnalyzer(LeafSystem):
     def measurement(self, context) -> Measurement:
         x = np.asarray(self._state_port.Eval(context), dtype=float)
         q, qd = x[:NQ], x[NQ:]
-        X, J = self.kin.ee_pose_and_jacobian(q)
-        return Measurement(context.get_time(), q, qd, X, J @ qd, J, self.humans(context))
+        X, J, v = self.kin.ee_kinematics(q, qd)  # the twist the controller has, if it has it
+        return Measurement(context.get_time(), q, qd, X, v, J, self.humans(context))
 
     def active_sources(self, context) -> tuple:
         """The sources with the current factors applied (``with_factors``)."""
