@@ -694,6 +694,34 @@ def test_binding_rows_are_the_rows_of_the_binding_mask():
         qp.binding_rows("twist", P, x0, None, None, None, W[:2])
 
 
+def test_integral_cost_reuses_its_matrices_only_for_the_same_weights():
+    """``CondensedQp.integral_cost``: f = F_x x0 − F_t x_t (the compiled term against the
+    numpy products); H is kept for the very same weight arrays and for equal copies of
+    them, and rebuilt for other values or new dynamics."""
+    from drake_lmpc.mpc import AccelerationMPC, MpcConfig
+
+    mpc = AccelerationMPC(MpcConfig())
+    qp = mpc._qp
+    qp.set_dynamics(mpc._A, mpc._B)
+    stage, terminal, R = mpc._weight_vectors()
+    rng = np.random.default_rng(14)
+    x0, Xt = rng.normal(size=qp.nx), rng.normal(size=(qp.h, qp.nx))
+    H, f = qp.integral_cost(x0, Xt, stage, terminal, R, mpc._substep)
+    F_x, F_t = qp._integral
+    np.testing.assert_allclose(f, F_x @ x0 - F_t @ Xt.reshape(-1), rtol=1e-12, atol=1e-12)
+    assert qp.integral_cost(x0, Xt, stage, terminal, R, mpc._substep)[0] is H
+    assert qp.integral_cost(x0, Xt, stage.copy(), terminal, R, mpc._substep)[0] is H
+    H2, _ = qp.integral_cost(x0, Xt, 2.0 * stage, terminal, R, mpc._substep)
+    assert H2 is not H and not np.allclose(H2, H)
+    H3, _ = qp.integral_cost(x0, Xt, stage, terminal, R, mpc._substep)
+    np.testing.assert_array_equal(H3, H)
+    A2 = (
+        [2.0 * np.asarray(a) for a in mpc._A] if isinstance(mpc._A, (list, tuple)) else 2.0 * mpc._A
+    )
+    qp.set_dynamics(A2, mpc._B)  # new dynamics: a new H for the same arrays
+    assert qp.integral_cost(x0, Xt, stage, terminal, R, mpc._substep)[0] is not H3
+
+
 def test_box_rows_are_the_rows_of_each_box_stacked():
     """``CondensedQp.box_rows`` (one cached matrix, bounds moved by K·(x0, u_prev)) gives
     the rows of ``rows()`` for each box in turn: state, input and rate boxes, with and

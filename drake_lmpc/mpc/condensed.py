@@ -151,7 +151,21 @@ class CondensedQp:
         diagonals (nx,); the terminal term is the knot formulation's P_T.
         """
         h, nx, nu = self.h, self.nx, self.nu
-        key = ("integral", self._AB_key, stage.tobytes(), terminal.tobytes(), R_diag.tobytes())
+        args = self._H_args
+        # the very arrays of the last call, dynamics unchanged (set_dynamics clears the key):
+        # no need to compare their values
+        known = (
+            self._H_key is not None
+            and self._H_key[0] == "integral"
+            and len(args) == 3
+            and args[0] is stage
+            and args[1] is terminal
+            and args[2] is R_diag
+        )
+        key = self._H_key
+        if not known:
+            key = ("integral", self._AB_key, stage.tobytes(), terminal.tobytes(), R_diag.tobytes())
+            self._H_args = (stage, terminal, R_diag)
         if key != self._H_key:
             nodes, weights = quadrature
             q = len(nodes)
@@ -188,8 +202,7 @@ class CondensedQp:
             self._H_key = key
         F_x, F_t = self._integral
         targets = np.asarray(X_target, dtype=float).reshape(h * nx)
-        f = F_x @ x0 - F_t @ targets
-        return self._H, f
+        return self._H, _linear_term(F_x, F_t, np.asarray(x0, dtype=float), targets)
 
     def predict(self, x0, U) -> np.ndarray:
         """``X̄`` as an (h, nx) array."""
@@ -537,6 +550,21 @@ def _binding_mask(C, d, u, lo, box, W):
             keep[k, i] = by_box and reach > slack
             count += keep[k, i]
     return keep, count
+
+
+@njit(cache=True)
+def _linear_term(F_x, F_t, x0, targets):
+    """``f = F_x x0 − F_t x_t`` of :meth:`CondensedQp.integral_cost` in one compiled call
+    (two BLAS products and a difference cost more at these sizes, once a tick)."""
+    f = np.empty(F_x.shape[0])
+    for a in range(F_x.shape[0]):
+        s = 0.0
+        for j in range(F_x.shape[1]):
+            s += F_x[a, j] * x0[j]
+        for b in range(F_t.shape[1]):
+            s -= F_t[a, b] * targets[b]
+        f[a] = s
+    return f
 
 
 def _split(out: np.ndarray, contiguous: bool = True):
