@@ -103,7 +103,7 @@ class AccelerationMPC(CondensedMpc):
                 vbar = c.v_max + tol * np.maximum(1.0, c.v_max)
                 t = c.knot_times[1:, None]
                 self._pose_reach = vbar * (t - 0.5 * c.step_durations[0])
-            out["pose"] = self._pose_reach + 0.5 * c.step_durations[0] * np.abs(x0[6:])
+            out["pose"] = _pose_enclosure(self._pose_reach, 0.5 * c.step_durations[0], x0)
         if c.a_max is not None:
             if self._jerk_reach is None:  # ā and the steps between knots: the config's
                 abar = c.a_max + tol * np.maximum(1.0, c.a_max)
@@ -114,9 +114,7 @@ class AccelerationMPC(CondensedMpc):
                 out["jerk"] = later
             else:
                 dt0 = c.step_durations[0] if first_rate_dt is None else first_rate_dt
-                W = stacked.copy()
-                W[0] = (abar + np.abs(u_prev)) / dt0
-                out["jerk"] = W
+                out["jerk"] = _jerk_enclosure(stacked, abar, u_prev, dt0)
         return out
 
     def _recoverable_twist(self, v, a_prev, rate_dt, constraints, rate: float = 1.0):
@@ -207,11 +205,7 @@ class AccelerationMPC(CondensedMpc):
         """:meth:`solve` for validated inputs: 4×4 poses, finite 6-vectors (``a_prev``
         may be None); TangentSpaceMPC checks its input ports itself."""
         xi_t = lie._se3_log_near(lie._between(X0, Xt), self._phi_hint)
-        h = self.config.horizon_steps
-        x0 = np.concatenate((np.zeros(6), v))
-        X_goal = np.zeros((h, 12))
-        X_goal[:, :6] = xi_t
-        X_goal = X_goal.reshape(-1)
+        x0, X_goal = _lifted_problem(v, xi_t, self.config.horizon_steps)
         rate_dt = elapsed if rate_dt is None else rate_dt
         if constraints is not None:
             self._validate(constraints)  # once: the relaxed sets below keep its shapes
@@ -254,10 +248,42 @@ class AccelerationMPC(CondensedMpc):
             origin=X0,
             lifted=states[:, :6],
         )
-        phi1 = states[1, 3:6]
-        if phi1 @ phi1 < np.pi**2:
+        r, p, y = states[1, 3:6].tolist()  # floats: cheaper than a dot product here
+        if r * r + p * p + y * y < np.pi**2:
             hz.set_first_delta(states[1, :6])  # δ_0 = log(exp(ξ_1)) = ξ_1: no log needed
         return hz
+
+
+@njit(cache=True)
+def _pose_enclosure(reach, half_tau0, x0):
+    """``reach + (τ_0/2)|v_0|`` row by row (``v_0 = x0[6:]``): :meth:`AccelerationMPC.
+    _enclosures`'s pose half-widths in one compiled call."""
+    W = np.empty_like(reach)
+    for k in range(reach.shape[0]):
+        for i in range(reach.shape[1]):
+            W[k, i] = reach[k, i] + half_tau0 * abs(x0[6 + i])
+    return W
+
+
+@njit(cache=True)
+def _jerk_enclosure(stacked, abar, u_prev, dt0):
+    """``stacked`` with its first row ``(ā + |u_prev|)/dt_0`` (the first jerk step)."""
+    W = stacked.copy()
+    for i in range(W.shape[1]):
+        W[0, i] = (abar[i] + abs(u_prev[i])) / dt0
+    return W
+
+
+@njit(cache=True)
+def _lifted_problem(v, xi_t, h):
+    """``(x0, X_goal)`` of the lifted problem: the state ``[ξ0 = 0; v]`` and the target
+    state ``[ξ_t; 0]`` at each of the ``h`` knots, stacked (one compiled call)."""
+    out = np.zeros(12 * (h + 1))
+    for i in range(6):
+        out[6 + i] = v[i]
+        for k in range(h):
+            out[12 * (k + 1) + i] = xi_t[i]
+    return out[:12], out[12:]
 
 
 @njit(cache=True)
