@@ -75,6 +75,35 @@ def _nearest(p, humans) -> float:
     return math.sqrt(best)
 
 
+def _is_float_array(a, shape=None) -> bool:
+    return (
+        isinstance(a, np.ndarray)
+        and a.dtype == np.float64
+        and (a.shape == shape if shape is not None else a.shape[-1:] == (3,))
+    )
+
+
+@njit(cache=True)
+def _modulated_box(X, humans, d_m, d_M, V_m, V_M):
+    """``(d, [b; b])``: the distance from the end effector of ``X`` to the nearest of
+    ``humans`` (k×3, ``inf`` for none, NaN for a NaN) and the offsets of the box ``|u| <= b``
+    with ``b`` the bound (3.52) at that distance (:meth:`HumanVelocityModulation.bound`)."""
+    p = np.empty(3)
+    for i in range(3):
+        p[i] = X[i, 3]
+    d = _nearest(p, humans)
+    out = np.empty(12)
+    for i in range(6):
+        if d <= d_m:
+            b = V_m[i]
+        elif d >= d_M:
+            b = V_M[i]
+        else:
+            b = max(V_m[i], (d - d_m) / (d_M - d_m) * V_M[i])
+        out[i] = out[6 + i] = b
+    return d, out
+
+
 _BOX_ROWS = np.vstack((np.eye(6), -np.eye(6)))
 _BOX_ROWS.setflags(write=False)
 
@@ -128,9 +157,17 @@ class HumanVelocityModulation:
     def constraints(self, m: Measurement) -> ConstraintSet:
         # one Polyhedron (not per-step sets) so that the MPC can relax it into a bounded
         # deceleration when the measured twist already breaks it (mpc.constraints.recoverable)
-        d = self.distance(m)
+        X, humans = m.X, m.humans
+        if _is_float_array(X, (4, 4)) and _is_float_array(humans) and humans.ndim == 2:
+            # the analyzer's measurement: distance, (3.52) and the box's offsets in one call
+            d, offsets = _modulated_box(X, humans, self.d_m, self.d_M, self.V_m, self.V_M)
+        else:
+            d = self.distance(m)
+            offsets = None
         if math.isnan(d):
             raise ValueError("HumanVelocityModulation: the distance to the nearest human is NaN")
-        b = self.bound(d)  # V_m, V_M are checked positive and finite, and so is b
-        P = Polyhedron._of_valid(_BOX_ROWS, np.concatenate((b, b)), 6)
+        if offsets is None:
+            b = self.bound(d)  # V_m, V_M are checked positive and finite, and so is b
+            offsets = np.concatenate((b, b))
+        P = Polyhedron._of_valid(_BOX_ROWS, offsets, 6)
         return ConstraintSet._of_valid(twist=P)
