@@ -185,6 +185,10 @@ class DaqpQp:
     (the analyzer's sets) cost about a third less per solve. The returned u = L⁻ᵀ w.
     """
 
+    #: warm starts use the last working set (or multipliers), not the guess's values:
+    #: a guess only says that there was a previous solve
+    uses_guess_values = False
+
     _EXIT = {
         1: "ok",
         2: "ok",

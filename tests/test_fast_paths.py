@@ -722,6 +722,29 @@ def test_integral_cost_reuses_its_matrices_only_for_the_same_weights():
     assert qp.integral_cost(x0, Xt, stage, terminal, R, mpc._substep)[0] is not H3
 
 
+@pytest.mark.parametrize("solver, shifts", [("daqp", 0), ("osqp", 1)])
+def test_shifted_warm_start_only_for_backends_that_use_its_values(solver, shifts, monkeypatch):
+    """DAQP warm-starts from its working set: the second solve does not shift the previous
+    plan for it (one product less a tick), while OSQP gets the shifted plan."""
+    from drake_lmpc.mpc import AccelerationMPC, MpcConfig, SolverSettings
+    from drake_lmpc.mpc import base as mpc_base
+
+    X_t = lie.se3_exp(np.array([0.1, -0.05, 0.08, 0.2, -0.1, 0.15]))
+    calls = []
+    original = mpc_base.CondensedMpc._warm_start
+
+    def counted(self, elapsed):
+        if self._U_prev is not None:  # a shift to compute
+            calls.append(elapsed)
+        return original(self, elapsed)
+
+    monkeypatch.setattr(mpc_base.CondensedMpc, "_warm_start", counted)
+    mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver=solver, fallback=None)))
+    first = mpc.solve(np.eye(4), np.zeros(6), X_t)
+    second = mpc.solve(np.eye(4), first.sample_twist(1e-3), X_t, elapsed=1e-3)
+    assert first.ok and second.ok and len(calls) == shifts
+
+
 def test_box_rows_are_the_rows_of_each_box_stacked():
     """``CondensedQp.box_rows`` (one cached matrix, bounds moved by K·(x0, u_prev)) gives
     the rows of ``rows()`` for each box in turn: state, input and rate boxes, with and

@@ -190,10 +190,16 @@ class CondensedMpc:
                     )
                 )
         G, lo, hi, scale = qp.stack(blocks)
-        guess = self._warm_start(elapsed)
+        # a backend that warm-starts from its own state (DAQP's working set) only needs to
+        # know that there was a previous solution: the shift is for those that use values
+        guess = self._U_prev
+        if getattr(self._backend, "uses_guess_values", True):
+            guess = self._warm_start(elapsed)
         settings = self.config.solver
         out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale)
         if out.status != "ok" and self._fallback is not None:
+            if getattr(self._fallback, "uses_guess_values", True):
+                guess = self._warm_start(elapsed)
             second = self._checked(
                 self._fallback, settings.fallback_settings, H, f, G, lo, hi, guess, scale
             )
