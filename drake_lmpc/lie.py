@@ -460,7 +460,8 @@ def _se3_log_near(X: np.ndarray, hint, max_angle: float = math.pi + 0.3) -> np.n
     if hint is None:
         return xi
     phi = xi[3:]
-    theta = math.sqrt(phi @ phi)
+    a, b, c = phi.tolist()  # floats: cheaper than a dot product, once a tick
+    theta = math.sqrt(a * a + b * b + c * c)
     if theta < 1e-9 or 2.0 * math.pi - theta > max_angle:
         return xi
     phi_alt = phi * (1.0 - 2.0 * math.pi / theta)

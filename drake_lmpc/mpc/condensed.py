@@ -325,9 +325,9 @@ class CondensedQp:
         if block is None or block[0] is not boxes or block[1] != key:
             block = self._box_block = (boxes, key, *self._box_map(boxes, first, dt0, implied))
         _, _, G, lo, hi, K, scale = block
-        z = np.concatenate((x0, np.asarray(u_prev, dtype=float) if first else self._no_input))
-        off = K @ z
-        return G, lo - off, hi - off, scale
+        u = np.asarray(u_prev, dtype=float) if first else self._no_input
+        moved = _moved_bounds(K, np.asarray(x0, dtype=float), u, lo, hi)
+        return G, moved[0], moved[1], scale
 
     def _box_map(self, boxes, first: bool, dt0: float, implied=None):
         """``(G, lo, hi, K, scale)`` of :meth:`box_rows`, divided by the row norms."""
@@ -550,6 +550,23 @@ def _binding_mask(C, d, u, lo, box, W):
             keep[k, i] = by_box and reach > slack
             count += keep[k, i]
     return keep, count
+
+
+@njit(cache=True)
+def _moved_bounds(K, x0, u, lo, hi):
+    """``[lo − K z; hi − K z]`` (2, m) with ``z = [x0; u]``: :meth:`CondensedQp.box_rows`'s
+    bounds in one compiled call."""
+    n = x0.shape[0]
+    out = np.empty((2, lo.shape[0]))
+    for i in range(lo.shape[0]):
+        off = 0.0
+        for j in range(n):
+            off += K[i, j] * x0[j]
+        for j in range(u.shape[0]):
+            off += K[i, n + j] * u[j]
+        out[0, i] = lo[i] - off
+        out[1, i] = hi[i] - off
+    return out
 
 
 @njit(cache=True)
