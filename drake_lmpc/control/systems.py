@@ -62,33 +62,32 @@ class TSIDController(LeafSystem):
         # optional modulation factors (§5.4.6–5.4.7) applied to the joint limits too
         self._R_q_port = self.DeclareVectorInputPort("R_q", 1)
         self._R_qd_port = self.DeclareVectorInputPort("R_qd", 1)
-        # [τ (7), status (5), v̇* (6)]; initialised to gravity compensation at the start
+        # τ, status and v̇*, each its own state group read by a state output port (no
+        # Python callback per read); τ starts as gravity compensation
         self._n_status = len(TSID_STATUS_FIELDS)
-        self._state = self.DeclareDiscreteState(NQ + self._n_status + 6)
+        self._tau = self.DeclareDiscreteState(NQ)
+        self._status = self.DeclareDiscreteState(self._n_status)
+        self._vdot = self.DeclareDiscreteState(6)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, 0.0, self._update)
-        tickets = {self.discrete_state_ticket(self._state)}
-        self.DeclareVectorOutputPort("torque", NQ, self._calc_torque, prerequisites_of_calc=tickets)
-        self.DeclareVectorOutputPort(
-            "status", self._n_status, self._calc_status, prerequisites_of_calc=tickets
-        )
-        self.DeclareVectorOutputPort(
-            "desired_spatial_acceleration", 6, self._calc_vdot, prerequisites_of_calc=tickets
-        )
+        self.DeclareStateOutputPort("torque", self._tau)
+        self.DeclareStateOutputPort("status", self._status)
+        self.DeclareStateOutputPort("desired_spatial_acceleration", self._vdot)
 
     def _initialize(self, context, discrete_state):
         x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
-        out = np.zeros(NQ + self._n_status + 6)
+        tau = np.zeros(NQ)
         if np.isfinite(x).all():
             s = self.dynamics.snapshot(x[:NQ], x[NQ:])
-            out[:NQ] = np.clip(-s.tau_g, -self.config.limits.tau_max, self.config.limits.tau_max)
-        discrete_state.set_value(self._state, out)
+            tau = np.clip(-s.tau_g, -self.config.limits.tau_max, self.config.limits.tau_max)
+        discrete_state.set_value(self._tau, tau)
+        discrete_state.set_value(self._status, np.zeros(self._n_status))
+        discrete_state.set_value(self._vdot, np.zeros(6))
 
     def _update(self, context, discrete_state):
-        prev = context.get_discrete_state(self._state).get_value()
-        out = prev.copy()
-        tau_prev = prev[:NQ]
-        status = out[NQ : NQ + self._n_status]
+        # discrete_state starts as a copy of the current values: only what changes is set
+        tau_prev = context.get_discrete_state(self._tau).get_value()
+        status = context.get_discrete_state(self._status).get_value().copy()
         state_port, pose_port, twist_port, acc_port = self._inputs
         x = state_port.Eval(context)
         X_ref = pose_port.Eval(context).GetAsMatrix4()
@@ -100,7 +99,7 @@ class TSIDController(LeafSystem):
         if not state_ok:
             # nothing to compute a torque from: hold the last one (it is within limits)
             status[0], status[1], status[4] = 0.0, status[1] + 1, status[4] + 1
-            discrete_state.set_value(self._state, out)
+            discrete_state.set_value(self._status, status)
             return
         s = self.dynamics.snapshot(x[:NQ], x[NQ:])
         if refs_ok:
@@ -122,13 +121,13 @@ class TSIDController(LeafSystem):
                 np.zeros(6),
             )
             status[4] += 1
-        out[:NQ] = tau
         status[0] = float(ok)
         status[1] = 0.0 if ok else status[1] + 1
         status[2] += 0.0 if ok else 1.0
         status[3] = solve_time
-        out[NQ + self._n_status :] = vdot
-        discrete_state.set_value(self._state, out)
+        discrete_state.set_value(self._tau, tau)
+        discrete_state.set_value(self._status, status)
+        discrete_state.set_value(self._vdot, vdot)
 
     @staticmethod
     def _factor(context, port) -> float:
@@ -138,16 +137,6 @@ class TSIDController(LeafSystem):
             return 1.0
         value = float(port.Eval(context)[0])
         return min(max(value, 0.0), 1.0) if np.isfinite(value) else 1.0
-
-    def _calc_torque(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:NQ])
-
-    def _calc_status(self, context, output: BasicVector):
-        v = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(v[NQ : NQ + self._n_status])
-
-    def _calc_vdot(self, context, output: BasicVector):
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[-6:])
 
 
 class EndEffectorSensor(LeafSystem):
