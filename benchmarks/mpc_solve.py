@@ -304,7 +304,9 @@ def warm_up(backends) -> None:
             mpc = AccelerationMPC(cfg.replace(solver=BACKENDS[name]))
         except (ImportError, RuntimeError):
             continue
-        for cons in (None, polytopes, None, polytopes):
+        # each twice in a row: the second, warm solve of the same shape compiles the
+        # DAQP backend's working-set check
+        for cons in (None, None, polytopes, polytopes):
             mpc.solve(np.eye(4), np.zeros(6), TARGET, np.zeros(6), cons, PERIOD)
 
 

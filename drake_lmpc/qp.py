@@ -210,6 +210,8 @@ class DaqpQp:
         self._model = None
         self._H = self._G = None
         self._Ri = None  # L⁻ᵀ while the workspace is in H's Cholesky coordinates
+        self._W = None  # the rows active at the last solve (+1 upper, −1 lower bound)
+        self._lam_model = None
 
     # ---- one workspace (daqp.Model)
     def _setup(self, H, f, G, hi, lo):
@@ -258,7 +260,8 @@ class DaqpQp:
             if flag is not None and flag < 0:
                 self._model = None
                 return None, flag
-        x, _, exitflag, _ = self._model.solve()
+        x, _, exitflag, info = self._model.solve()
+        self._lam_model = np.asarray(info["lam"], dtype=np.float64)
         if self._Ri is not None and exitflag >= 0:
             x = self._Ri @ x
         return x, exitflag
@@ -282,9 +285,18 @@ class DaqpQp:
         lo, hi = _clamped(_float64(lo), _float64(hi))  # DAQP takes ±1e20 for "none"
         if self._persistent:
             warm = guess is not None
+            W = self._W
+            if warm and W is not None and W.shape[0] == m:
+                # the last working set is most often still the optimal one: checked by its
+                # KKT conditions in one compiled call, it needs no solver call at all
+                Ri = self._Ri if self._Ri is not None and H is self._H else _NO_FACTOR
+                ok, x = _verified_optimum(H, Ri, f, G, lo, hi, W, _VERIFY_TOL)
+                if ok:
+                    return QpResult(x, True, "ok", time.perf_counter() - t0)
             x, exitflag = self._solve_model(H, f, G, hi, lo, warm)
             if exitflag < 0 and warm:  # never worse than a cold start
                 x, exitflag = self._solve_model(H, f, G, hi, lo, False)
+            self._W = _working_set(self._lam_model) if exitflag >= 0 else None
         else:
             args = (_writable(H), f, _writable(G), hi, lo)
             lam = self._lam if guess is not None and self._lam is not None else None
@@ -299,9 +311,129 @@ class DaqpQp:
         status = self._EXIT.get(int(exitflag), f"exitflag_{exitflag}")
         if status != "ok":
             self._lam = None
+            self._W = None
             self._model = None  # the next solve starts from a fresh workspace
             return QpResult(None, False, status, dt)
         return QpResult(np.array(x, dtype=float), True, "ok", dt)
+
+
+# a verified solution's rows may exceed their bounds by this (relative, per side): far
+# inside what solve_checked and CondensedMpc._checked accept
+_VERIFY_TOL = 1e-9
+_NO_FACTOR = np.zeros((0, 0))
+
+
+@njit(cache=True)
+def _working_set(lam):
+    """DAQP's active rows from its multipliers: +1 at the upper bound (λ > 0), −1 at the
+    lower one (λ < 0), 0 inactive."""
+    W = np.zeros(lam.shape[0], dtype=np.int8)
+    for i in range(lam.shape[0]):
+        if lam[i] > 0.0:
+            W[i] = 1
+        elif lam[i] < 0.0:
+            W[i] = -1
+    return W
+
+
+@njit(cache=True)
+def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
+    """``(ok, u)``: the minimiser of ½uᵀHu + fᵀu with the rows that ``W`` marks held at
+    their bounds, and whether it satisfies every KKT condition of the QP
+    ``lo <= G u <= hi``: then it is the QP's solution, found without the solver.
+
+    With ``H = L Lᵀ`` and ``Ri = L⁻ᵀ`` (factored here when ``Ri`` is empty) and the active
+    rows ``A`` at bounds ``b``: ``Y = (A Ri)ᵀ``, ``(YᵀY) λ = −(b + Yᵀ Riᵀ f)``,
+    ``u = −Ri (Riᵀ f + Y λ)``. It holds when every row is within its bounds (relative
+    ``tol`` on each side) and every multiplier has its side's sign (a row with
+    ``lo = hi`` takes either); a singular ``YᵀY`` (dependent active rows) is not ok."""
+    n = f.shape[0]
+    m = G.shape[0]
+    u = np.zeros(n)
+    if Ri.shape[0] != n:
+        ok, L = cholesky(H)
+        if not ok:
+            return False, u
+        Ri = lower_inverse(L).T
+    y0 = np.zeros(n)  # Riᵀ f (= L⁻¹ f)
+    for j in range(n):
+        s = 0.0
+        for i in range(j + 1):
+            s += Ri[i, j] * f[i]
+        y0[j] = s
+    k = 0
+    for i in range(m):
+        if W[i] != 0:
+            k += 1
+    rows = np.empty(k, dtype=np.int64)
+    r = 0
+    for i in range(m):
+        if W[i] != 0:
+            rows[r] = i
+            r += 1
+    Y = np.zeros((n, k))  # (A Ri)ᵀ
+    for a in range(k):
+        g = G[rows[a]]
+        for j in range(n):
+            s = 0.0
+            for i in range(j + 1):
+                s += g[i] * Ri[i, j]
+            Y[j, a] = s
+    lam = np.zeros(k)
+    if k:
+        S = np.empty((k, k))
+        rhs = np.empty(k)
+        for a in range(k):
+            i = rows[a]
+            b = hi[i] if W[i] > 0 else lo[i]
+            s = 0.0
+            for j in range(n):
+                s += Y[j, a] * y0[j]
+            rhs[a] = -(b + s)
+            for c in range(a, k):
+                t = 0.0
+                for j in range(n):
+                    t += Y[j, a] * Y[j, c]
+                S[a, c] = S[c, a] = t
+        ok, Ls = cholesky(S)
+        if not ok:
+            return False, u
+        z = np.empty(k)  # Ls Lsᵀ λ = rhs
+        for a in range(k):
+            s = rhs[a]
+            for c in range(a):
+                s -= Ls[a, c] * z[c]
+            z[a] = s / Ls[a, a]
+        for a in range(k - 1, -1, -1):
+            s = z[a]
+            for c in range(a + 1, k):
+                s -= Ls[c, a] * lam[c]
+            lam[a] = s / Ls[a, a]
+        scale = 1.0
+        for a in range(k):
+            scale = max(scale, abs(lam[a]))
+        for a in range(k):
+            i = rows[a]
+            if lo[i] != hi[i] and W[i] * lam[a] < -1e-9 * scale:
+                return False, u  # the row would rather leave its bound
+    w = np.empty(n)
+    for j in range(n):
+        s = y0[j]
+        for a in range(k):
+            s += Y[j, a] * lam[a]
+        w[j] = -s
+    for i in range(n):
+        s = 0.0
+        for j in range(i, n):
+            s += Ri[i, j] * w[j]
+        u[i] = s
+    for i in range(m):
+        s = 0.0
+        for j in range(n):
+            s += G[i, j] * u[j]
+        if s > hi[i] + tol * max(1.0, abs(hi[i])) or s < lo[i] - tol * max(1.0, abs(lo[i])):
+            return False, u
+    return True, u
 
 
 @njit(cache=True)

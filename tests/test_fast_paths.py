@@ -260,6 +260,75 @@ def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(read_only):
     np.testing.assert_allclose(r.x, reference.solve(H, f, G, lo, hi).x, atol=1e-5)
 
 
+def _random_qp(rng, n, m):
+    A = rng.normal(size=(n, n))
+    H = A @ A.T + 0.5 * np.eye(n)
+    G = rng.normal(size=(m, n))
+    hi = 0.2 + rng.random(m)
+    lo = np.where(rng.random(m) < 0.3, -np.inf, -hi)
+    pinned = rng.random(m) < 0.1  # a few equality rows
+    lo[pinned] = hi[pinned] = 0.1 * rng.normal(size=pinned.sum())
+    return H, 3.0 * rng.normal(size=n), G, lo, hi
+
+
+def test_a_verified_working_set_gives_the_qp_solution():
+    """``_verified_optimum`` accepts DAQP's own working set and returns its solution (in
+    H's Cholesky coordinates or factoring H itself), and whatever working set it accepts,
+    right or wrong, what it returns is the QP's solution (the KKT conditions suffice)."""
+    from drake_lmpc.qp import _NO_FACTOR, _VERIFY_TOL, _cholesky_coordinates, _verified_optimum
+
+    rng = np.random.default_rng(31)
+    accepted_wrong = rejected = 0
+    for trial in range(60):
+        n, m = int(rng.integers(4, 10)), int(rng.integers(8, 24))
+        H, f, G, lo, hi = _random_qp(rng, n, m)
+        qp = DaqpQp(n, SolverSettings("daqp"))
+        r = qp.solve(H, f, G, lo, hi)
+        if not r.success:
+            continue
+        lo_c, hi_c = np.maximum(lo, -1e20), np.minimum(hi, 1e20)
+        W = qp._W
+        for Ri in (_NO_FACTOR, _cholesky_coordinates(H)):
+            ok, u = _verified_optimum(H, Ri, f, G, lo_c, hi_c, W, _VERIFY_TOL)
+            assert ok, trial
+            np.testing.assert_allclose(u, r.x, atol=1e-6)
+        for _ in range(4):  # other working sets: accepted only when they give the solution
+            W2 = W.copy()
+            i = int(rng.integers(m))
+            W2[i] = 0 if W2[i] else (1 if rng.random() < 0.5 else -1)
+            ok, u = _verified_optimum(H, _NO_FACTOR, f, G, lo_c, hi_c, W2, _VERIFY_TOL)
+            if ok:
+                np.testing.assert_allclose(u, r.x, atol=1e-6)
+                accepted_wrong += 1
+            else:
+                rejected += 1
+    assert rejected > 50  # the check does reject
+
+
+def test_daqp_skips_the_solver_while_its_working_set_stays_optimal():
+    """Over slowly changing QPs the persistent DAQP backend verifies its last working set
+    and calls DAQP only when it no longer holds; every solution matches a fresh solve."""
+    rng = np.random.default_rng(32)
+    n, m = 8, 20
+    H, f, G, lo, hi = _random_qp(rng, n, m)
+    H.setflags(write=False)  # the MPC's case: a constant cost, in its Cholesky coordinates
+    calls = []  # whether DAQP itself ran
+    qp = DaqpQp(n, SolverSettings("daqp"))
+    guess = None
+    for k in range(40):
+        f = f + 0.02 * rng.normal(size=n)
+        G_k = G + 0.002 * k * np.ones_like(G)
+        G_k.setflags(write=False)
+        before = qp._lam_model
+        r = qp.solve(H, f, G_k, lo, hi, guess)
+        calls.append(qp._lam_model is not before)
+        ref = DaqpQp(n, SolverSettings("daqp")).solve(H.copy(), f, G_k.copy(), lo, hi)
+        assert r.success and ref.success
+        np.testing.assert_allclose(r.x, ref.x, atol=1e-6)
+        guess = r.x
+    assert calls[0] and sum(calls) < len(calls)  # the first solve ran DAQP, some did not
+
+
 def test_daqp_reports_a_read_only_cost_that_is_not_convex():
     """A read-only H without a Cholesky factor has no Cholesky coordinates: DAQP sees H
     itself and the solve fails as non-convex instead of returning a point."""
