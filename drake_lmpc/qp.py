@@ -183,6 +183,14 @@ class DaqpQp:
     lo <= (G L⁻ᵀ) w <= hi, DAQP's own least-distance form. DAQP transforms new rows with
     its H factor by plain loops; G L⁻ᵀ is one BLAS product, so changing rows every tick
     (the analyzer's sets) cost about a third less per solve. The returned u = L⁻ᵀ w.
+
+    A warm solve first tries the last working set (the rows DAQP's multipliers marked
+    active): the minimiser with those rows at their bounds, if it meets every KKT
+    condition of the new QP (all rows within their bounds, every multiplier of its
+    side's sign), is the solution, and DAQP is not called (:func:`_verified_optimum`). Re-
+    planned every tick, the active set rarely changes: the MPC with every chapter-5 set
+    skipped DAQP in 95 % of its ticks, the TSID in all of them, each verification costing
+    a fraction of a call into daqp's binding.
     """
 
     #: warm starts use the last working set (or multipliers), not the guess's values:
@@ -414,6 +422,8 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
             scale = max(scale, abs(lam[a]))
         for a in range(k):
             i = rows[a]
+            if not lam[a] - lam[a] == 0.0:
+                return False, u
             if lo[i] != hi[i] and W[i] * lam[a] < -1e-9 * scale:
                 return False, u  # the row would rather leave its bound
     w = np.empty(n)
@@ -426,12 +436,16 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
         s = 0.0
         for j in range(i, n):
             s += Ri[i, j] * w[j]
+        if not s - s == 0.0:  # NaN or inf (data that is not finite): not a solution
+            return False, u
         u[i] = s
     for i in range(m):
         s = 0.0
         for j in range(n):
             s += G[i, j] * u[j]
-        if s > hi[i] + tol * max(1.0, abs(hi[i])) or s < lo[i] - tol * max(1.0, abs(lo[i])):
+        if not (s - s == 0.0 and s <= hi[i] + tol * max(1.0, abs(hi[i]))):
+            return False, u
+        if not s >= lo[i] - tol * max(1.0, abs(lo[i])):  # written so that NaN fails
             return False, u
     return True, u
 

@@ -303,6 +303,15 @@ def test_a_verified_working_set_gives_the_qp_solution():
             else:
                 rejected += 1
     assert rejected > 50  # the check does reject
+    # data that is not finite is never a verified solution
+    H, f, G, lo, hi = _random_qp(rng, 5, 10)
+    lo_c, hi_c = np.maximum(lo, -1e20), np.minimum(hi, 1e20)
+    W = np.zeros(10, dtype=np.int8)
+    for bad in ("f", "G", "hi"):
+        args = {"f": f.copy(), "G": G.copy(), "hi": hi_c.copy()}
+        args[bad].flat[0] = np.nan
+        ok, _ = _verified_optimum(H, _NO_FACTOR, args["f"], args["G"], lo_c, args["hi"], W, 1e-9)
+        assert not ok, bad
 
 
 def test_daqp_skips_the_solver_while_its_working_set_stays_optimal():
