@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["cholesky", "lower_inverse", "spd_inverse"]
+__all__ = ["cholesky", "gram", "lower_inverse", "spd_inverse"]
 
 
 @njit(cache=True)
@@ -31,6 +31,21 @@ def cholesky(A):
             else:
                 L[i, j] = s / L[j, j]
     return True, L
+
+
+@njit(cache=True)
+def gram(A):
+    """``A Aᵀ`` (m × m) of the rows of ``A`` (m × k), exactly symmetric (loops: ``A`` may be
+    any view)."""
+    m, k = A.shape
+    out = np.empty((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            s = 0.0
+            for c in range(k):
+                s += A[i, c] * A[j, c]
+            out[i, j] = out[j, i] = s
+    return out
 
 
 @njit(cache=True)

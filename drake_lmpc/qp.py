@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .arrays import equal
-from .linalg import cholesky, lower_inverse
+from .linalg import cholesky, gram, lower_inverse
 
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
 
@@ -351,10 +351,10 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
     ``lo <= G u <= hi``: then it is the QP's solution, found without the solver.
 
     With ``H = L Lᵀ`` and ``Ri = L⁻ᵀ`` (factored here when ``Ri`` is empty) and the active
-    rows ``A`` at bounds ``b``: ``Y = (A Ri)ᵀ``, ``(YᵀY) λ = −(b + Yᵀ Riᵀ f)``,
-    ``u = −Ri (Riᵀ f + Y λ)``. It holds when every row is within its bounds (relative
+    rows ``A`` at bounds ``b``: ``Y = A Ri``, ``(Y Yᵀ) λ = −(b + Y Riᵀ f)``,
+    ``u = −Ri (Riᵀ f + Yᵀ λ)``. It holds when every row is within its bounds (relative
     ``tol`` on each side) and every multiplier has its side's sign (a row with
-    ``lo = hi`` takes either); a singular ``YᵀY`` (dependent active rows) is not ok."""
+    ``lo = hi`` takes either); a singular ``Y Yᵀ`` (dependent active rows) is not ok."""
     n = f.shape[0]
     m = G.shape[0]
     u = np.zeros(n)
@@ -379,31 +379,25 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
         if W[i] != 0:
             rows[r] = i
             r += 1
-    Y = np.zeros((n, k))  # (A Ri)ᵀ
+    Y = np.zeros((k, n))  # A Ri: the active rows in the coordinates w
     for a in range(k):
         g = G[rows[a]]
         for j in range(n):
             s = 0.0
             for i in range(j + 1):
                 s += g[i] * Ri[i, j]
-            Y[j, a] = s
+            Y[a, j] = s
     lam = np.zeros(k)
     if k:
-        S = np.empty((k, k))
         rhs = np.empty(k)
         for a in range(k):
             i = rows[a]
             b = hi[i] if W[i] > 0 else lo[i]
             s = 0.0
             for j in range(n):
-                s += Y[j, a] * y0[j]
+                s += Y[a, j] * y0[j]
             rhs[a] = -(b + s)
-            for c in range(a, k):
-                t = 0.0
-                for j in range(n):
-                    t += Y[j, a] * Y[j, c]
-                S[a, c] = S[c, a] = t
-        ok, Ls = cholesky(S)
+        ok, Ls = cholesky(gram(Y))  # Y Yᵀ
         if not ok:
             return False, u
         z = np.empty(k)  # Ls Lsᵀ λ = rhs
@@ -430,7 +424,7 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
     for j in range(n):
         s = y0[j]
         for a in range(k):
-            s += Y[j, a] * lam[a]
+            s += Y[a, j] * lam[a]
         w[j] = -s
     for i in range(n):
         s = 0.0

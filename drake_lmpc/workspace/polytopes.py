@@ -92,7 +92,7 @@ import numpy as np
 from numba import njit
 
 from ..arrays import all_finite
-from ..linalg import cholesky, lower_inverse
+from ..linalg import cholesky, gram, lower_inverse
 
 __all__ = [
     "ZonotopeFamily",
@@ -353,14 +353,7 @@ def _full_rank_normals(G, tol, sub):
     # a generator shorter than tol·max‖g‖ counts as zero (_reduce_generators drops it)
     if not norms.min() > tol * norms.max():
         return False, empty
-    gram = np.empty((m, m))  # G Gᵀ (loops: G may be any view of a Jacobian)
-    for i in range(m):
-        for j in range(i + 1):
-            s = 0.0
-            for c in range(k):
-                s += G[i, c] * G[j, c]
-            gram[i, j] = gram[j, i] = s
-    ok, L = cholesky(gram)
+    ok, L = cholesky(gram(G))  # G Gᵀ
     if not ok:
         return False, empty
     Linv = lower_inverse(L)
