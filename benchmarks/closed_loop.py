@@ -38,7 +38,8 @@ from drake_lmpc.control import systems as control_systems
 from drake_lmpc.diagram import CascadeConfig, ExternalWrenchApplier, build_cascade
 from drake_lmpc.mpc import SolverSettings, TangentSpaceMPC
 from drake_lmpc.mpc.condensed import CondensedQp
-from drake_lmpc.robot import HOME_Q, PandaDynamics, PandaKinematics, add_panda
+from drake_lmpc.qp import DaqpQp
+from drake_lmpc.robot import HOME_Q, NQ, PandaDynamics, PandaKinematics, add_panda
 from drake_lmpc.workspace import WorkspaceAnalyzer
 
 BLOCKS = {
@@ -100,6 +101,32 @@ def qp_rows():
         CondensedQp.stack = original
 
 
+@contextmanager
+def daqp_calls():
+    """Count, per QP (the TSID's has NQ variables, the MPC's more), the DAQP backend's
+    solves and those that called DAQP itself (the others had their last working set
+    verified); yields {"mpc"|"tsid": [solves, DAQP calls]}."""
+    counts = {"mpc": [0, 0], "tsid": [0, 0]}
+    solve, solve_model = DaqpQp.solve, DaqpQp._solve_model
+
+    def which(G):
+        return "tsid" if G.shape[1] == NQ else "mpc"
+
+    def counted_solve(self, H, f, G, *args, **kwargs):
+        counts[which(G)][0] += 1
+        return solve(self, H, f, G, *args, **kwargs)
+
+    def counted_model(self, H, f, G, *args):
+        counts[which(G)][1] += 1
+        return solve_model(self, H, f, G, *args)
+
+    DaqpQp.solve, DaqpQp._solve_model = counted_solve, counted_model
+    try:
+        yield counts
+    finally:
+        DaqpQp.solve, DaqpQp._solve_model = solve, solve_model
+
+
 def target_pose() -> RigidTransform:
     X0 = PandaKinematics().ee_pose(HOME_Q)
     return X0.multiply(RigidTransform(RollPitchYaw(0.3, -0.2, 0.3), [0.15, 0.2, -0.15]))
@@ -141,7 +168,7 @@ def run_cascade(
         mpc_period=mpc_period,
         workspace_sources=sources,
     )
-    with timed_blocks(sources) as calls, qp_rows() as rows:
+    with timed_blocks(sources) as calls, qp_rows() as rows, daqp_calls() as daqp:
         diagram = build_cascade(config)
         sim = Simulator(diagram)
         ctx = sim.get_mutable_context()
@@ -152,6 +179,8 @@ def run_cascade(
         for bucket in calls.values():
             bucket.clear()
         rows.clear()
+        for c in daqp.values():
+            c[:] = [0, 0]
         t0 = time.perf_counter()
         sim.AdvanceTo(duration)
         wall = time.perf_counter() - t0
@@ -179,6 +208,7 @@ def run_cascade(
         "median_call_ms": {k: 1e3 * v for k, v in medians.items()},
         "mpc_failures": float(status[3]),
         "qp_rows_median": float(statistics.median(rows)) if rows else 0.0,
+        "daqp_solves_and_calls": {k: list(v) for k, v in daqp.items()},
     }
 
 
@@ -267,6 +297,18 @@ def main(argv=None) -> int:
         if r["analyzer_sources_ms"] and r["mpc_rate_hz"] == 1000:
             parts = ", ".join(f"{k} {v:.3f}" for k, v in r["analyzer_sources_ms"].items())
             print(f"analyzer per source, ms per tick (MPC at 1 kHz): {parts}")
+    for r in runs:
+        if r["analyzer_sources_ms"] and r["mpc_rate_hz"] == 1000:
+            parts = [
+                f"{k.upper()} {calls} of {n}"
+                for k, (n, calls) in r["daqp_solves_and_calls"].items()
+                if n
+            ]
+            if parts:
+                print(
+                    "DAQP called (ch. 5 sets, MPC at 1 kHz; the other solves verified the "
+                    f"last working set): {', '.join(parts)}"
+                )
     # the closed-loop issue's target, for the default cascade and with every ch. 5 set
     for label, with_sets in (("default cascade", False), ("every ch. 5 set", True)):
         rtfs = [
