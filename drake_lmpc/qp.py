@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from .arrays import equal
-from .linalg import cholesky, gram, lower_inverse
+from .linalg import cholesky, gram, lower_inverse, spd_inverse
 
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
 
@@ -188,9 +188,9 @@ class DaqpQp:
     active): the minimiser with those rows at their bounds, if it meets every KKT
     condition of the new QP (all rows within their bounds, every multiplier of its
     side's sign), is the solution, and DAQP is not called (:func:`_verified_optimum`). Re-
-    planned every tick, the active set rarely changes: the MPC with every chapter-5 set
-    skipped DAQP in 95 % of its ticks, the TSID in all of them, each verification costing
-    a fraction of a call into daqp's binding.
+    planned every tick, the active set rarely changes, so most ticks need no DAQP call
+    (``benchmarks/closed_loop.py`` prints how many did), and a verification costs a
+    fraction of a call into daqp's binding.
     """
 
     #: warm starts use the last working set (or multipliers), not the guess's values:
@@ -219,7 +219,6 @@ class DaqpQp:
         self._H = self._G = None
         self._Ri = None  # L⁻ᵀ while the workspace is in H's Cholesky coordinates
         self._W = None  # the rows active at the last solve (+1 upper, −1 lower bound)
-        self._lam_model = None
 
     # ---- one workspace (daqp.Model)
     def _setup(self, H, f, G, hi, lo):
@@ -242,6 +241,7 @@ class DaqpQp:
         return flag >= 0
 
     def _solve_model(self, H, f, G, hi, lo, warm: bool):
+        """``(x, exitflag, working set)`` from the workspace (the set None on failure)."""
         same_shape = self._model is not None and self._G.shape == G.shape
         # in Cholesky coordinates, a new H needs new coordinates: a fresh setup
         if self._Ri is not None and same_shape and H is not self._H:
@@ -249,7 +249,7 @@ class DaqpQp:
         if not (warm and same_shape):
             if not self._setup(H, f, G, hi, lo):
                 self._model = None
-                return None, -5
+                return None, -5, None
         else:
             mats = {}
             if self._Ri is not None:
@@ -267,12 +267,13 @@ class DaqpQp:
             flag = self._model.update(f=f, bupper=hi, blower=lo, **mats)
             if flag is not None and flag < 0:
                 self._model = None
-                return None, flag
+                return None, flag, None
         x, _, exitflag, info = self._model.solve()
-        self._lam_model = np.asarray(info["lam"], dtype=np.float64)
-        if self._Ri is not None and exitflag >= 0:
+        if exitflag < 0:
+            return x, exitflag, None
+        if self._Ri is not None:
             x = self._Ri @ x
-        return x, exitflag
+        return x, exitflag, _working_set(np.asarray(info["lam"], dtype=np.float64))
 
     # ---- a fresh setup every solve (older daqp)
     def _solve_once(self, args, m, lam):
@@ -301,10 +302,9 @@ class DaqpQp:
                 ok, x = _verified_optimum(H, Ri, f, G, lo, hi, W, _VERIFY_TOL)
                 if ok:
                     return QpResult(x, True, "ok", time.perf_counter() - t0)
-            x, exitflag = self._solve_model(H, f, G, hi, lo, warm)
+            x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, warm)
             if exitflag < 0 and warm:  # never worse than a cold start
-                x, exitflag = self._solve_model(H, f, G, hi, lo, False)
-            self._W = _working_set(self._lam_model) if exitflag >= 0 else None
+                x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, False)
         else:
             args = (_writable(H), f, _writable(G), hi, lo)
             lam = self._lam if guess is not None and self._lam is not None else None
@@ -397,20 +397,10 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
             for j in range(n):
                 s += Y[a, j] * y0[j]
             rhs[a] = -(b + s)
-        ok, Ls = cholesky(gram(Y))  # Y Yᵀ
+        ok, S_inv = spd_inverse(gram(Y))  # (Y Yᵀ)⁻¹: k is a handful of rows
         if not ok:
             return False, u
-        z = np.empty(k)  # Ls Lsᵀ λ = rhs
-        for a in range(k):
-            s = rhs[a]
-            for c in range(a):
-                s -= Ls[a, c] * z[c]
-            z[a] = s / Ls[a, a]
-        for a in range(k - 1, -1, -1):
-            s = z[a]
-            for c in range(a + 1, k):
-                s -= Ls[c, a] * lam[c]
-            lam[a] = s / Ls[a, a]
+        lam = S_inv @ rhs
         scale = 1.0
         for a in range(k):
             scale = max(scale, abs(lam[a]))

@@ -278,7 +278,7 @@ def test_a_verified_working_set_gives_the_qp_solution():
     from drake_lmpc.qp import _NO_FACTOR, _VERIFY_TOL, _cholesky_coordinates, _verified_optimum
 
     rng = np.random.default_rng(31)
-    accepted_wrong = rejected = 0
+    rejected = 0
     for trial in range(60):
         n, m = int(rng.integers(4, 10)), int(rng.integers(8, 24))
         H, f, G, lo, hi = _random_qp(rng, n, m)
@@ -299,7 +299,6 @@ def test_a_verified_working_set_gives_the_qp_solution():
             ok, u = _verified_optimum(H, _NO_FACTOR, f, G, lo_c, hi_c, W2, _VERIFY_TOL)
             if ok:
                 np.testing.assert_allclose(u, r.x, atol=1e-6)
-                accepted_wrong += 1
             else:
                 rejected += 1
     assert rejected > 50  # the check does reject
@@ -321,21 +320,27 @@ def test_daqp_skips_the_solver_while_its_working_set_stays_optimal():
     n, m = 8, 20
     H, f, G, lo, hi = _random_qp(rng, n, m)
     H.setflags(write=False)  # the MPC's case: a constant cost, in its Cholesky coordinates
-    calls = []  # whether DAQP itself ran
     qp = DaqpQp(n, SolverSettings("daqp"))
+    ran = []  # the solves that called DAQP (its workspace)
+    solve_model = qp._solve_model
+
+    def counted(*args):
+        ran[-1] = True
+        return solve_model(*args)
+
+    qp._solve_model = counted
     guess = None
     for k in range(40):
         f = f + 0.02 * rng.normal(size=n)
         G_k = G + 0.002 * k * np.ones_like(G)
         G_k.setflags(write=False)
-        before = qp._lam_model
+        ran.append(False)
         r = qp.solve(H, f, G_k, lo, hi, guess)
-        calls.append(qp._lam_model is not before)
         ref = DaqpQp(n, SolverSettings("daqp")).solve(H.copy(), f, G_k.copy(), lo, hi)
         assert r.success and ref.success
         np.testing.assert_allclose(r.x, ref.x, atol=1e-6)
         guess = r.x
-    assert calls[0] and sum(calls) < len(calls)  # the first solve ran DAQP, some did not
+    assert ran[0] and sum(ran) < len(ran)  # the first solve ran DAQP, some did not
 
 
 def test_daqp_reports_a_read_only_cost_that_is_not_convex():

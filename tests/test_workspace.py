@@ -116,10 +116,10 @@ def test_nearest_of_several_humans_and_euclidean_distance(home_pose):
     assert np.allclose(src.bound(src.distance(measurement(home_pose))), src.V_M)
 
 
-def test_compiled_human_box_is_the_general_one(home_pose):
-    """The analyzer's measurement (float arrays) takes one compiled call; any other
-    (lists) the general path: the same box in every regime of (3.52), with several humans,
-    none, and a NaN refused by both."""
+def test_human_box_is_the_bound_of_3_52_at_the_nearest_distance(home_pose):
+    """The compiled box of ``HumanVelocityModulation.constraints`` is ±``bound(d)`` (the
+    numpy formula) at the nearest of several humans, in every regime of (3.52), for arrays
+    and lists alike; no human gives V_M; a NaN is refused."""
     from drake_lmpc.workspace.base import Measurement
 
     src = HumanVelocityModulation(V_m=(0.05, 0.02), V_M=(0.8, 1.2))
@@ -128,12 +128,13 @@ def test_compiled_human_box_is_the_general_one(home_pose):
     for d in (0.0, 0.1, 0.2, 0.35, 0.7, 0.999, 1.0, 4.0):
         direction = rng.normal(size=3)
         humans = np.array([p + d * direction / np.linalg.norm(direction), p + [5.0, 0, 0]])
-        fast = src.constraints(measurement(home_pose, humans)).twist
+        expected = src.bound(np.array([min(d, 5.0)]))
         m = measurement(home_pose, humans)
-        general = Measurement(m.time, m.q, m.qd, m.X, m.v, m.J, humans.tolist())
-        slow = src.constraints(general).twist
-        np.testing.assert_allclose(fast.d, slow.d, rtol=1e-12, atol=1e-15)
-        np.testing.assert_array_equal(fast.C, slow.C)
+        as_lists = Measurement(m.time, m.q, m.qd, m.X.tolist(), m.v, m.J, humans.tolist())
+        for meas in (m, as_lists):
+            P = src.constraints(meas).twist
+            np.testing.assert_allclose(P.d, np.concatenate((expected, expected)), rtol=1e-12)
+            np.testing.assert_array_equal(P.C, np.vstack((np.eye(6), -np.eye(6))))
     none = measurement(home_pose, np.zeros((0, 3)))
     np.testing.assert_array_equal(src.constraints(none).twist.d[:6], src.V_M)
     with pytest.raises(ValueError, match="NaN"):

@@ -40,12 +40,6 @@ __all__ = ["HumanVelocityModulation", "modulated_velocity_bound", "nearest_human
 def modulated_velocity_bound(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
     """(3.52) with the V_m floor: the bound for distance ``d`` (numpy broadcasting between
     ``d`` and ``V_m``/``V_M``; for a batch of distances pass ``d[:, None]``)."""
-    if isinstance(d, float):  # one distance (the analyzer's, every tick): the case it is in
-        if d <= d_m:
-            return np.array(V_m, dtype=float)
-        if d >= d_M:
-            return np.array(V_M, dtype=float)
-        return np.maximum(V_m, (d - d_m) / (d_M - d_m) * np.asarray(V_M, dtype=float))
     d = np.asarray(d, dtype=float)
     V_m = np.asarray(V_m, dtype=float)
     V_M = np.asarray(V_M, dtype=float)
@@ -75,19 +69,12 @@ def _nearest(p, humans) -> float:
     return math.sqrt(best)
 
 
-def _is_float_array(a, shape=None) -> bool:
-    return (
-        isinstance(a, np.ndarray)
-        and a.dtype == np.float64
-        and (a.shape == shape if shape is not None else a.shape[-1:] == (3,))
-    )
-
-
 @njit(cache=True)
 def _modulated_box(X, humans, d_m, d_M, V_m, V_M):
     """``(d, [b; b])``: the distance from the end effector of ``X`` to the nearest of
     ``humans`` (k×3, ``inf`` for none, NaN for a NaN) and the offsets of the box ``|u| <= b``
-    with ``b`` the bound (3.52) at that distance (:meth:`HumanVelocityModulation.bound`)."""
+    with ``b`` the bound (3.52) at that distance, in one compiled call (the analyzer's, every
+    tick; :func:`modulated_velocity_bound` is the same bound for any batch)."""
     p = np.empty(3)
     for i in range(3):
         p[i] = X[i, 3]
@@ -157,17 +144,13 @@ class HumanVelocityModulation:
     def constraints(self, m: Measurement) -> ConstraintSet:
         # one Polyhedron (not per-step sets) so that the MPC can relax it into a bounded
         # deceleration when the measured twist already breaks it (mpc.constraints.recoverable)
-        X, humans = m.X, m.humans
-        if _is_float_array(X, (4, 4)) and _is_float_array(humans) and humans.ndim == 2:
-            # the analyzer's measurement: distance, (3.52) and the box's offsets in one call
-            d, offsets = _modulated_box(X, humans, self.d_m, self.d_M, self.V_m, self.V_M)
-        else:
-            d = self.distance(m)
-            offsets = None
+        X = np.asarray(m.X, dtype=float)
+        if X.shape != (4, 4):
+            raise ValueError(f"HumanVelocityModulation: the pose must be 4x4, got {X.shape}")
+        humans = np.asarray(m.humans, dtype=float).reshape(-1, 3)
+        d, offsets = _modulated_box(X, humans, self.d_m, self.d_M, self.V_m, self.V_M)
         if math.isnan(d):
             raise ValueError("HumanVelocityModulation: the distance to the nearest human is NaN")
-        if offsets is None:
-            b = self.bound(d)  # V_m, V_M are checked positive and finite, and so is b
-            offsets = np.concatenate((b, b))
+        # V_m, V_M are checked positive and finite, and so are the offsets
         P = Polyhedron._of_valid(_BOX_ROWS, offsets, 6)
         return ConstraintSet._of_valid(twist=P)
