@@ -71,3 +71,28 @@ def test_closed_loop_benchmark_runs_and_times_every_block_and_source(tmp_path):
     # boxes on twist and acceleration at h = 5 (6 pairs each per step) and the jerk box at
     # the first step only (the acceleration box implies it between knots); the sets add rows
     assert runs[0]["qp_rows_median"] == 6 * 5 + 6 * 5 + 6 and ch5["qp_rows_median"] > 66
+
+
+def test_side_by_side_compares_two_checkouts_at_once():
+    """``side_by_side.py HEAD``: a worktree of HEAD beside this checkout, both measured at
+    once; the table has a ratio per round and the median, all finite and positive."""
+    import math
+    import shutil
+
+    import pytest
+
+    if shutil.which("taskset") is None or shutil.which("git") is None:
+        pytest.skip("needs taskset and git")
+
+    def worktrees():
+        listed = subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "list"], capture_output=True, text=True
+        )
+        return listed.stdout.strip().splitlines()
+
+    before = worktrees()
+    proc = run_benchmark("side_by_side", "HEAD", "--rounds", "1", "--duration", "0.1")
+    rows = [line.split() for line in proc.stdout.splitlines() if line.split()[:1] == ["1"]]
+    assert len(rows) == 1 and all(float(x) > 0 and math.isfinite(float(x)) for x in rows[0])
+    assert "median ratio" in proc.stdout
+    assert worktrees() == before  # the temporary worktree is gone
