@@ -435,11 +435,25 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
 
 
 @njit(cache=True)
+def _clamped_rows(lo, hi):
+    """``[lo; hi]`` (2, m), each copied within ±_INF (an infinite bound becomes ±1e20):
+    one array, so one boxed return."""
+    out = np.empty((2, lo.shape[0]))
+    out[0] = lo
+    out[1] = hi
+    for i in range(out.size):  # compared, so that a NaN stays NaN (np.clip's rule)
+        v = out.flat[i]
+        if v < -_INF:
+            out.flat[i] = -_INF
+        elif v > _INF:
+            out.flat[i] = _INF
+    return out
+
+
 def _clamped(lo, hi):
-    """Copies of ``lo`` and ``hi`` within ±_INF (an infinite bound becomes ±1e20)."""
-    lo_c = np.minimum(np.maximum(lo, -_INF), _INF)
-    hi_c = np.minimum(np.maximum(hi, -_INF), _INF)
-    return lo_c, hi_c
+    """Copies of ``lo`` and ``hi`` within ±_INF, as contiguous rows of one array."""
+    rows = _clamped_rows(lo, hi)
+    return rows[0], rows[1]
 
 
 def _float64(a) -> np.ndarray:

@@ -569,7 +569,7 @@ def test_warm_start_is_the_previous_plan_shifted_by_the_elapsed_time(elapsed):
 def test_plan_knots_are_the_condensed_prediction():
     """The compiled knots of a plan (states, held accelerations, jerks) equal the condensed
     prediction [x0; Â U + B̂ x0], U with its last input repeated, and (u_{k+1} − u_k)/τ_k."""
-    from drake_lmpc.mpc.acceleration import _knots
+    from drake_lmpc.mpc.acceleration import _knot_views, _knots
 
     mpc = AccelerationMPC(MpcConfig(solver=SolverSettings(solver="daqp")))
     qp = mpc._qp
@@ -577,7 +577,9 @@ def test_plan_knots_are_the_condensed_prediction():
     rng = np.random.default_rng(6)
     h = mpc.config.horizon_steps
     x0, U = rng.normal(size=12), rng.normal(size=6 * h)
-    states, acc, jerks = _knots(qp.A_hat, qp.B_hat, x0, U, mpc.config.step_durations)
+    states, acc, jerks = _knot_views(
+        _knots(qp.A_hat, qp.B_hat, x0, U, mpc.config.step_durations), x0.shape[0]
+    )
     np.testing.assert_allclose(states, np.vstack((x0, qp.predict(x0, U))), atol=1e-13)
     held = np.vstack((U.reshape(h, 6), U[-6:]))
     np.testing.assert_array_equal(acc, held)

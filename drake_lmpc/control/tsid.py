@@ -168,6 +168,15 @@ class TsidSolver:
         self._shrunk_for = (None, None)
         # the most the torque may change in one control period (4.20)
         self._rate_step = self.config.limits.taud_max * self.config.control_period
+        c, lim = self.config, self.config.limits
+        # the QP's per-joint constants as the rows of one array (_CONSTANT_ROWS): one
+        # argument of the compiled builder instead of nine
+        self._constants = np.array(
+            [c.q_reg, c.gains.kq, c.gains.kqd, lim.tau_max, self._rate_step,
+             lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max],
+            dtype=float,
+        )  # fmt: skip
+        self._constants.setflags(write=False)
 
     def safe_torque(self, s: DynamicsSnapshot, tau_prev) -> np.ndarray:
         """Gravity compensation plus joint damping, within the torque and torque-rate limits."""
@@ -203,20 +212,18 @@ class TsidSolver:
 
     def qp(self, s: DynamicsSnapshot, vdot_star, tau_prev, R_q: float = 1.0, R_qd: float = 1.0):
         """``H, f, G, lo, hi`` of ½τᵀHτ + fᵀτ, lo ≤ Gτ ≤ hi (the module docstring's QP)."""
-        c, lim = self.config, self.config.limits
-        g = c.gains
+        c = self.config
         q_lo, q_hi = self._shrunk(R_q)
         args = (
             s.J, s.bias, s.b, s.q, s.qd, np.asarray(vdot_star, dtype=float),
-            np.asarray(tau_prev, dtype=float), c.q_reg, g.kq, g.kqd, g.w_reg,
-            c.posture_in_nullspace, lim.tau_max, self._rate_step,
-            lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max, c.joint_lookahead,
-            R_q < 1.0 or R_qd < 1.0, q_lo, q_hi, R_qd,
+            np.asarray(tau_prev, dtype=float), self._constants, c.gains.w_reg,
+            c.posture_in_nullspace, c.joint_lookahead, R_q < 1.0 or R_qd < 1.0, q_lo, q_hi,
+            R_qd,
         )  # fmt: skip
-        ok, H, f, G, lo, hi = _tsid_qp(s.M, _NO_INVERSE, *args)
-        if not ok:  # M not positive definite by Cholesky (it always is for the Panda)
-            ok, H, f, G, lo, hi = _tsid_qp(s.M, spd_solve(s.M, _EYE)[0], *args)
-        return H, f, G, lo, hi
+        packed = _tsid_qp(s.M, _NO_INVERSE, *args)
+        if packed.shape[0] == 0:  # M not positive definite by Cholesky (never for the Panda)
+            packed = _tsid_qp(s.M, spd_solve(s.M, _EYE)[0], *args)
+        return _unpacked(packed, s.M.shape[0])
 
     def solve(
         self, s: DynamicsSnapshot, X_ref, v_ref, a_ref, tau_prev, R_q=1.0, R_qd=1.0
@@ -286,21 +293,37 @@ def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo,
     return lo, hi
 
 
+def _unpacked(packed: np.ndarray, n: int):
+    """``(H, f, G, lo, hi)``: contiguous views of :func:`_tsid_qp`'s one array."""
+    nn = n * n
+    H = packed[:nn].reshape(n, n)
+    f = packed[nn : nn + n]
+    G = packed[nn + n : 3 * nn + n].reshape(2 * n, n)
+    return H, f, G, packed[3 * nn + n : 3 * nn + 3 * n], packed[3 * nn + 3 * n :]
+
+
+# rows of TsidSolver._constants
+_Q_REG, _KQ, _KQD, _TAU_MAX, _STEP, _Q_MIN, _Q_MAX, _QD_MAX, _QDD_MAX = range(9)
+
+
 @njit(cache=True)
 def _tsid_qp(
-    M, Minv_given, J, bias, b, q, qd, vdot_star, tau_prev, q_reg, kq, kqd, w_reg,
-    nullspace, tau_max, step, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd,
+    M, Minv_given, J, bias, b, q, qd, vdot_star, tau_prev, K, w_reg, nullspace, dq, shrink,
+    q_lo, q_hi, R_qd,
 ):  # fmt: skip
-    """``(ok, H, f, G, lo, hi)`` of :meth:`TsidSolver.qp`; ``Minv_given`` (n × n) is M⁻¹
-    when M is not positive definite, else empty (M⁻¹ by Cholesky; ok False if it fails)."""
+    """``[H; f; G; lo; hi]`` of :meth:`TsidSolver.qp` flattened into one array (one boxed
+    return; :func:`_unpacked` views it), empty if M⁻¹ fails. ``K``: the per-joint
+    constants of ``TsidSolver._constants``; ``Minv_given`` (n × n) is M⁻¹ when M is not
+    positive definite, else empty (M⁻¹ by Cholesky)."""
     n, m = M.shape[0], J.shape[0]
-    empty = np.zeros((0, 0))
+    q_reg, kq, kqd, tau_max, step = K[_Q_REG], K[_KQ], K[_KQD], K[_TAU_MAX], K[_STEP]
+    q_min, q_max, qd_max, qdd_max = K[_Q_MIN], K[_Q_MAX], K[_QD_MAX], K[_QDD_MAX]
     if Minv_given.shape[0] == n:
         Minv = 0.5 * (Minv_given + Minv_given.T)
     else:
         ok, Minv = spd_inverse(M)
         if not ok:
-            return False, empty, np.zeros(0), empty, np.zeros(0), np.zeros(0)
+            return np.zeros(0)
     A = np.zeros((m, n))  # v̇(τ) = A τ + a0
     for i in range(m):
         for j in range(n):
@@ -332,7 +355,7 @@ def _tsid_qp(
                 JJt[i, j] = s
         ok, W = spd_inverse(JJt)
         if not ok:
-            return False, empty, np.zeros(0), empty, np.zeros(0), np.zeros(0)
+            return np.zeros(0)
         WA = W @ A
         B = Minv.copy()  # N M⁻¹
         for i in range(n):
@@ -350,8 +373,10 @@ def _tsid_qp(
             for p in range(n):
                 s += B[p, i] * B[p, j]
             M2[i, j] = M2[j, i] = s
-    H = np.empty((n, n))
-    f = np.empty(n)
+    nn = n * n
+    out = np.zeros(3 * nn + 5 * n)  # [H (n·n); f (n); G (2n·n); lo (2n); hi (2n)]
+    H = out[:nn].reshape(n, n)
+    f = out[nn : nn + n]
     for i in range(n):
         for j in range(i, n):
             s = 0.0
@@ -368,9 +393,9 @@ def _tsid_qp(
     qdd_lo, qdd_hi = _acceleration_bounds(
         q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd
     )
-    G = np.zeros((2 * n, n))
-    lo = np.empty(2 * n)
-    hi = np.empty(2 * n)
+    G = out[nn + n : 3 * nn + n].reshape(2 * n, n)
+    lo = out[3 * nn + n : 3 * nn + 3 * n]
+    hi = out[3 * nn + 3 * n :]
     for i in range(n):
         G[i, i] = 1.0
         for j in range(n):
@@ -379,4 +404,4 @@ def _tsid_qp(
         hi[i] = min(tau_max[i], tau_prev[i] + step[i])
         lo[n + i] = qdd_lo[i] + Minv_b[i]
         hi[n + i] = qdd_hi[i] + Minv_b[i]
-    return True, H, f, G, lo, hi
+    return out

@@ -234,7 +234,9 @@ class AccelerationMPC(CondensedMpc):
             return Horizon.holding(times, X0, v, out.status, out.solve_time)
         self._phi_hint = xi_t[3:].copy()
         qp = self._qp
-        states, acc, jerks = _knots(qp.A_hat, qp.B_hat, x0, out.U, self.config.step_durations)
+        states, acc, jerks = _knot_views(
+            _knots(qp.A_hat, qp.B_hat, x0, out.U, self.config.step_durations), x0.shape[0]
+        )
         hz = Horizon(  # retracted X0 exp(ξ_k) (4.50) when the poses are read
             times,
             None,
@@ -286,30 +288,35 @@ def _lifted_problem(v, xi_t, h):
     return out[:12], out[12:]
 
 
+def _knot_views(packed: np.ndarray, nx: int):
+    """``(states, acc, jerks)``: views of :func:`_knots`'s rows ``[x | u | jerk]``."""
+    nu = (packed.shape[1] - nx) // 2
+    return packed[:, :nx], packed[:, nx : nx + nu], packed[:-1, nx + nu :]
+
+
 @njit(cache=True)
 def _knots(A_hat, B_hat, x0, U, tau):
-    """The plan at the knots in one compiled call: states [x0; Â U + B̂ x0] (h + 1, 12), the
-    accelerations u_0..u_{h−1} with the last one held (h + 1, 6) and the jerks
-    (u_{k+1} − u_k)/τ_k (h, 6), the last one zero."""
+    """The plan at the knots in one compiled call, as one (h + 1, nx + 2 nu) array (one
+    boxed return; :func:`_knot_views` splits it): the states [x0; Â U + B̂ x0], the
+    accelerations u_0..u_{h−1} with the last one held and the jerks (u_{k+1} − u_k)/τ_k
+    (h rows; the last row's jerk columns are zero and not part of the plan)."""
     h = tau.shape[0]
     nx = x0.shape[0]
     nu = U.shape[0] // h
-    states = np.empty((h + 1, nx))
-    states[0] = x0
+    out = np.zeros((h + 1, nx + 2 * nu))
+    out[0, :nx] = x0
     for r in range(h * nx):
         s = 0.0
         for j in range(U.shape[0]):
             s += A_hat[r, j] * U[j]
         for j in range(nx):
             s += B_hat[r, j] * x0[j]
-        states[1 + r // nx, r % nx] = s
-    acc = np.empty((h + 1, nu))
+        out[1 + r // nx, r % nx] = s
     for k in range(h):
         for i in range(nu):
-            acc[k, i] = U[k * nu + i]
-    acc[h] = acc[h - 1]
-    jerks = np.empty((h, nu))
+            out[k, nx + i] = U[k * nu + i]
+    out[h, nx : nx + nu] = out[h - 1, nx : nx + nu]
     for k in range(h):
         for i in range(nu):
-            jerks[k, i] = (acc[k + 1, i] - acc[k, i]) / tau[k]
-    return states, acc, jerks
+            out[k, nx + nu + i] = (out[k + 1, nx + i] - out[k, nx + i]) / tau[k]
+    return out

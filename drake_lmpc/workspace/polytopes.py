@@ -536,11 +536,18 @@ def _nullity_one(G, Linv):
 
 @njit(cache=True)
 def _full_rank_family(A, tol, sub):
-    """``(ok, F, C, FA, |FA|)`` of :class:`ZonotopeFamily` for a full-rank A with no zero
-    column, C = [F; −F], in one call (see :func:`_full_rank_normals`)."""
+    """``(ok, C, [FA; |FA|])`` of :class:`ZonotopeFamily` for a full-rank A with no zero
+    column, C = [F; −F], in one call (see :func:`_full_rank_normals`): two arrays, so two
+    boxed returns (F is the first half of C)."""
     full, F = _full_rank_normals(A, tol, sub)
-    FA = F @ A
-    return full, F, np.concatenate((F, -F)), FA, np.abs(FA)
+    f = F.shape[0]
+    C = np.empty((2 * f, F.shape[1]))
+    C[:f] = F
+    C[f:] = -F
+    FA = np.empty((2, f, A.shape[1]))
+    FA[0] = F @ A
+    FA[1] = np.abs(FA[0])
+    return full, C, FA
 
 
 class _Reduced(NamedTuple):
@@ -658,9 +665,10 @@ class ZonotopeFamily:
         m, n = A.shape
         tried = _compiled_applies(m, n, method)
         if tried:
-            full, F, C, FA, absFA = _full_rank_family(A, tol, _subsets(n, m - 1)[0])
+            full, C, FA = _full_rank_family(A, tol, _subsets(n, m - 1)[0])
             if full:  # the common case in one compiled call, the same rows as below
-                self._F, self._N, self._C, self._FA, self._absFA = F, C[:0], C, FA, absFA
+                self._F, self._N, self._C = C[: C.shape[0] // 2], C[:0], C
+                self._FA, self._absFA = FA[0], FA[1]
                 self._C.setflags(write=False)
                 self._NA = None
                 return
