@@ -6,8 +6,10 @@
 For each MPC backend (with the TSID on DAQP, the cascade's default), for each further TSID
 backend, and for the MPC re-planned at 100 Hz instead of 1 kHz, the cascade of
 ``drake_lmpc.diagram.build_cascade`` runs headless from home towards a target 0.3 m and
-0.5 rad away; plant, MPC and TSID at 1 kHz. The blocks' Python callbacks are timed by
-wrapping their methods (before the diagram is built, since Drake binds them then). The
+0.5 rad away; plant, MPC and TSID at 1 kHz, twice: once with nothing instrumented, for
+the real-time factor, and once with the blocks' Python callbacks timed by wrapping their
+methods (before the diagram is built, since Drake binds them then), for the breakdown;
+the timers cost a few percent of the tick, which the ``timed`` column shows. The
 plant's own step is measured in a plant-only diagram driven by a constant torque; what is
 left of the wall time is the systems framework (events, port evaluation, Python↔C++).
 Two last runs add every chapter-5 constraint set (capacities, reachable set, safety box,
@@ -156,11 +158,9 @@ def chapter5_sources() -> tuple:
     )
 
 
-def run_cascade(
-    solver: str, mpc_period: float, duration: float, sources=(), tsid_solver: str = "daqp"
-) -> dict:
+def _cascade_config(solver: str, mpc_period: float, sources, tsid_solver: str) -> CascadeConfig:
     base = CascadeConfig()
-    config = CascadeConfig(
+    return CascadeConfig(
         mpc=base.mpc.replace(solver=SolverSettings(solver=solver, fallback=None)),
         tsid=dataclasses.replace(
             base.tsid, solver=dataclasses.replace(base.tsid.solver, solver=tsid_solver)
@@ -168,23 +168,55 @@ def run_cascade(
         mpc_period=mpc_period,
         workspace_sources=sources,
     )
+
+
+def _simulate(config: CascadeConfig, duration: float, before_advance=lambda: None):
+    """Build, initialise, run ``duration`` s from home towards the target; ``(wall seconds,
+    MPC failures)``. ``before_advance`` runs after initialisation (to reset counters)."""
+    diagram = build_cascade(config)
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    diagram.GetInputPort("target_pose").FixValue(ctx, target_pose())
+    diagram.GetInputPort("external_wrench").FixValue(ctx, np.zeros(6))
+    diagram.GetInputPort("human_positions").FixValue(ctx, np.array([1.5, 0.0, 0.5]))
+    sim.Initialize()
+    before_advance()
+    t0 = time.perf_counter()
+    sim.AdvanceTo(duration)
+    wall = time.perf_counter() - t0
+    return wall, float(diagram.GetOutputPort("mpc_status").Eval(ctx)[3])
+
+
+def realtime_run(
+    solver: str, mpc_period: float, duration: float, sources=(), tsid_solver: str = "daqp"
+) -> dict:
+    """The real-time factor of one run with nothing instrumented (the target's figure)."""
+    config = _cascade_config(solver, mpc_period, sources, tsid_solver)
+    wall, failures = _simulate(config, duration)
+    return {
+        "realtime_factor": duration / wall,
+        "tick_ms": 1e3 * wall / (duration / 1e-3),
+        "mpc_failures": failures,
+    }
+
+
+def run_cascade(
+    solver: str, mpc_period: float, duration: float, sources=(), tsid_solver: str = "daqp"
+) -> dict:
+    """One run with every block's callbacks (and each workspace source) timed: where the
+    tick goes. The timers cost a few percent of the tick: :func:`realtime_run` gives the
+    real-time factor."""
+    config = _cascade_config(solver, mpc_period, sources, tsid_solver)
     with timed_blocks(sources) as calls, qp_rows() as rows, daqp_calls() as daqp:
-        diagram = build_cascade(config)
-        sim = Simulator(diagram)
-        ctx = sim.get_mutable_context()
-        diagram.GetInputPort("target_pose").FixValue(ctx, target_pose())
-        diagram.GetInputPort("external_wrench").FixValue(ctx, np.zeros(6))
-        diagram.GetInputPort("human_positions").FixValue(ctx, np.array([1.5, 0.0, 0.5]))
-        sim.Initialize()
-        for bucket in calls.values():
-            bucket.clear()
-        rows.clear()
-        for c in daqp.values():
-            c[:] = [0, 0]
-        t0 = time.perf_counter()
-        sim.AdvanceTo(duration)
-        wall = time.perf_counter() - t0
-        status = diagram.GetOutputPort("mpc_status").Eval(ctx)
+
+        def reset():
+            for bucket in calls.values():
+                bucket.clear()
+            rows.clear()
+            for c in daqp.values():
+                c[:] = [0, 0]
+
+        wall, failures = _simulate(config, duration, reset)
     ticks = duration / 1e-3
     per_source = {
         name.split(":", 1)[1]: 1e3 * sum(calls.pop(name)) / ticks
@@ -206,10 +238,24 @@ def run_cascade(
         "per_tick_ms": {k: 1e3 * v for k, v in per_tick.items()},
         "analyzer_sources_ms": per_source,
         "median_call_ms": {k: 1e3 * v for k, v in medians.items()},
-        "mpc_failures": float(status[3]),
+        "mpc_failures": failures,
         "qp_rows_median": float(statistics.median(rows)) if rows else 0.0,
         "daqp_solves_and_calls": {k: list(v) for k, v in daqp.items()},
     }
+
+
+def interpreter() -> str:
+    """The Python running this, and whether its libpython is a shared library (a build
+    with ``--enable-shared`` and without profile-guided optimisation, pyenv's default,
+    runs this loop about 10 % slower here than Debian's statically linked, PGO/LTO
+    ``/usr/bin/python3``: see the README)."""
+    try:
+        with open("/proc/self/maps") as f:
+            shared = "libpython" in f.read()
+        linkage = "libpython shared" if shared else "libpython linked in"
+    except OSError:
+        linkage = "libpython linkage unknown"
+    return f"python {sys.version.split()[0]}, {sys.executable}, {linkage}"
 
 
 def plant_step_ms(duration: float) -> float:
@@ -261,10 +307,18 @@ def main(argv=None) -> int:
     pairs.append((backends[0], tsids[0], 1e-3, chapter5_sources()))
     pairs.append((backends[0], tsids[0], 1e-2, chapter5_sources()))
     # the machines are shared and noisy: interleave the repeats, keep each median run
+    # compiled kernels loaded from the cache and first solves done, outside any figure
+    realtime_run(backends[0], 1e-3, min(args.duration, 0.05), chapter5_sources(), tsids[0])
+    # each repeat: one run with nothing instrumented (its real-time factor is the one
+    # reported) and one with the block timers (the breakdown, and its own tick)
     trials = [[] for _ in pairs]
     for _ in range(args.repeats):
         for i, (b, t, period, sources) in enumerate(pairs):
-            trials[i].append(run_cascade(b, period, args.duration, sources, tsid_solver=t))
+            plain = realtime_run(b, period, args.duration, sources, tsid_solver=t)
+            timed = run_cascade(b, period, args.duration, sources, tsid_solver=t)
+            timed["timed_tick_ms"] = timed["tick_ms"]
+            plain["mpc_failures"] = max(plain["mpc_failures"], timed["mpc_failures"])
+            trials[i].append(timed | plain)
     runs = [
         sorted(rs, key=lambda r: r["realtime_factor"])[len(rs) // 2] | {"repeats": len(rs)}
         for rs in trials
@@ -272,24 +326,26 @@ def main(argv=None) -> int:
     for r in runs:
         r["per_tick_ms"]["plant"] = plant_ms
         blocks = sum(r["per_tick_ms"].values())
-        r["per_tick_ms"]["framework"] = max(r["tick_ms"] - blocks, 0.0)
+        r["per_tick_ms"]["framework"] = max(r["timed_tick_ms"] - blocks, 0.0)
 
     cols = ["mpc", "tsid", "analyzer", "sensor", "wrench", "plant", "framework"]
     print(
         f"ch. 4 cascade, {args.duration:g} s simulated, plant/TSID at 1 kHz, median of "
-        f"{args.repeats} interleaved runs (python {sys.version.split()[0]})"
+        f"{args.repeats} interleaved runs ({interpreter()})"
     )
-    print("rows: median two-sided rows of the MPC's QP; time per 1 ms tick, milliseconds")
-    print("(block totals / ticks; the MPC column excludes the sensor and analyzer")
-    print("evaluations its update triggers):")
+    print("rows: median two-sided rows of the MPC's QP; RTF and tick: a run with nothing")
+    print("instrumented; timed: the tick of a run with the block timers, whose breakdown")
+    print("follows, ms per 1 ms tick (block totals / ticks; the MPC column excludes the")
+    print("sensor and analyzer evaluations its update triggers):")
     header = f"{'MPC backend':<22}{'TSID':<7}{'MPC Hz':>7}{'rows':>6}{'RTF':>7}{'tick':>8}"
-    header += "".join(f"{c:>10}" for c in cols)
+    header += f"{'timed':>8}" + "".join(f"{c:>10}" for c in cols)
     print(header)
     for r in runs:
         row = f"{r['solver']:<22}{r['tsid_solver']:<7}{r['mpc_rate_hz']:>7}"
         row += f"{r['qp_rows_median']:>6.0f}"
         row += f"{r['realtime_factor']:>7.2f}"
-        row += f"{r['tick_ms']:>8.3f}" + "".join(f"{r['per_tick_ms'][c]:>10.3f}" for c in cols)
+        row += f"{r['tick_ms']:>8.3f}{r['timed_tick_ms']:>8.3f}"
+        row += "".join(f"{r['per_tick_ms'][c]:>10.3f}" for c in cols)
         if r["mpc_failures"]:
             row += f"  ({r['mpc_failures']:.0f} MPC failures)"
         print(row)

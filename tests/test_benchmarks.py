@@ -68,6 +68,9 @@ def test_closed_loop_benchmark_runs_and_times_every_block_and_source(tmp_path):
     # the sources run inside the analyzer's callback, which runs inside the MPC's update
     assert 0 < sum(ch5["analyzer_sources_ms"].values()) <= ch5["per_tick_ms"]["analyzer"]
     assert all(r["mpc_failures"] == 0 and r["realtime_factor"] > 0 for r in runs)
+    # the real-time factor from a run without timers, the breakdown from a timed one
+    assert all(r["tick_ms"] > 0 and r["timed_tick_ms"] > 0 for r in runs)
+    assert "libpython" in proc.stdout.splitlines()[0]  # which interpreter build ran it
     # boxes on twist and acceleration at h = 5 (6 pairs each per step) and the jerk box at
     # the first step only (the acceleration box implies it between knots); the sets add rows
     assert runs[0]["qp_rows_median"] == 6 * 5 + 6 * 5 + 6 and ch5["qp_rows_median"] > 66
