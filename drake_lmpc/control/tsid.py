@@ -169,8 +169,8 @@ class TsidSolver:
         # the most the torque may change in one control period (4.20)
         self._rate_step = self.config.limits.taud_max * self.config.control_period
         c, lim = self.config, self.config.limits
-        # the QP's per-joint constants as the rows of one array (_CONSTANT_ROWS): one
-        # argument of the compiled builder instead of nine
+        # the QP's per-joint constants as the rows of one array (named by _Q_REG ...
+        # _QDD_MAX below): one argument of the compiled builder instead of nine
         self._constants = np.array(
             [c.q_reg, c.gains.kq, c.gains.kqd, lim.tau_max, self._rate_step,
              lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max],
@@ -294,7 +294,10 @@ def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo,
 
 
 def _unpacked(packed: np.ndarray, n: int):
-    """``(H, f, G, lo, hi)``: contiguous views of :func:`_tsid_qp`'s one array."""
+    """``(H, f, G, lo, hi)``: contiguous views of :func:`_tsid_qp`'s one array (all empty
+    when it is: the builder failed, and the solve fails on them)."""
+    if packed.shape[0] == 0:
+        return np.zeros((0, 0)), packed, np.zeros((0, 0)), packed, packed
     nn = n * n
     H = packed[:nn].reshape(n, n)
     f = packed[nn : nn + n]
