@@ -73,9 +73,10 @@ def test_modulation_curve_with_the_thesis_values():
     d = np.linspace(0, 1.5, 3001)
     b = modulated_velocity_bound(d[:, None], 0.2, 1.0, m.V_m, m.V_M)
     assert (np.diff(b, axis=0) >= -1e-15).all() and np.abs(np.diff(b, axis=0)).max() < 1e-2
-    # one float distance (the analyzer's case) takes the branch of its case: the same bound
+    # one float distance gives the batch's bound; a NaN distance gives NaN
     for k in range(0, d.size, 37):
         np.testing.assert_array_equal(m.bound(float(d[k])), b[k])
+    assert np.isnan(m.bound(np.nan)).all()
 
 
 def test_modulation_validation():
@@ -118,8 +119,8 @@ def test_nearest_of_several_humans_and_euclidean_distance(home_pose):
 
 def test_human_box_is_the_bound_of_3_52_at_the_nearest_distance(home_pose):
     """The compiled box of ``HumanVelocityModulation.constraints`` is ±``bound(d)`` (the
-    numpy formula) at the nearest of several humans, in every regime of (3.52), for arrays
-    and lists alike; no human gives V_M; a NaN is refused."""
+    curve pinned by the test above) at the nearest of several humans, in every regime of
+    (3.52), for arrays and lists alike; no human gives V_M; a NaN is refused."""
     from drake_lmpc.workspace.base import Measurement
 
     src = HumanVelocityModulation(V_m=(0.05, 0.02), V_M=(0.8, 1.2))

@@ -39,12 +39,32 @@ __all__ = ["HumanVelocityModulation", "modulated_velocity_bound", "nearest_human
 
 def modulated_velocity_bound(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
     """(3.52) with the V_m floor: the bound for distance ``d`` (numpy broadcasting between
-    ``d`` and ``V_m``/``V_M``; for a batch of distances pass ``d[:, None]``)."""
-    d = np.asarray(d, dtype=float)
-    V_m = np.asarray(V_m, dtype=float)
-    V_M = np.asarray(V_M, dtype=float)
-    ramp = np.maximum(V_m, (d - d_m) / (d_M - d_m) * V_M)
-    return np.where(d <= d_m, V_m, np.where(d >= d_M, V_M, ramp))
+    ``d`` and ``V_m``/``V_M``; for a batch of distances pass ``d[:, None]``). A NaN
+    distance gives NaN."""
+    d, V_m, V_M = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (d, V_m, V_M)))
+    out = _bounds(d.ravel(), V_m.ravel(), V_M.ravel(), float(d_m), float(d_M))
+    return out.reshape(d.shape)
+
+
+@njit(cache=True)
+def _bound(d, d_m, d_M, v_m, v_M):
+    """One component of (3.52) at distance ``d``: the formula every caller shares."""
+    if d != d:
+        return np.nan
+    if d <= d_m:
+        return v_m
+    if d >= d_M:
+        return v_M
+    return max(v_m, (d - d_m) / (d_M - d_m) * v_M)
+
+
+@njit(cache=True)
+def _bounds(d, V_m, V_M, d_m, d_M):
+    """:func:`_bound` entry by entry of equally long arrays."""
+    out = np.empty(d.shape[0])
+    for i in range(d.shape[0]):
+        out[i] = _bound(d[i], d_m, d_M, V_m[i], V_M[i])
+    return out
 
 
 def nearest_human_distance(p, humans) -> float:
@@ -74,20 +94,14 @@ def _modulated_box(X, humans, d_m, d_M, V_m, V_M):
     """``(d, [b; b])``: the distance from the end effector of ``X`` to the nearest of
     ``humans`` (k×3, ``inf`` for none, NaN for a NaN) and the offsets of the box ``|u| <= b``
     with ``b`` the bound (3.52) at that distance, in one compiled call (the analyzer's, every
-    tick; :func:`modulated_velocity_bound` is the same bound for any batch)."""
+    tick; :func:`modulated_velocity_bound` is the same :func:`_bound` for any batch)."""
     p = np.empty(3)
     for i in range(3):
         p[i] = X[i, 3]
     d = _nearest(p, humans)
     out = np.empty(12)
     for i in range(6):
-        if d <= d_m:
-            b = V_m[i]
-        elif d >= d_M:
-            b = V_M[i]
-        else:
-            b = max(V_m[i], (d - d_m) / (d_M - d_m) * V_M[i])
-        out[i] = out[6 + i] = b
+        out[i] = out[6 + i] = _bound(d, d_m, d_M, V_m[i], V_M[i])
     return d, out
 
 
