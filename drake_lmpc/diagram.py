@@ -16,7 +16,8 @@ e.g. an operator holding the robot), ``human_positions`` (3k, world), ``R_q`` an
 (1 each, the joint-range and joint-velocity modulation factors; optional); outputs
 ``state``, ``ee_pose``, ``ee_twist``, ``horizon``, ``mpc_status``, ``desired_pose``,
 ``desired_twist``, ``desired_acceleration``, ``torque``, ``controller_status``,
-``constraints``, ``analyzer_status``.
+``constraints``, ``analyzer_status``, ``external_wrench_status`` (1 while the wrench input
+is refused: not finite).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from pydrake.systems.controllers import InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Saturation
 
+from .checks import check_fields
 from .config import require_positive
 from .control import DiffIkConfig, DiffIKController, EndEffectorSensor, TsidConfig, TSIDController
 from .mpc import AccelerationMPC, MpcConfig, SolverSettings, TangentSpaceMPC, VelocityMPC
@@ -93,6 +95,7 @@ class CascadeConfig:
     max_humans: int = 1
 
     def __post_init__(self):
+        check_fields(self, "")
         _check_period("time_step", self.time_step)
         _check_period("mpc_period", self.mpc_period)
         object.__setattr__(self, "q0", _check_q0(self.q0, self.tsid.limits))
@@ -125,6 +128,7 @@ class VelocityCascadeConfig:
     max_humans: int = 1
 
     def __post_init__(self):
+        check_fields(self, "")
         _check_period("time_step", self.time_step)
         _check_period("mpc_period", self.mpc_period)
         require_positive(self, "joint_kp", "joint_kd")
@@ -133,7 +137,9 @@ class VelocityCascadeConfig:
 
 class ExternalWrenchApplier(LeafSystem):
     """A 6-vector ``[f; τ]`` (world frame, at the end-effector origin) → the plant's
-    ``applied_spatial_force`` input (one ``ExternallyAppliedSpatialForce``)."""
+    ``applied_spatial_force`` input (one ``ExternallyAppliedSpatialForce``). A wrench that
+    is not finite is refused: no force is applied, and ``status`` (1 entry) is 1 while it
+    lasts."""
 
     def __init__(self, ee_frame):
         super().__init__()
@@ -145,6 +151,14 @@ class ExternalWrenchApplier(LeafSystem):
             lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
             self._calc,
             # a function of the wrench alone: recomputed when it changes, not every step
+            prerequisites_of_calc={self.all_input_ports_ticket()},
+        )
+        self.DeclareVectorOutputPort(
+            "status",
+            1,
+            lambda context, out: out.SetFromVector(
+                [0.0 if np.isfinite(self.get_input_port(0).Eval(context)).all() else 1.0]
+            ),
             prerequisites_of_calc={self.all_input_ports_ticket()},
         )
 
@@ -187,7 +201,10 @@ def _common(builder, plant, model, mpc_system, sources, max_humans, dyn):
     builder.Connect(sensor.GetOutputPort("ee_pose"), mpc_system.GetInputPort("ee_pose"))
     builder.Connect(sensor.GetOutputPort("ee_twist"), mpc_system.GetInputPort("ee_twist"))
     builder.Connect(analyzer.GetOutputPort("constraints"), mpc_system.GetInputPort("constraints"))
-    builder.Connect(wrench.get_output_port(), plant.get_applied_spatial_force_input_port())
+    builder.Connect(
+        wrench.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
+    )
+    builder.ExportOutput(wrench.GetOutputPort("status"), "external_wrench_status")
 
     builder.ExportInput(mpc_system.GetInputPort("target_pose"), "target_pose")
     builder.ExportInput(wrench.get_input_port(), "external_wrench")

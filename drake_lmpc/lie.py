@@ -6,8 +6,9 @@ Drake's ``SpatialVelocity``, ``SpatialAcceleration`` and Jacobian rows are
 where the two orders meet.
 
 Poses are 4×4 homogeneous arrays or Drake ``RigidTransform``; every public function that
-takes a pose accepts both and validates it (finite, orthonormal rotation with det +1,
-last row ``[0, 0, 0, 1]``), raising ``ValueError`` that says what is wrong.
+takes a pose accepts both and checks it with :func:`checked_pose`, the one pose check
+(finite, last row and RᵀR within :data:`ORTHONORMAL_TOL`, det R > 0; a pose within the
+tolerance is re-orthonormalised), raising ``ValueError`` that says what is wrong.
 
 Closed forms follow Barfoot & Furgale (2014) and Solà et al. (2018). Every coefficient
 with a removable singularity at θ = 0 switches to its Taylor series below ``_SMALL``;
@@ -33,6 +34,7 @@ __all__ = [
     "ad",
     "as_pose",
     "as_rotation",
+    "checked_pose",
     "drake_to_thesis",
     "hat",
     "interpolate",
@@ -67,8 +69,11 @@ _SMALL = 1e-3
 # Q's coefficients cancel to O(θ^4)–O(θ^5) in their numerators, so their closed forms lose
 # about eps/θ^4 and switch to series (kept to θ^6, truncation < 1e-16) much earlier.
 _SMALL_Q = 0.1
-# Tolerance on ‖RᵀR − I‖∞ and |det R − 1| when a pose or rotation enters.
-ORTHONORMAL_TOL = 1e-6
+# Tolerance on ‖RᵀR − I‖∞ and on the last row's deviation from [0, 0, 0, 1] when a pose
+# or rotation enters (:func:`checked_pose`): admits 6-decimal and float32 storage.
+ORTHONORMAL_TOL = 1e-5
+# Within this a pose is taken as it is; beyond, up to ORTHONORMAL_TOL, it is cleaned.
+_EXACT_TOL = 1e-12
 
 _I3 = np.eye(3)
 _SWAP_HALVES = np.array([3, 4, 5, 0, 1, 2])  # [angular; linear] ↔ [linear; angular]
@@ -79,84 +84,137 @@ _I6 = np.eye(6)
 
 
 def as_rotation(R, name: str = "R") -> np.ndarray:
-    """Return ``R`` as a validated 3×3 rotation matrix (accepts ``RotationMatrix``)."""
+    """Return ``R`` (3×3 or ``RotationMatrix``) as a rotation matrix, re-orthonormalised
+    like the rotation of a pose (:func:`checked_pose`); a ``ValueError`` says what is
+    wrong beyond :data:`ORTHONORMAL_TOL`."""
     if isinstance(R, RotationMatrix):
-        return R.matrix()
+        R = R.matrix()
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"{name} must be a 3x3 rotation matrix, got shape {R.shape}")
-    _check_rotation(R, name)
-    return R
+    X = np.eye(4)
+    X[:3, :3] = R
+    code, M = _pose_entry(X)
+    if code:
+        raise ValueError(_pose_problem(code, X, name, rotation_only=True))
+    return M[:3, :3].copy()
 
 
 def as_pose(X, name: str = "X") -> np.ndarray:
-    """Return ``X`` as a validated 4×4 homogeneous matrix (accepts ``RigidTransform``)."""
+    """Return ``X`` (4×4 or ``RigidTransform``) as a validated homogeneous matrix, cleaned
+    as :func:`checked_pose` does; a ``ValueError`` names what is wrong and the tolerance."""
+    M = _matrix4(X, name)
+    code, out = _pose_entry(M)
+    if code:
+        raise ValueError(_pose_problem(code, M, name))
+    return out
+
+
+def checked_pose(X) -> np.ndarray | None:
+    """The one pose check of every entry point (compiled: it runs on every pose that
+    enters the 1 kHz loop). ``X`` (4×4 array-like or ``RigidTransform``, which release
+    builds of Drake do not check) is a pose when it is finite, its last row is within
+    :data:`ORTHONORMAL_TOL` of ``[0, 0, 0, 1]`` and its rotation R has
+    ``‖RᵀR − I‖∞ <= ORTHONORMAL_TOL`` and det R > 0. The tolerance admits poses stored
+    with 6 decimals (‖RᵀR − I‖ up to ≈ 3e-6) or in float32 (≈ 1e-7) and the round-off of
+    ``expm`` or of products of poses. Such a pose comes back cleaned: beyond
+    :data:`_EXACT_TOL` the rotation is replaced by the nearest rotation matrix (its polar
+    factor) and the last row set to ``[0, 0, 0, 1]``; a pose exact to round-off is returned
+    as it is. Anything else gives None (:func:`as_pose` says why)."""
+    if isinstance(X, RigidTransform):
+        M = X.GetAsMatrix4()
+    else:
+        M = np.asarray(X, dtype=float)
+        if M.shape != (4, 4):
+            return None
+    code, out = _pose_entry(M)
+    return None if code else out
+
+
+def is_pose_matrix(X) -> bool:
+    """Whether :func:`checked_pose` accepts ``X`` (without raising)."""
+    return checked_pose(X) is not None
+
+
+def _matrix4(X, name: str) -> np.ndarray:
     if isinstance(X, RigidTransform):
         return X.GetAsMatrix4()
-    X = np.asarray(X, dtype=float)
-    if X.shape != (4, 4):
-        raise ValueError(f"{name} must be a 4x4 homogeneous matrix, got shape {X.shape}")
-    if is_pose_matrix(X):
-        return X
-    # not a pose: find what is wrong, to say so
-    if not np.isfinite(X).all():
-        raise ValueError(f"{name} has non-finite entries: {X.tolist()}")
-    if X[3, 0] != 0.0 or X[3, 1] != 0.0 or X[3, 2] != 0.0 or X[3, 3] != 1.0:
-        raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {X[3].tolist()}")
-    _check_rotation(X[:3, :3], name)
-    return X
+    M = np.asarray(X, dtype=float)
+    if M.shape != (4, 4):
+        raise ValueError(f"{name} must be a 4x4 homogeneous matrix, got shape {M.shape}")
+    return M
 
 
-def is_pose_matrix(X: np.ndarray) -> bool:
-    """Whether the 4×4 ``X`` is finite with an orthonormal, right-handed rotation and last
-    row ``[0, 0, 0, 1]`` (the checks of :func:`as_pose`, without raising). Compiled: this
-    runs on every pose that enters the 1 kHz loop."""
-    X = np.asarray(X, dtype=float)
-    return X.shape == (4, 4) and _is_pose(X)
+# _pose_entry's codes: what is wrong with a pose
+_POSE_OK, _NOT_FINITE, _LAST_ROW, _NOT_ORTHONORMAL, _REFLECTION = range(5)
 
 
 @njit(cache=True)
-def _is_pose(X) -> bool:
-    if X[3, 0] != 0.0 or X[3, 1] != 0.0 or X[3, 2] != 0.0 or X[3, 3] != 1.0:
-        return False
-    for i in range(3):
-        for j in range(4):
-            if not math.isfinite(X[i, j]):
-                return False
-    # RᵀR − I, column by column
+def _orthonormality_error(R) -> float:
+    """‖RᵀR − I‖∞ of the 3×3 ``R``."""
     err = 0.0
     for i in range(3):
         for j in range(i, 3):
-            dot = X[0, i] * X[0, j] + X[1, i] * X[1, j] + X[2, i] * X[2, j]
+            dot = R[0, i] * R[0, j] + R[1, i] * R[1, j] + R[2, i] * R[2, j]
             err = max(err, abs(dot - (1.0 if i == j else 0.0)))
+    return err
+
+
+@njit(cache=True)
+def _pose_entry(X):
+    """``(code, pose)``: code 0 and the cleaned pose (:func:`checked_pose`), else the
+    problem's code and ``X``."""
+    for i in range(4):
+        for j in range(4):
+            if not math.isfinite(X[i, j]):
+                return _NOT_FINITE, X
+    row = max(abs(X[3, 0]), abs(X[3, 1]), abs(X[3, 2]), abs(X[3, 3] - 1.0))
+    if row > ORTHONORMAL_TOL:
+        return _LAST_ROW, X
+    err = _orthonormality_error(X[:3, :3])
     if err > ORTHONORMAL_TOL:
-        return False
-    # orthonormal, so det = ±1: +1 for a rotation
+        return _NOT_ORTHONORMAL, X
     det = (
         X[0, 0] * (X[1, 1] * X[2, 2] - X[1, 2] * X[2, 1])
         - X[0, 1] * (X[1, 0] * X[2, 2] - X[1, 2] * X[2, 0])
         + X[0, 2] * (X[1, 0] * X[2, 1] - X[1, 1] * X[2, 0])
     )
-    return det > 0.0
+    if det <= 0.0:  # orthonormal, so det = ±1
+        return _REFLECTION, X
+    if row == 0.0 and err <= _EXACT_TOL:
+        return _POSE_OK, X
+    out = np.zeros((4, 4))
+    R = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = X[i, j]
+        out[i, 3] = X[i, 3]
+    out[3, 3] = 1.0
+    # Newton–Schulz iteration towards the polar factor, R ← R(3I − RᵀR)/2: quadratic, so
+    # an error of 1e-5 is 1e-10 after one step and at round-off after two
+    for _ in range(4):
+        if _orthonormality_error(R) <= 1e-15:
+            break
+        RtR = R.T @ R
+        for i in range(3):
+            RtR[i, i] -= 3.0
+        R = -0.5 * (R @ RtR)
+    out[:3, :3] = R
+    return _POSE_OK, out
 
 
-def _check_rotation(R: np.ndarray, name: str) -> None:
-    if not np.isfinite(R).all():
-        raise ValueError(f"{name} has non-finite rotation entries: {R.tolist()}")
-    err = np.abs(R.T @ R - _I3).max()
-    if err > ORTHONORMAL_TOL:
-        raise ValueError(
-            f"{name} rotation is not orthonormal: max |R^T R - I| = {err:.3g} "
-            f"(allowed {ORTHONORMAL_TOL:g})"
-        )
-    # det of an orthonormal matrix is ±1; the triple product is cheaper than linalg.det
-    det = (
-        R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1])
-        - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
-        + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0])
-    )
-    if abs(det - 1.0) > ORTHONORMAL_TOL:
-        raise ValueError(f"{name} rotation must have det +1, got {det:.6g}")
+def _pose_problem(code: int, X: np.ndarray, name: str, rotation_only: bool = False) -> str:
+    tol = f"(allowed {ORTHONORMAL_TOL:g})"
+    if code == _NOT_FINITE:
+        what = X[:3, :3] if rotation_only else X
+        return f"{name} has non-finite entries: {what.tolist()}"
+    if code == _LAST_ROW:
+        return f"{name} last row must be [0, 0, 0, 1] {tol}, got {X[3].tolist()}"
+    if code == _NOT_ORTHONORMAL:
+        err = _orthonormality_error(np.ascontiguousarray(X[:3, :3]))
+        return f"{name} rotation is not orthonormal: max |R^T R - I| = {err:.3g} {tol}"
+    det = np.linalg.det(X[:3, :3])
+    return f"{name} rotation must have det +1 (it is a reflection), got {det:.6g}"
 
 
 def _as_vec(x, n: int, name: str) -> np.ndarray:
@@ -166,11 +224,10 @@ def _as_vec(x, n: int, name: str) -> np.ndarray:
     return x
 
 
-def to_rigid_transform(X) -> RigidTransform:
-    """A 4×4 pose (or ``RigidTransform``) as a Drake ``RigidTransform``."""
-    if isinstance(X, RigidTransform):
-        return X
-    return RigidTransform(as_pose(X))
+def to_rigid_transform(X, name: str = "X") -> RigidTransform:
+    """A 4×4 pose (or ``RigidTransform``), checked and cleaned by :func:`as_pose`, as a
+    Drake ``RigidTransform``."""
+    return RigidTransform(as_pose(X, name))
 
 
 def se3_inverse(X) -> np.ndarray:

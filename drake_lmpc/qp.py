@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from .arrays import equal
+from .checks import check_fields
 from .linalg import cholesky, gram, lower_inverse, spd_inverse
 
 SOLVERS = ("osqp", "daqp", "osqp-persistent", "clarabel", "scs")
@@ -59,6 +60,7 @@ class SolverSettings:
     constraint_margin: float | None = None
 
     def __post_init__(self):
+        check_fields(self, "solver.")
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.fallback is not None and self.fallback not in SOLVERS:

@@ -52,6 +52,7 @@ from pydrake.multibody.tree import (
 from scipy.linalg.lapack import dposv
 
 from drake_lmpc.arrays import equal
+from drake_lmpc.checks import check_fields
 from drake_lmpc.lie import drake_to_thesis
 
 __all__ = [
@@ -131,6 +132,7 @@ class FrankaLimits:
     taud_max: np.ndarray = _ro_field([1000.0] * 7)  # N·m/s
 
     def __post_init__(self) -> None:
+        check_fields(self, "FrankaLimits.")
         for name in ("q_max", "q_min", "qd_max", "qdd_max", "qddd_max", "tau_max", "taud_max"):
             a = _readonly(getattr(self, name))
             if a.shape != (NQ,):

@@ -9,20 +9,26 @@ the controller status, and every new horizon the MPC computed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from . import lie
-from .robot import NQ
+from .mpc import STATUS_FIELDS
+from .robot import FRANKA_LIMITS, NQ, FrankaLimits
 
-__all__ = ["RunLog", "prepare_run", "simulate"]
+__all__ = ["RunLog", "RunSummary", "prepare_run", "simulate"]
+
+_HORIZON_AGE = STATUS_FIELDS.index("horizon_age")
 
 
 @dataclass
@@ -43,6 +49,7 @@ class RunLog:
     controller_status: np.ndarray
     horizons: list = field(default_factory=list)  # (t_solve, Horizon)
     wall_time: float = 0.0
+    summary: RunSummary | None = None
 
     @property
     def duration(self) -> float:
@@ -76,10 +83,16 @@ def prepare_run(out_dir, duration: float | None, full_s: float) -> tuple[Path, f
 
 
 def _pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row by row, the linear (m) and angular (rad) distance between the poses of ``A`` and
+    ``B``; NaN in a row where either is not a pose (a refused target was recorded)."""
     lin = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1)
-    ang = np.array(
-        [np.linalg.norm(lie.so3_log(a[:3, :3].T @ b[:3, :3])) for a, b in zip(A, B, strict=True)]
-    )
+    ang = np.full(len(A), np.nan)
+    for i, (a, b) in enumerate(zip(A, B, strict=True)):
+        Pa, Pb = lie.checked_pose(a), lie.checked_pose(b)
+        if Pa is None or Pb is None:
+            lin[i] = np.nan
+            continue
+        ang[i] = np.linalg.norm(lie.so3_log(Pa[:3, :3].T @ Pb[:3, :3]))
     return lin, ang
 
 
@@ -87,6 +100,84 @@ def _as_fn(value) -> Callable[[float], object] | None:
     if value is None or callable(value):
         return value
     return lambda t: value
+
+
+def _check_period(name: str, value) -> float:
+    real = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if not (real and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be finite and > 0 seconds, got {value!r}")
+    return float(value)
+
+
+def _vector(name: str, value, n: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a {n}-vector of numbers, got {value!r}") from None
+    if arr.shape != (n,) or not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be a finite {n}-vector, got {value!r}")
+    return arr
+
+
+def _target_value(value):
+    """A target as the ``target_pose`` port takes it: a ``RigidTransform`` as it is, or a
+    4×4 array made one through :func:`~drake_lmpc.lie.checked_pose`. At run time a value
+    that is not a pose is sent as a non-finite one, for the controller to refuse (a
+    fault-injection test may send one on purpose; ``RigidTransform`` would drop a wrong
+    last row and make it a pose)."""
+    if isinstance(value, RigidTransform):
+        return value
+    M = np.asarray(value, dtype=float)
+    if M.shape != (4, 4):
+        raise ValueError(f"target must be a RigidTransform or a 4x4 pose, got shape {M.shape}")
+    pose = lie.checked_pose(M)
+    return RigidTransform(pose) if pose is not None else _REFUSED_TARGET
+
+
+_REFUSED_TARGET = RigidTransform()
+_REFUSED_TARGET.set_translation([math.nan] * 3)
+
+
+HORIZON_MODES = ("all", "none")
+
+
+@dataclass
+class RunSummary:
+    """Extremes over every plant step of a run, whatever was recorded: the most a joint
+    velocity and a torque reached as a share of their limits, the fastest torque change,
+    the steps with a non-finite state or torque. ``*_unpushed``: only over the steps at
+    least ``settle_s`` after any external wrench (a push imposes motion the controller
+    cannot prevent)."""
+
+    steps: int = 0
+    nonfinite_steps: int = 0
+    max_qd_ratio: float = 0.0
+    max_qd_ratio_unpushed: float = 0.0
+    max_tau_ratio: float = 0.0
+    max_tau_rate: float = 0.0  # N·m/s
+    settle_s: float = 0.5
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class _Buffers:
+    """Preallocated rows (growing by doubling if a run records more than planned)."""
+
+    def __init__(self, shapes: dict[str, tuple], rows: int):
+        self.n = 0
+        self.data = {k: np.empty((rows, *shape)) for k, shape in shapes.items()}
+
+    def row(self) -> int:
+        if self.n == len(self.data["t"]):
+            self.data = {
+                k: np.concatenate((a, np.empty_like(a))) for k, a in self.data.items()
+            }
+        self.n += 1
+        return self.n - 1
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: a[: self.n].copy() for k, a in self.data.items()}
 
 
 def simulate(
@@ -99,29 +190,60 @@ def simulate(
     record_period: float = 1e-3,
     simulator: Simulator | None = None,
     progress: Callable[[float], None] | None = None,
+    horizons: str | int = "all",
+    limits: FrankaLimits = FRANKA_LIMITS,
 ) -> RunLog:
     """Advance ``diagram`` (a cascade from :mod:`drake_lmpc.diagram`) by ``duration`` s.
 
-    ``target`` (RigidTransform), ``wrench`` (6) and ``humans`` (3k) are constants or
-    functions of time; they are written to the exported inputs every ``input_period``.
+    ``target`` (RigidTransform or 4×4 pose), ``wrench`` (6) and ``humans`` (3k) are
+    constants, checked here (a ``ValueError`` names what is wrong), or functions of time,
+    written to the exported inputs every ``input_period`` (their values go to the
+    controller as they are: it refuses what is not valid). Rows are recorded every
+    ``record_period``; ``horizons`` keeps every new horizon (``"all"``), none
+    (``"none"``) or every k-th (an integer k): with a long ``record_period`` and
+    ``"none"`` a long run keeps little beyond its :class:`RunSummary`, which covers every
+    plant step against ``limits``.
     """
+    duration = _check_period("duration", duration)
+    input_period = _check_period("input_period", input_period)
+    record_period = _check_period("record_period", record_period)
+    if horizons not in HORIZON_MODES and not (
+        isinstance(horizons, int) and not isinstance(horizons, bool) and horizons >= 1
+    ):
+        raise ValueError(f"horizons must be 'all', 'none' or an integer >= 1, got {horizons!r}")
+    stride = {"all": 1, "none": 0}.get(horizons, horizons)
+    ports = {n: diagram.GetInputPort(n) for n in ("target_pose", "external_wrench")}
+    has_humans = diagram.HasInputPort("human_positions")
+    if has_humans:
+        ports["human_positions"] = diagram.GetInputPort("human_positions")
+    n_humans = ports["human_positions"].size() if has_humans else 0
+    if not callable(target):
+        target = lie.to_rigid_transform(target, "target")
+    if wrench is not None and not callable(wrench):
+        wrench = _vector("wrench", wrench, 6)
+    if humans is not None and not callable(humans):
+        if not has_humans:
+            raise ValueError("humans given, but the diagram has no human_positions input")
+        humans = _vector("humans", humans, n_humans)
+
     # constants are written once; functions of time every input_period
     varying = any(callable(v) for v in (target, wrench, humans))
     target_fn, wrench_fn, humans_fn = _as_fn(target), _as_fn(wrench), _as_fn(humans)
     if wrench_fn is None:
         wrench_fn = _as_fn(np.zeros(6))
+    if has_humans and humans_fn is None:
+        humans_fn = _as_fn(np.full(n_humans, 1e3))  # nobody near
     sim = simulator if simulator is not None else Simulator(diagram)
     ctx = sim.get_mutable_context()
-    ports = {n: diagram.GetInputPort(n) for n in ("target_pose", "external_wrench")}
-    has_humans = diagram.HasInputPort("human_positions")
-    if has_humans:
-        ports["human_positions"] = diagram.GetInputPort("human_positions")
-        if humans_fn is None:
-            humans_fn = _as_fn(np.full(ports["human_positions"].size(), 1e3))
+    summary = RunSummary()
+    pushed = {"t": -np.inf}
 
     def write_inputs(t):
-        ports["target_pose"].FixValue(ctx, target_fn(t))
-        ports["external_wrench"].FixValue(ctx, np.asarray(wrench_fn(t), dtype=float))
+        ports["target_pose"].FixValue(ctx, _target_value(target_fn(t)))
+        w = np.asarray(wrench_fn(t), dtype=float)
+        if np.any(w != 0):
+            pushed["t"] = t
+        ports["external_wrench"].FixValue(ctx, w)
         if has_humans:
             ports["human_positions"].FixValue(ctx, np.asarray(humans_fn(t), dtype=float))
 
@@ -140,49 +262,63 @@ def simulate(
             "controller_status",
         )
     }
-    rows: dict[str, list] = {
-        k: []
-        for k in (
-            "t",
-            "q",
-            "qd",
-            "tau",
-            "X",
-            "v",
-            "X_des",
-            "v_des",
-            "a_des",
-            "X_target",
-            "mpc",
-            "ctrl",
-        )
-    }
-    horizons: list = []
-    last = {"hz": None, "rec": -np.inf}
+    n_mpc, n_ctrl = out["mpc_status"].size(), out["controller_status"].size()
+    shapes = {
+        "t": (), "q": (NQ,), "qd": (NQ,), "tau": (NQ,), "X": (4, 4), "v": (6,),
+        "X_des": (4, 4), "v_des": (6,), "a_des": (6,), "X_target": (4, 4),
+        "mpc": (n_mpc,), "ctrl": (n_ctrl,),
+    }  # fmt: skip
+    buf = _Buffers(shapes, int(duration / record_period) + 2)
+    kept: list = []
+    last = {"hz": None, "rec": -np.inf, "tau": None, "t": None, "new": 0}
+    qd_max, tau_max = limits.qd_max, limits.tau_max
+
+    def check(t, x, tau):
+        summary.steps += 1
+        if not (np.isfinite(x).all() and np.isfinite(tau).all()):
+            summary.nonfinite_steps += 1
+            return
+        r = float(np.max(np.abs(x[NQ:]) / qd_max))
+        summary.max_qd_ratio = max(summary.max_qd_ratio, r)
+        if t - pushed["t"] >= summary.settle_s:
+            summary.max_qd_ratio_unpushed = max(summary.max_qd_ratio_unpushed, r)
+        summary.max_tau_ratio = max(summary.max_tau_ratio, float(np.max(np.abs(tau) / tau_max)))
+        if last["tau"] is not None and t > last["t"]:
+            rate = float(np.max(np.abs(tau - last["tau"]))) / (t - last["t"])
+            summary.max_tau_rate = max(summary.max_tau_rate, rate)
 
     def record(context):
         t = context.get_time()
+        x = out["state"].Eval(context)
+        tau = out["torque"].Eval(context)
+        if last["t"] is None or t > last["t"]:
+            check(t, x, tau)
+            last["tau"], last["t"] = tau.copy(), t
+        if stride:
+            hz = out["horizon"].Eval(context)
+            if hz is not last["hz"]:
+                last["hz"] = hz
+                if last["new"] % stride == 0:
+                    age = out["mpc_status"].Eval(context)[_HORIZON_AGE]
+                    kept.append((t - age, hz))
+                last["new"] += 1
         if t - last["rec"] < record_period - 1e-9:
             return EventStatus.Succeeded()
         last["rec"] = t
-        x = out["state"].Eval(context)
-        rows["t"].append(t)
-        rows["q"].append(x[:NQ].copy())
-        rows["qd"].append(x[NQ:].copy())
-        rows["tau"].append(out["torque"].Eval(context).copy())
-        rows["X"].append(out["ee_pose"].Eval(context).GetAsMatrix4())
-        rows["v"].append(out["ee_twist"].Eval(context).copy())
-        rows["X_des"].append(out["desired_pose"].Eval(context).GetAsMatrix4())
-        rows["v_des"].append(out["desired_twist"].Eval(context).copy())
-        rows["a_des"].append(out["desired_acceleration"].Eval(context).copy())
-        rows["X_target"].append(ports["target_pose"].Eval(context).GetAsMatrix4())
-        status = out["mpc_status"].Eval(context).copy()
-        rows["mpc"].append(status)
-        rows["ctrl"].append(out["controller_status"].Eval(context).copy())
-        hz = out["horizon"].Eval(context)
-        if hz is not last["hz"]:
-            horizons.append((t - status[5], hz))
-            last["hz"] = hz
+        i = buf.row()
+        d = buf.data
+        d["t"][i] = t
+        d["q"][i] = x[:NQ]
+        d["qd"][i] = x[NQ:]
+        d["tau"][i] = tau
+        d["X"][i] = out["ee_pose"].Eval(context).GetAsMatrix4()
+        d["v"][i] = out["ee_twist"].Eval(context)
+        d["X_des"][i] = out["desired_pose"].Eval(context).GetAsMatrix4()
+        d["v_des"][i] = out["desired_twist"].Eval(context)
+        d["a_des"][i] = out["desired_acceleration"].Eval(context)
+        d["X_target"][i] = ports["target_pose"].Eval(context).GetAsMatrix4()
+        d["mpc"][i] = out["mpc_status"].Eval(context)
+        d["ctrl"][i] = out["controller_status"].Eval(context)
         return EventStatus.Succeeded()
 
     t0 = ctx.get_time()
@@ -192,16 +328,18 @@ def simulate(
     wall = time.perf_counter()
     step = input_period if varying else min(max(duration / 100, input_period), 0.1)
     n = max(int(round(duration / step)), 1)
-    for i in range(1, n + 1):
-        t = t0 + i * duration / n
-        sim.AdvanceTo(t)
-        if varying:
-            write_inputs(t)
-        if progress is not None:
-            progress(t - t0)
+    try:
+        for i in range(1, n + 1):
+            t = t0 + i * duration / n
+            sim.AdvanceTo(t)
+            if varying:
+                write_inputs(t)
+            if progress is not None:
+                progress(t - t0)
+    finally:
+        sim.clear_monitor()
     wall = time.perf_counter() - wall
-    sim.clear_monitor()
-    stack = {k: np.array(v) for k, v in rows.items()}
+    stack = buf.arrays()
     return RunLog(
         t=stack["t"],
         q=stack["q"],
@@ -215,6 +353,7 @@ def simulate(
         X_target=stack["X_target"],
         mpc_status=stack["mpc"],
         controller_status=stack["ctrl"],
-        horizons=horizons,
+        horizons=kept,
         wall_time=wall,
+        summary=summary,
     )

@@ -186,9 +186,15 @@ def test_twist_factor_zero_is_the_origin(dyn):
             assert abs(lp_support_rows(P, u)) <= 1e-9
 
 
-@pytest.mark.parametrize("bad", [-0.1, 1.01, np.nan, np.inf, "fast", None])
+@pytest.mark.parametrize("bad", [-0.1, 1.01, np.nan, np.inf])
 def test_twist_factor_out_of_range_is_rejected(bad):
     with pytest.raises(ValueError, match=r"R_qd.*\[0\.0, 1\.0\]"):
+        TwistCapacity(R_qd=bad)
+
+
+@pytest.mark.parametrize("bad", ["fast", None, True])
+def test_twist_factor_of_the_wrong_type_is_rejected(bad):
+    with pytest.raises(ValueError, match=r"TwistCapacity.R_qd must be a number"):
         TwistCapacity(R_qd=bad)
 
 

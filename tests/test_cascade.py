@@ -13,7 +13,7 @@ from drake_lmpc.diagram import (
     build_cascade,
     build_velocity_cascade,
 )
-from drake_lmpc.mpc import STATUS_FIELDS
+from drake_lmpc.mpc import GOALS, STATUS_FIELDS
 from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaKinematics
 from drake_lmpc.runs import simulate
 
@@ -99,24 +99,26 @@ def test_velocity_cascade_reaches_the_same_target(target):
     assert np.all(np.abs(log.tau) <= FRANKA_LIMITS.tau_max + 1e-9)
 
 
-def test_nan_target_keeps_the_last_valid_plan(target):
+def test_nan_target_keeps_the_last_valid_target(target):
     bad = RigidTransform()
     bad.set_translation([math.nan, 0.0, 0.0])
 
     def target_fn(t):
         return target if t < 1.0 else bad
 
-    log = simulate(build_cascade(), 2.0, target_fn)
+    log = simulate(build_cascade(), 4.0, target_fn)
     after = log.t > 1.05
     status = log.mpc_status[after]
-    assert status[:, MPC["rejected_inputs"]].max() > 900
-    assert status[:, MPC["last_solve_ok"]].max() == 0
-    # the robot follows the horizon computed at 1 s and then holds its last knot
+    assert status[:, MPC["rejected_targets"]].max() > 2900
+    assert status[:, MPC["rejected_measurements"]].max() == 0
+    assert status[:, MPC["last_solve_ok"]].min() == 1  # re-planning goes on
+    assert set(status[:, MPC["goal"]]) == {GOALS.index("last_valid_target")}
+    # towards the target of before the NaN: the robot reaches it and stays
     assert np.isfinite(log.tau).all() and np.isfinite(log.X).all()
     assert np.all(np.abs(log.tau) <= FRANKA_LIMITS.tau_max + 1e-9)
+    xi = lie.se3_log(lie.se3_inverse(log.X[-1]) @ target.GetAsMatrix4())
+    assert np.linalg.norm(xi[:3]) < 1e-3 and np.linalg.norm(xi[3:]) < 0.01
     assert np.linalg.norm(log.v[-1]) < 1e-2
-    held = log.X_des[after]
-    np.testing.assert_allclose(held[-1], held[-200], atol=1e-9)
 
 
 def test_diagram_exports_the_documented_ports():

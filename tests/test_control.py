@@ -89,11 +89,12 @@ def test_desired_acceleration_is_the_pd_law():
 def test_tsid_tracks_an_achievable_acceleration_exactly(dyn, solver):
     """Far from every limit the QP realises v̇* (the posture term lives in the null space).
 
-    Near the posture target, so that the posture task's own null-space acceleration
-    (K_q M⁻¹(q_reg − q), large on the light wrist joints) stays clear of the joint bounds.
+    Near the posture target and nearly at rest, so that the posture task's own null-space
+    acceleration (M⁻¹(K_q(q_reg − q) − K_q̇ q̇), large on the light wrist joints) stays
+    within q̈_max (Table 5.4) and the joint bounds.
     """
-    q = 0.5 * (FRANKA_LIMITS.q_max + FRANKA_LIMITS.q_min) + RNG.uniform(-0.05, 0.05, 7)
-    s = dyn.snapshot(q, RNG.uniform(-0.05, 0.05, 7))
+    q = 0.5 * (FRANKA_LIMITS.q_max + FRANKA_LIMITS.q_min) + RNG.uniform(-0.005, 0.005, 7)
+    s = dyn.snapshot(q, RNG.uniform(-0.005, 0.005, 7))
     config = TsidConfig(solver=SolverSettings(solver=solver, eps_abs=1e-9, eps_rel=1e-9))
     tsid = TsidSolver(config)
     a_ref = np.array([0.2, -0.1, 0.05, 0.1, 0.2, -0.1])
@@ -143,14 +144,15 @@ def test_tsid_joint_limit_constraint_brakes_before_the_bound(dyn):
         assert (np.linalg.solve(s.M, r.tau - s.b))[3] <= bound + 1e-6
 
 
-def test_tsid_failure_gives_a_safe_torque(dyn):
+def test_tsid_failure_gives_a_braking_torque(dyn):
     """Inconsistent bounds (a torque-rate step that cannot stop a joint at its limit) →
-    gravity compensation plus damping, within the rate limit, reported as not ok."""
+    the braking law: within the torque and rate limits, reported as not ok, decelerating
+    every moving joint and never speeding one up."""
     lim = FRANKA_LIMITS
     q = HOME_Q.copy()
     q[0] = lim.q_max[0] - 1e-3
     qd = np.zeros(7)
-    qd[0] = 2.0
+    qd[0], qd[2], qd[5] = 2.0, -1.0, 0.5
     s = dyn.snapshot(q, qd)
     tsid = TsidSolver(TsidConfig(solver=SolverSettings(solver="daqp")))
     tau_prev = -s.tau_g
@@ -160,6 +162,31 @@ def test_tsid_failure_gives_a_safe_torque(dyn):
     assert np.all(np.abs(r.tau) <= lim.tau_max)
     # it brakes the moving joint
     assert r.tau[0] < tau_prev[0]
+    # it speeds up no moving joint
+    qdd = np.linalg.solve(s.M, r.tau - s.b)
+    moving = qd != 0
+    assert np.all(qdd[moving] * qd[moving] < 0)
+
+
+def test_braking_law_decelerates_every_joint_within_its_limits(dyn):
+    """Away from the joint limits, held long enough for the torque rate to allow it, the
+    braking law's q̈ opposes q̇ on every moving joint at most at q̈_max, and the joints at
+    rest stay at rest (gravity compensated)."""
+    lim = FRANKA_LIMITS
+    qd = np.zeros(7)
+    qd[0], qd[2], qd[5] = 2.0, -1.0, 0.05
+    s = dyn.snapshot(HOME_Q, qd)
+    tsid = TsidSolver(TsidConfig(solver=SolverSettings(solver="daqp")))
+    tau = -s.tau_g
+    for _ in range(300):
+        prev, tau = tau, tsid.safe_torque(s, tau)
+        assert np.all(np.abs(tau - prev) <= lim.taud_max * 1e-3 + 1e-9)
+        assert np.all(np.abs(tau) <= lim.tau_max + 1e-9)
+    qdd = np.linalg.solve(s.M, tau - s.b)
+    moving = qd != 0
+    assert np.all(qdd[moving] * qd[moving] < 0)
+    expected = np.clip(-qd / tsid.config.joint_lookahead, -lim.qdd_max, lim.qdd_max)
+    np.testing.assert_allclose(qdd, expected, atol=1e-6)
 
 
 def test_tsid_config_validation():
@@ -197,7 +224,7 @@ def test_tsid_joint_bounds_follow_R_q_and_R_qd(dyn):
     q_lo, q_hi = shrunk_joint_bounds(0.6)
     q = HOME_Q.copy()
     q[0] = q_hi[0] + 0.1  # outside the shrunk range, moving further out
-    q[2] = q_hi[2] - 0.005  # inside, near its shrunk bound
+    q[2] = q_hi[2] - 0.001  # inside, near its shrunk bound (its (4.18) bound < q̈_max)
     qd = np.zeros(7)
     qd[0], qd[1] = 0.5, 2.0  # joint 2 above 0.5·q̇_M
     s = dyn.snapshot(q, qd)

@@ -697,6 +697,7 @@ def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
     """``TsidSolver.qp`` (one compiled call) against the module docstring's QP written
     with numpy products, at random states, with and without the shrunk joint ranges."""
     from drake_lmpc.control import TsidConfig, TsidSolver
+    from drake_lmpc.control.tsid import acceleration_bounds, rate_jerk
     from drake_lmpc.robot import shrunk_joint_bounds
 
     dyn = PandaDynamics()
@@ -728,20 +729,40 @@ def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
         np.testing.assert_allclose(f, f_ref, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(G, np.vstack((np.eye(7), Minv)), rtol=1e-9, atol=1e-12)
         step = lim.taud_max * config.control_period
-        qdd_lo = np.maximum(2 * (lim.q_min - q - qd * dq) / dq**2, (-lim.qd_max - qd) / dq)
-        qdd_hi = np.minimum(2 * (lim.q_max - q - qd * dq) / dq**2, (lim.qd_max - qd) / dq)
-        if R_q < 1 or R_qd < 1:
-            hi_q = 2 * (q_hi - q - qd * dq) / dq**2
-            lo_q = 2 * (q_lo - q - qd * dq) / dq**2
-            v_hi = np.maximum(R_qd * lim.qd_max, qd - lim.qdd_max * dq)
-            v_lo = np.minimum(-R_qd * lim.qd_max, qd + lim.qdd_max * dq)
-            shrunk_hi = np.minimum(qdd_hi, np.minimum(hi_q, (v_hi - qd) / dq))
-            shrunk_lo = np.maximum(qdd_lo, np.maximum(lo_q, (v_lo - qd) / dq))
-            qdd_hi, qdd_lo = shrunk_hi, np.minimum(shrunk_lo, shrunk_hi)
+        qdd_lo, qdd_hi = acceleration_bounds(
+            q, qd, lim, dq, rate_jerk(s.M, lim.taud_max), R_q < 1 or R_qd < 1, q_lo, q_hi, R_qd
+        )
         tau_lo = np.maximum(-lim.tau_max, tau_prev - step)
         tau_hi = np.minimum(lim.tau_max, tau_prev + step)
         np.testing.assert_allclose(lo, np.concatenate((tau_lo, qdd_lo + Minv @ s.b)), rtol=1e-9)
         np.testing.assert_allclose(hi, np.concatenate((tau_hi, qdd_hi + Minv @ s.b)), rtol=1e-9)
+
+
+def test_compiled_joint_acceleration_bounds_match_their_numpy_twin():
+    """``_acceleration_bounds`` (compiled, in the QP) against ``acceleration_bounds``
+    (numpy), at states inside and outside the (shrunk) position and velocity limits."""
+    from drake_lmpc.control.tsid import _acceleration_bounds, acceleration_bounds, rate_jerk
+    from drake_lmpc.robot import shrunk_joint_bounds
+
+    dyn = PandaDynamics()
+    lim, dq = FRANKA_LIMITS, 0.02
+    rng = np.random.default_rng(23)
+    for k in range(60):
+        R_q, R_qd = [(1.0, 1.0), (0.6, 0.5), (0.2, 1.0), (1.0, 0.1)][k % 4]
+        q = rng.uniform(lim.q_min - 0.05, lim.q_max + 0.05)
+        qd = rng.uniform(-1.3, 1.3, 7) * lim.qd_max
+        M = dyn.snapshot(np.clip(q, lim.q_min, lim.q_max), qd).M
+        jerk = rate_jerk(M, lim.taud_max)
+        q_lo, q_hi = shrunk_joint_bounds(R_q)
+        shrink = R_q < 1 or R_qd < 1
+        lo, hi = _acceleration_bounds(
+            q, qd, lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max, dq, jerk, shrink, q_lo,
+            q_hi, R_qd,
+        )  # fmt: skip
+        lo_ref, hi_ref = acceleration_bounds(q, qd, lim, dq, jerk, shrink, q_lo, q_hi, R_qd)
+        np.testing.assert_allclose(lo, lo_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(hi, hi_ref, rtol=1e-12, atol=1e-12)
+        assert np.all(lo <= hi)
 
 
 def test_binding_rows_are_the_rows_of_the_binding_mask():

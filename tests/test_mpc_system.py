@@ -9,6 +9,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from drake_lmpc.mpc import (
+    GOALS,
     STATUS_FIELDS,
     AccelerationMPC,
     ConstraintSet,
@@ -121,13 +122,24 @@ def test_nan_target_is_rejected_and_counted():
     sim.AdvanceTo(0.1)
     status = sys.GetOutputPort("status").Eval(ctx)
     assert status[STATUS["rejected_inputs"]] >= 4
-    assert status[STATUS["last_solve_ok"]] == 0.0
-    assert sys.GetOutputPort("horizon").Eval(ctx) is good
+    assert status[STATUS["rejected_targets"]] >= 4
+    assert status[STATUS["rejected_measurements"]] == 0
+    # re-planning goes on, towards the last valid target
+    assert status[STATUS["last_solve_ok"]] == 1.0
+    assert GOALS[int(status[STATUS["goal"]])] == "last_valid_target"
+    after = sys.GetOutputPort("horizon").Eval(ctx)
+    assert after is not good and after.ok
+    # the measured pose is fixed at the identity: the new plan still heads for TARGET
+    goal = TARGET.GetAsMatrix4()
+    start = np.linalg.norm(goal[:3, 3])
+    assert np.linalg.norm(after.sample_pose(after.times[-1])[:3, 3] - goal[:3, 3]) < start
     assert np.isfinite(sys.GetOutputPort("desired_pose").Eval(ctx).GetAsMatrix4()).all()
-    # a valid target again: re-planning resumes
+    # a valid target again: it is the goal
     sys.GetInputPort("target_pose").FixValue(ctx, TARGET)
     sim.AdvanceTo(0.15)
-    assert sys.GetOutputPort("status").Eval(ctx)[STATUS["last_solve_ok"]] == 1.0
+    status = sys.GetOutputPort("status").Eval(ctx)
+    assert status[STATUS["last_solve_ok"]] == 1.0
+    assert GOALS[int(status[STATUS["goal"]])] == "target"
 
 
 def test_velocity_mpc_system_runs_at_50_hz():

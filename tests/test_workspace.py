@@ -120,7 +120,8 @@ def test_nearest_of_several_humans_and_euclidean_distance(home_pose):
 def test_human_box_is_the_bound_of_3_52_at_the_nearest_distance(home_pose):
     """The compiled box of ``HumanVelocityModulation.constraints`` is ±``bound(d)`` (the
     curve pinned by the test above) at the nearest of several humans, in every regime of
-    (3.52), for arrays and lists alike; no human gives V_M; a NaN is refused."""
+    (3.52), for arrays and lists alike; no human gives V_M; a human at an unknown position
+    (NaN) gives V_m, the slowest bound."""
     from drake_lmpc.workspace.base import Measurement
 
     src = HumanVelocityModulation(V_m=(0.05, 0.02), V_M=(0.8, 1.2))
@@ -138,8 +139,8 @@ def test_human_box_is_the_bound_of_3_52_at_the_nearest_distance(home_pose):
             np.testing.assert_array_equal(P.C, np.vstack((np.eye(6), -np.eye(6))))
     none = measurement(home_pose, np.zeros((0, 3)))
     np.testing.assert_array_equal(src.constraints(none).twist.d[:6], src.V_M)
-    with pytest.raises(ValueError, match="NaN"):
-        src.constraints(measurement(home_pose, np.array([[np.nan, 0.0, 0.0]])))
+    unknown = measurement(home_pose, np.array([[np.nan, 0.0, 0.0], p + [5.0, 0, 0]]))
+    np.testing.assert_array_equal(src.constraints(unknown).twist.d, np.tile(src.V_m, 2))
 
 
 # --------------------------------------------------------------------------- walls
@@ -398,12 +399,14 @@ def test_analyzer_ports_and_unconnected_defaults(dyn, home_pose):
     s = status(diagram, ctx)
     assert s["R_q"] == 0.5 and s["R_qd"] == 1.0
     assert s["rejected_humans"] == s["rejected_factors"] == s["clipped_factors"] == 0
-    assert s["human_distance"] > 100  # assumed far away until one is seen
+    # where the human is is unknown until one is seen: as near as can be, the slowest bound
+    assert s["humans_unknown"] == 1.0 and s["human_distance"] == 0.0
     cs = diagram.GetOutputPort("constraints").Eval(ctx)
     assert isinstance(cs.twist, Polyhedron)  # one set, not per-step: the MPC may relax it
     assert cs.pose.d.max() == pytest.approx(0.5)
-    # the twist set stacks the modulation (V_M) and the box (R_qd = 1)
+    # the twist set stacks the modulation (V_m: nobody seen yet) and the box (R_qd = 1)
     assert cs.twist.num_facets == 24
+    assert cs.twist.d.min() == pytest.approx(HumanVelocityModulation().V_m.min())
     assert diagram.GetOutputPort("status").size() == len(ANALYZER_STATUS_FIELDS)
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import lie
+from ..checks import check_fields
 from ..config import require_positive
 from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import FRANKA_LIMITS, NQ, FrankaLimits
@@ -43,6 +44,7 @@ class DiffIkConfig:
     )
 
     def __post_init__(self):
+        check_fields(self, "")
         require_positive(self, "kp", "kq", "w_reg", "control_period")
         if self.v_bound is not None:
             vb = np.array(self.v_bound, dtype=float).reshape(-1)

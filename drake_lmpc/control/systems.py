@@ -4,8 +4,10 @@
 desired pose/twist/acceleration, solves :class:`~drake_lmpc.control.tsid.TsidSolver`'s QP
 and holds the torque until the next period (a zero-order hold, as a 1 kHz robot interface
 does; the plant sees each torque one period after the state it was computed from). If the
-QP fails or an input is not finite it holds a safe torque (gravity compensation plus joint
-damping, within torque and torque-rate limits) and says so on ``status``.
+QP fails or a reference is refused it applies a braking law (every joint decelerated
+towards rest within the joint, torque and torque-rate limits: ``TsidSolver.safe_torque``)
+and says so on ``status``; it also says when the reference is out of reach because a
+joint sits at its position limit.
 """
 
 from __future__ import annotations
@@ -34,8 +36,21 @@ TSID_STATUS_FIELDS = (
     "consecutive_failures",
     "total_failures",
     "solve_time",  # seconds in the QP backend(s) at the last update
-    "rejected_inputs",  # updates whose inputs were not finite
+    "rejected_inputs",  # updates whose inputs were not finite (or the pose not a pose)
+    "rejected_state",  # of those, updates whose measured state was not finite (τ held)
+    # 1-based index of a joint at its position limit while the task acceleration falls
+    # short (the planned motion runs into a joint limit: an unreachable target); 0: none
+    "blocking_joint",
+    # ‖v̇(τ) − v̇*‖ ([m/s²; rad/s²]): how far the torque's task acceleration falls short of
+    # the plan's; large while the plan asks for what the arm cannot do (a joint limit, a
+    # singularity at the edge of the workspace, the torque limits)
+    "task_shortfall",
 )
+
+# a joint this close (rad) to its position bound while the torque's task acceleration is
+# this far (‖·‖ of [m/s²; rad/s²]) from v̇* is blocking the plan
+_AT_LIMIT = 1e-2
+_SHORTFALL = 0.05
 
 
 class TSIDController(LeafSystem):
@@ -90,37 +105,27 @@ class TSIDController(LeafSystem):
         status = context.get_discrete_state(self._status).get_value().copy()
         state_port, pose_port, twist_port, acc_port = self._inputs
         x = state_port.Eval(context)
-        X_ref = pose_port.Eval(context).GetAsMatrix4()
-        v_ref = twist_port.Eval(context)
-        a_ref = acc_port.Eval(context)
-        state_ok = all_finite(x)
-        # a RigidTransform is only checked on construction in debug builds of Drake
-        refs_ok = lie.is_pose_matrix(X_ref) and all_finite(v_ref) and all_finite(a_ref)
-        if not state_ok:
+        if not all_finite(x):
             # nothing to compute a torque from: hold the last one (it is within limits)
-            status[0], status[1], status[4] = 0.0, status[1] + 1, status[4] + 1
+            status[0], status[1] = 0.0, status[1] + 1
+            status[4], status[5] = status[4] + 1, status[5] + 1
             discrete_state.set_value(self._status, status)
             return
+        X_ref = lie.checked_pose(pose_port.Eval(context))
+        v_ref = twist_port.Eval(context)
+        a_ref = acc_port.Eval(context)
+        R_q = self._factor(context, self._R_q_port)
+        R_qd = self._factor(context, self._R_qd_port)
         s = self.dynamics.snapshot(x[:NQ], x[NQ:])
-        if refs_ok:
-            r = self.solver._solve(  # X_ref checked above
-                s,
-                X_ref,
-                v_ref,
-                a_ref,
-                tau_prev,
-                self._factor(context, self._R_q_port),
-                self._factor(context, self._R_qd_port),
-            )
+        if X_ref is not None and all_finite(v_ref) and all_finite(a_ref):
+            r = self.solver._solve(s, X_ref, v_ref, a_ref, tau_prev, R_q, R_qd)
             tau, ok, solve_time, vdot = r.tau, r.ok, r.solve_time, r.vdot_star
+            status[6], status[7] = self._shortfall(s, tau, vdot, R_q)
         else:
-            tau, ok, solve_time, vdot = (
-                self.solver.safe_torque(s, tau_prev),
-                False,
-                0.0,
-                np.zeros(6),
-            )
+            tau = self.solver.safe_torque(s, tau_prev, R_q, R_qd)
+            ok, solve_time, vdot = False, 0.0, np.zeros(6)
             status[4] += 1
+            status[6] = status[7] = 0.0
         status[0] = float(ok)
         status[1] = 0.0 if ok else status[1] + 1
         status[2] += 0.0 if ok else 1.0
@@ -128,6 +133,18 @@ class TSIDController(LeafSystem):
         discrete_state.set_value(self._tau, tau)
         discrete_state.set_value(self._status, status)
         discrete_state.set_value(self._vdot, vdot)
+
+    def _shortfall(self, s, tau, vdot_star, R_q: float) -> tuple[float, float]:
+        """``(blocking_joint, task_shortfall)`` of the status: ‖v̇(τ) − v̇*‖ by (4.1) and
+        (4.8), and 1 + the index of the first joint within ``_AT_LIMIT`` of its (R_q-
+        shrunk) position bound while that exceeds ``_SHORTFALL`` (0 when none)."""
+        vdot = s.J @ np.linalg.solve(s.M, tau - s.b) + s.bias
+        shortfall = float(np.linalg.norm(vdot - vdot_star))
+        if shortfall <= _SHORTFALL:
+            return 0.0, shortfall
+        q_lo, q_hi = self.solver._shrunk(R_q)
+        near = np.flatnonzero((s.q - q_lo < _AT_LIMIT) | (q_hi - s.q < _AT_LIMIT))
+        return (float(near[0] + 1) if near.size else 0.0), shortfall
 
     @staticmethod
     def _factor(context, port) -> float:

@@ -8,6 +8,7 @@ in the body frame of the end effector:
           τ_k − Δt·τ̇_M ≤ τ ≤ τ_k + Δt·τ̇_M                             (4.20)
           2(q_m − q − q̇Δt_q)/Δt_q² ≤ q̈(τ) ≤ 2(q_M − q − q̇Δt_q)/Δt_q²   (4.18)
           (q̇_m − q̇)/Δt_q ≤ q̈(τ) ≤ (q̇_M − q̇)/Δt_q                     (4.19)
+          q̈(τ) ≤ √(2j(q̇_M − q̇)),  −√(2j(q̇_M + q̇)) ≤ q̈(τ)          (viability)
 
 with the PD + feed-forward law (4.9)/(D.16)
 ``v̇* = K_p log(X⁻¹X_mpc) + K_d(v_mpc − v) + v̇_mpc`` and the posture task (4.12)
@@ -16,6 +17,12 @@ with the PD + feed-forward law (4.9)/(D.16)
 reference twist and acceleration, planned at X_mpc, are moved into the current body frame
 with ``Ad(X⁻¹X_mpc)``. ``Δt_q`` is the joint-limit look-ahead, several control periods
 [Rubrecht 2010]; the torque rate uses the control period.
+
+The viability rows keep the joint velocity within q̇_M when the torque rate binds: the
+QP sees one control period, a large acceleration built up at 1000 N·m/s takes tens of
+periods to take back, and with (4.19) alone a joint overshot q̇_M by a third at a folded
+posture, where its inertia is small. They ask q̈²/(2j) ≤ q̇_M − q̇, with j the jerk the
+torque rate allows (:func:`acceleration_bounds`).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from .. import lie
+from ..checks import check_fields
 from ..linalg import spd_inverse
 from ..qp import SolverSettings, make_backend, solve_checked
 from ..robot import (
@@ -67,6 +75,7 @@ class TsidGains:
     w_reg: float = 1e-5
 
     def __post_init__(self):
+        check_fields(self, "gains.")
         object.__setattr__(self, "kp", _gain("gains.kp", self.kp, 6))
         object.__setattr__(self, "kd", _gain("gains.kd", self.kd, 6))
         object.__setattr__(self, "kq", _gain("gains.kq", self.kq, NQ))
@@ -78,8 +87,8 @@ class TsidGains:
 @dataclass(frozen=True, eq=False)
 class TsidConfig:
     """``control_period``: Δt of the torque-rate limit (4.20) and of the update;
-    ``joint_lookahead``: Δt_q of (4.17–4.19); ``safe_damping``: joint damping (N·m·s/rad)
-    of the safe torque used when the QP fails.
+    ``joint_lookahead``: Δt_q of (4.17–4.19), also the time constant of the braking law
+    (:meth:`TsidSolver.safe_torque`) held when the QP fails.
 
     ``posture_in_nullspace``: weigh the posture term (4.11) only in the null space of the
     task Jacobian, ``‖N M⁻¹(τ_reg − τ)‖²`` with ``N = I − J⁺J``. Taken literally, (4.11)
@@ -92,13 +101,13 @@ class TsidConfig:
     joint_lookahead: float = 0.02
     limits: FrankaLimits = FRANKA_LIMITS
     q_reg: object = None
-    safe_damping: float = 5.0
     posture_in_nullspace: bool = True
     solver: SolverSettings = field(
         default_factory=lambda: SolverSettings(eps_abs=1e-7, eps_rel=1e-7, fallback="daqp")
     )
 
     def __post_init__(self):
+        check_fields(self, "")
         for name in ("control_period", "joint_lookahead"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -108,8 +117,6 @@ class TsidConfig:
                 f"joint_lookahead ({self.joint_lookahead}) must be >= control_period "
                 f"({self.control_period})"
             )
-        if not (math.isfinite(self.safe_damping) and self.safe_damping >= 0):
-            raise ValueError(f"safe_damping must be finite and >= 0, got {self.safe_damping!r}")
         lim = self.limits
         q_reg = 0.5 * (lim.q_max + lim.q_min) if self.q_reg is None else self.q_reg
         q_reg = np.array(q_reg, dtype=float).reshape(-1)
@@ -166,6 +173,7 @@ class TsidSolver:
         fb = self.config.solver.fallback_settings
         self._fallback = make_backend(NQ, fb) if fb is not None else None
         self._shrunk_for = (None, None)
+        self._brake_qp = make_backend(NQ, SolverSettings(solver="daqp", fallback=None))
         # the most the torque may change in one control period (4.20)
         self._rate_step = self.config.limits.taud_max * self.config.control_period
         c, lim = self.config, self.config.limits
@@ -173,18 +181,37 @@ class TsidSolver:
         # _QDD_MAX below): one argument of the compiled builder instead of nine
         self._constants = np.array(
             [c.q_reg, c.gains.kq, c.gains.kqd, lim.tau_max, self._rate_step,
-             lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max],
+             lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max, lim.taud_max],
             dtype=float,
         )  # fmt: skip
         self._constants.setflags(write=False)
 
-    def safe_torque(self, s: DynamicsSnapshot, tau_prev) -> np.ndarray:
-        """Gravity compensation plus joint damping, within the torque and torque-rate limits."""
+    def safe_torque(
+        self, s: DynamicsSnapshot, tau_prev, R_q: float = 1.0, R_qd: float = 1.0
+    ) -> np.ndarray:
+        """The braking law held when the QP fails or a reference is refused.
+
+        Every joint decelerates towards rest, ``q̈_b = clip(−q̇/Δt_q, −q̈_max, q̈_max)``,
+        kept within the joint bounds of the QP (:meth:`joint_acceleration_bounds`); the torque
+        is the one within the torque-rate (4.20) and torque (4.14) boxes whose q̈ comes
+        closest to q̈_b (a box QP, DAQP; gravity is compensated through b), ``M q̈_b + b``
+        itself when the boxes allow it."""
         lim = self.config.limits
-        tau = -s.tau_g - self.config.safe_damping * s.qd
+        brake = np.clip(-s.qd / self.config.joint_lookahead, -lim.qdd_max, lim.qdd_max)
+        lo, hi = self.joint_acceleration_bounds(s, R_q, R_qd)
+        brake = np.clip(brake, lo, hi)
         step = self._rate_step
-        tau = np.clip(tau, tau_prev - step, tau_prev + step)
-        return np.clip(tau, -lim.tau_max, lim.tau_max)
+        tau_lo = np.maximum(np.asarray(tau_prev) - step, -lim.tau_max)
+        tau_hi = np.minimum(np.asarray(tau_prev) + step, lim.tau_max)
+        # min ‖M⁻¹(τ − b) − q̈_b‖² over the torque boxes: clipping τ = M q̈_b + b instead
+        # would change every joint's q̈ through M⁻¹ and could speed one up
+        Minv = spd_solve(s.M, _EYE)[0]
+        H = 2.0 * Minv.T @ Minv
+        f = -2.0 * Minv.T @ (brake + Minv @ s.b)
+        r = self._brake_qp.solve(H, f, _EYE.copy(), tau_lo, tau_hi, None)
+        if r.success and np.isfinite(r.x).all():
+            return np.minimum(np.maximum(r.x, tau_lo), tau_hi)
+        return np.clip(s.M @ brake + s.b, tau_lo, tau_hi)
 
     def joint_acceleration_bounds(self, s: DynamicsSnapshot, R_q: float = 1.0, R_qd: float = 1.0):
         """Bounds on q̈ from the joint position (4.18) and velocity (4.19) limits, the
@@ -194,14 +221,16 @@ class TsidSolver:
         A joint already outside a shrunk bound (the factor was just lowered) is not asked to
         jump back, which the torque limits would not allow: it may not move further out and
         is braked at most at q̈_max (Table 5.4) — likewise for a velocity above R_q̇·q̇_M.
-        The full limits (4.18–4.19) hold in every case.
+        The full limits (4.18–4.19) hold in every case, the velocity bound kept viable under
+        the torque rate (:func:`acceleration_bounds`).
         """
         lim = self.config.limits
         shrink = R_q < 1.0 or R_qd < 1.0
         q_lo, q_hi = self._shrunk(R_q)
         return _acceleration_bounds(
             s.q, s.qd, lim.q_min, lim.q_max, lim.qd_max, lim.qdd_max,
-            self.config.joint_lookahead, shrink, q_lo, q_hi, R_qd,
+            self.config.joint_lookahead, rate_jerk(s.M, lim.taud_max), shrink, q_lo, q_hi,
+            R_qd,
         )  # fmt: skip
 
     def _shrunk(self, R_q: float):
@@ -253,7 +282,8 @@ class TsidSolver:
                 np.maximum(x, lo[:NQ]), hi[:NQ]
             )  # ufuncs: np.clip's wrapper costs more
             return TsidResult(tau, True, "ok", total, vdot_star)
-        return TsidResult(self.safe_torque(s, tau_prev), False, status, total, vdot_star)
+        tau = self.safe_torque(s, tau_prev, R_q, R_qd)
+        return TsidResult(tau, False, status, total, vdot_star)
 
 
 # --------------------------------------------------------------------------- compiled
@@ -261,35 +291,83 @@ class TsidSolver:
 # one call instead of ~60 numpy calls, each of which pays its dispatch and a cold cache.
 
 
+# the share of τ̇_M / M_ii the viability rows count on: the coupled joints' own
+# rate-limited torques and the changing bias forces take the rest (counting on all of it,
+# a joint overshot q̇_M by 1 % in a failure streak at a folded posture; 0.8 kept it under)
+RATE_JERK_SHARE = 0.8
+
+
+def rate_jerk(M: np.ndarray, taud_max: np.ndarray) -> np.ndarray:
+    """``j_i = s·τ̇_M,i / M_ii`` (s = :data:`RATE_JERK_SHARE`): the joint jerk at which an
+    acceleration is taken back; joint i's own torque rate gives at least τ̇_M,i / M_ii
+    (1/M_ii <= (M⁻¹)_ii)."""
+    return RATE_JERK_SHARE * taud_max / np.diag(M)
+
+
+def acceleration_bounds(q, qd, limits: FrankaLimits, dq, jerk, shrink, q_lo, q_hi, R_qd):
+    """Bounds ``(lo, hi)`` on q̈ (numpy; :func:`_acceleration_bounds` is the compiled twin
+    that the QP uses, and a test compares them).
+
+    - (4.18) position and (4.19) velocity, with look-ahead ``dq`` = Δt_q;
+    - the velocity bound kept viable under the torque rate: an acceleration towards q̇_M
+      must be removable at the jerk ``jerk`` (:func:`rate_jerk`) before q̇_M is reached,
+      ``q̈²/(2j) <= q̇_M − q̇``;
+    - with ``shrink``, the range (q_lo, q_hi) of (5.90) and the velocity R_q̇·q̇_M (5.92):
+      outside them no further outward motion, braked at most at q̈_max;
+
+    No box |q̈| <= q̈_max: these are the model's q̈(τ) = M⁻¹(τ − b), which under an
+    external wrench (an operator holding the arm) is not the joints' acceleration, and a
+    box on it would keep the controller from resisting the push.
+    """
+    lim = limits
+    a_max = lim.qdd_max
+    lo = np.maximum(2 * (lim.q_min - q - qd * dq) / dq**2, (-lim.qd_max - qd) / dq)
+    hi = np.minimum(2 * (lim.q_max - q - qd * dq) / dq**2, (lim.qd_max - qd) / dq)
+    gap_hi, gap_lo = lim.qd_max - qd, lim.qd_max + qd
+    hi = np.where(gap_hi > 0, np.minimum(hi, np.sqrt(2 * jerk * np.maximum(gap_hi, 0))), hi)
+    lo = np.where(gap_lo > 0, np.maximum(lo, -np.sqrt(2 * jerk * np.maximum(gap_lo, 0))), lo)
+    if shrink:
+        hi_q = np.where(q > q_hi, np.maximum(-qd / dq, -a_max), 2 * (q_hi - q - qd * dq) / dq**2)
+        lo_q = np.where(q < q_lo, np.minimum(-qd / dq, a_max), 2 * (q_lo - q - qd * dq) / dq**2)
+        v_hi = np.maximum(R_qd * lim.qd_max, qd - a_max * dq)
+        v_lo = np.minimum(-R_qd * lim.qd_max, qd + a_max * dq)
+        hi = np.minimum(hi, np.minimum(hi_q, (v_hi - qd) / dq))
+        lo = np.maximum(lo, np.maximum(lo_q, (v_lo - qd) / dq))
+    return np.minimum(lo, hi), hi
+
+
 @njit(cache=True)
-def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd):
-    """:meth:`TsidSolver.joint_acceleration_bounds`, joint by joint: (4.18–4.19), and with
-    ``shrink`` the range (q_lo, q_hi) of (5.90) and the velocity R_q̇·q̇_M (5.92)."""
+def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, jerk, shrink, q_lo, q_hi, R_qd):
+    """:func:`acceleration_bounds`, joint by joint (compiled)."""
     n = q.shape[0]
     lo = np.empty(n)
     hi = np.empty(n)
     for i in range(n):
         lo[i] = max(2.0 * (q_min[i] - q[i] - qd[i] * dq) / dq**2, (-qd_max[i] - qd[i]) / dq)
         hi[i] = min(2.0 * (q_max[i] - q[i] - qd[i] * dq) / dq**2, (qd_max[i] - qd[i]) / dq)
-        if not shrink:
-            continue
+        # viable under the torque rate: q̈²/(2j) <= the velocity left
+        if qd_max[i] - qd[i] > 0.0:
+            hi[i] = min(hi[i], math.sqrt(2.0 * jerk[i] * (qd_max[i] - qd[i])))
+        if qd_max[i] + qd[i] > 0.0:
+            lo[i] = max(lo[i], -math.sqrt(2.0 * jerk[i] * (qd_max[i] + qd[i])))
         brake = qdd_max[i]
-        # position: the second-order prediction of (4.18) against the shrunk range, or,
-        # outside it, no further outward velocity (braking at most at q̈_max)
-        if q[i] > q_hi[i]:
-            hi_q = max(-qd[i] / dq, -brake)
-        else:
-            hi_q = 2.0 * (q_hi[i] - q[i] - qd[i] * dq) / dq**2
-        if q[i] < q_lo[i]:
-            lo_q = min(-qd[i] / dq, brake)
-        else:
-            lo_q = 2.0 * (q_lo[i] - q[i] - qd[i] * dq) / dq**2
-        # velocity: (4.19) against R_q̇·q̇_M, ramped down at q̈_max when above it
-        v_hi = max(R_qd * qd_max[i], qd[i] - brake * dq)
-        v_lo = min(-R_qd * qd_max[i], qd[i] + brake * dq)
-        hi[i] = min(hi[i], min(hi_q, (v_hi - qd[i]) / dq))
-        lo[i] = max(lo[i], max(lo_q, (v_lo - qd[i]) / dq))
-        lo[i] = min(lo[i], hi[i])  # never tighter than the full limits make feasible
+        if shrink:
+            # position: the second-order prediction of (4.18) against the shrunk range, or,
+            # outside it, no further outward velocity (braking at most at q̈_max)
+            if q[i] > q_hi[i]:
+                hi_q = max(-qd[i] / dq, -brake)
+            else:
+                hi_q = 2.0 * (q_hi[i] - q[i] - qd[i] * dq) / dq**2
+            if q[i] < q_lo[i]:
+                lo_q = min(-qd[i] / dq, brake)
+            else:
+                lo_q = 2.0 * (q_lo[i] - q[i] - qd[i] * dq) / dq**2
+            # velocity: (4.19) against R_q̇·q̇_M, ramped down at q̈_max when above it
+            v_hi = max(R_qd * qd_max[i], qd[i] - brake * dq)
+            v_lo = min(-R_qd * qd_max[i], qd[i] + brake * dq)
+            hi[i] = min(hi[i], min(hi_q, (v_hi - qd[i]) / dq))
+            lo[i] = max(lo[i], max(lo_q, (v_lo - qd[i]) / dq))
+        lo[i] = min(lo[i], hi[i])  # never tighter than the limits make feasible
     return lo, hi
 
 
@@ -306,7 +384,7 @@ def _unpacked(packed: np.ndarray, n: int):
 
 
 # rows of TsidSolver._constants
-_Q_REG, _KQ, _KQD, _TAU_MAX, _STEP, _Q_MIN, _Q_MAX, _QD_MAX, _QDD_MAX = range(9)
+_Q_REG, _KQ, _KQD, _TAU_MAX, _STEP, _Q_MIN, _Q_MAX, _QD_MAX, _QDD_MAX, _TAUD_MAX = range(10)
 
 
 @njit(cache=True)
@@ -393,8 +471,11 @@ def _tsid_qp(
         for p in range(n):
             r += M2[i, p] * tau_reg[p]
         f[i] = 2.0 * (s - w_reg * r)
+    jerk = np.empty(n)  # rate_jerk
+    for i in range(n):
+        jerk[i] = RATE_JERK_SHARE * K[_TAUD_MAX, i] / M[i, i]
     qdd_lo, qdd_hi = _acceleration_bounds(
-        q, qd, q_min, q_max, qd_max, qdd_max, dq, shrink, q_lo, q_hi, R_qd
+        q, qd, q_min, q_max, qd_max, qdd_max, dq, jerk, shrink, q_lo, q_hi, R_qd
     )
     G = out[nn + n : 3 * nn + n].reshape(2 * n, n)
     lo = out[3 * nn + n : 3 * nn + 3 * n]

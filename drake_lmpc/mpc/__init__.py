@@ -6,12 +6,13 @@ from .config import MpcConfig, MpcWeights
 from .constraints import ConstraintSet, Polyhedron
 from .horizon import Horizon, PositionHorizon
 from .position import PositionMPC
-from .system import STATUS_FIELDS, TangentSpaceMPC
+from .system import GOALS, STATUS_FIELDS, TangentSpaceMPC
 from .velocity import VelocityMPC
 
 __all__ = [
     "AccelerationMPC",
     "ConstraintSet",
+    "GOALS",
     "Horizon",
     "MpcConfig",
     "MpcWeights",

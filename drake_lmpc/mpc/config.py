@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..checks import check_fields
 from ..qp import SolverSettings
 
 __all__ = [
@@ -28,6 +29,9 @@ TABLE_4_2_A_MAX = (2.0, 2.0, 2.0, 5.0, 5.0, 5.0)
 TABLE_4_2_J_MAX = (1000.0, 1000.0, 1000.0, 3000.0, 3000.0, 3000.0)
 
 STAGE_COSTS = ("integral", "knots")
+# The condensed QP has h·6 dense variables: h = 100 takes about 0.1 s per warm solve on
+# these machines (1.3 s cold), h = 500 about 100 s, which looks like a hang.
+MAX_HORIZON_STEPS = 100
 
 
 def _positive_vector(name: str, value, n: int = 6, allow_none: bool = True):
@@ -89,6 +93,7 @@ class MpcWeights:
     stage_cost: str = "integral"
 
     def __post_init__(self):
+        check_fields(self, "weights.")
         for name in ("pose", "twist", "terminal_pose", "terminal_twist", "input"):
             object.__setattr__(
                 self, name, _nonnegative_vector(f"weights.{name}", getattr(self, name), 6)
@@ -149,9 +154,15 @@ class MpcConfig:
     solver: SolverSettings = field(default_factory=SolverSettings)
 
     def __post_init__(self):
+        check_fields(self, "")
         h = self.horizon_steps
         if isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1:
             raise ValueError(f"horizon_steps must be an integer >= 1, got {h!r}")
+        if h > MAX_HORIZON_STEPS:
+            raise ValueError(
+                f"horizon_steps must be at most {MAX_HORIZON_STEPS} (the dense condensed QP "
+                f"of h = 100 already takes about 0.1 s a solve), got {h!r}"
+            )
         object.__setattr__(self, "horizon_steps", int(h))
         T = self.step_duration
         if not isinstance(T, (int, float)) or not math.isfinite(T) or T <= 0:

@@ -5,10 +5,18 @@ the condensed QP and stores the new :class:`Horizon` with the time it was comput
 outputs sample the stored horizon at the context time (4.58–4.59), so they depend on
 state only (no direct feedthrough) and stay smooth between updates.
 
+What the plan goes to, the *goal*, is the target input when it is a pose
+(:func:`~drake_lmpc.lie.checked_pose`). A refused target (not finite, not a pose, not
+connected) never moves the robot anywhere new: the goal stays the last valid target, or,
+while no valid target has been seen, the end-effector pose measured when the system
+started (or first measured), held at rest. Re-planning goes on from the measured state
+towards that goal, so the robot brakes within the MPC's limits.
+
 When a solve fails (infeasible, solver failure, a solution that breaks its constraints)
-or an input is not finite, the system keeps following its last successful horizon (thesis
-§4.5, §5.4.8) and counts the event on the status port. Before any solve succeeds, the
-plan is a standstill at the pose measured at initialisation.
+or the measured pose or twist is not finite, the system keeps following its last
+successful horizon (thesis §4.5, §5.4.8). Before any solve succeeds, the plan is a
+standstill at the measured pose. The status port counts each event by kind and says what
+the goal is (:data:`GOALS`).
 """
 
 from __future__ import annotations
@@ -27,7 +35,7 @@ from .constraints import ConstraintSet
 from .horizon import Horizon
 from .velocity import VelocityMPC
 
-__all__ = ["STATUS_FIELDS", "TangentSpaceMPC"]
+__all__ = ["GOALS", "STATUS_FIELDS", "TangentSpaceMPC"]
 
 #: Entries of the ``status`` output port, in order.
 STATUS_FIELDS = (
@@ -35,25 +43,37 @@ STATUS_FIELDS = (
     "consecutive_failures",  # failed or rejected updates since the last success
     "solve_time",  # seconds spent in the QP solver by the last attempted solve
     "total_failures",  # failed solves since initialisation
-    "rejected_inputs",  # updates skipped because an input was not finite / not a pose
+    "rejected_inputs",  # updates with a refused input: target or measurement (below)
     "horizon_age",  # seconds since the horizon being followed was computed
     "used_fallback",  # 1 if the last new horizon came from the fallback solver
+    "rejected_targets",  # updates whose target was refused (the goal was kept)
+    "rejected_measurements",  # updates skipped: measured pose or twist not finite / a pose
+    "goal",  # what the plan goes to: an index into GOALS
 )
 
+#: Values of the ``goal`` status field: the target input; the pose measured at start,
+#: held while no valid target has been seen; the last valid target (the input is refused).
+GOALS = ("target", "hold_measured_pose", "last_valid_target")
+_TARGET, _HOLD, _LAST_VALID = range(3)
+
 # discrete state layout
-_T_SOLVE, _OK, _CONSEC, _SOLVE_TIME, _FAILS, _REJECTS, _FALLBACK = range(7)
+(
+    _T_SOLVE, _OK, _CONSEC, _SOLVE_TIME, _FAILS, _REJECTS, _FALLBACK, _REJ_TARGET,
+    _REJ_MEASURED, _GOAL,
+) = range(10)  # fmt: skip
 
 
 class _Followed:
-    """The abstract state: the horizon being followed and the time it was computed (one
-    state read gives both; ``status`` keeps that time too). Immutable, so Drake's state
-    copies share it."""
+    """The abstract state: the horizon being followed, the time it was computed (one
+    state read gives both; ``status`` keeps that time too) and the goal (4×4, None until
+    a pose was measured). Immutable, so Drake's state copies share it."""
 
-    __slots__ = ("horizon", "t_solve")
+    __slots__ = ("horizon", "t_solve", "goal")
 
-    def __init__(self, horizon: Horizon, t_solve: float):
+    def __init__(self, horizon: Horizon, t_solve: float, goal: np.ndarray | None):
         self.horizon = horizon
         self.t_solve = float(t_solve)
+        self.goal = goal
 
     def __deepcopy__(self, memo):
         return self
@@ -64,13 +84,6 @@ class _Followed:
 
 def _standstill(X: np.ndarray, mpc, interpolation: str) -> Horizon:
     return Horizon.holding(mpc.config.knot_times, X, np.zeros(6), "standstill", 0.0, interpolation)
-
-
-def _valid_pose(X: RigidTransform) -> np.ndarray | None:
-    """``X`` as a 4×4 matrix if finite with an orthonormal rotation (release builds of
-    Drake do not check what a RigidTransform is built from), else None."""
-    M = X.GetAsMatrix4()
-    return M if lie.is_pose_matrix(M) else None
 
 
 class TangentSpaceMPC(LeafSystem):
@@ -124,9 +137,9 @@ class TangentSpaceMPC(LeafSystem):
         )
 
         self._horizon_index = self.DeclareAbstractState(
-            AbstractValue.Make(_Followed(_standstill(np.eye(4), mpc, self._interp), 0.0))
+            AbstractValue.Make(_Followed(_standstill(np.eye(4), mpc, self._interp), 0.0, None))
         )
-        self._status_index = self.DeclareDiscreteState(np.zeros(7))
+        self._status_index = self.DeclareDiscreteState(np.zeros(len(STATUS_FIELDS)))
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
@@ -160,12 +173,16 @@ class TangentSpaceMPC(LeafSystem):
         return f.horizon, context.get_time() - f.t_solve
 
     def _read_inputs(self, context):
+        """``(X, v, X_target, constraints)``: the measured pose and twist (None if either is
+        refused), the target (None if refused) and the constraint set (None if unconnected)."""
         pose_port, twist_port, target_port = self._inputs
-        X = _valid_pose(pose_port.Eval(context))
+        X = lie.checked_pose(pose_port.Eval(context))
         v = twist_port.Eval(context)
-        Xt = _valid_pose(target_port.Eval(context))
-        if X is None or Xt is None or not all_finite(v):
-            return None
+        if X is None or not all_finite(v):
+            X = v = None
+        Xt = None
+        if target_port.HasValue(context):
+            Xt = lie.checked_pose(target_port.Eval(context))
         constraints = None
         if self._constraints_port.HasValue(context):
             constraints = self._constraints_port.Eval(context)
@@ -173,42 +190,55 @@ class TangentSpaceMPC(LeafSystem):
 
     # ------------------------------------------------------------------ events
     def _initialize(self, context, state):
-        status = np.zeros(7)
+        status = np.zeros(len(STATUS_FIELDS))
         status[_T_SOLVE] = context.get_time()
-        inputs = self._read_inputs(context)
-        X = inputs[0] if inputs is not None else np.eye(4)
+        X = self._read_inputs(context)[0]
+        plan_at = X if X is not None else np.eye(4)
         state.get_mutable_abstract_state(self._horizon_index).set_value(
-            _Followed(_standstill(X, self.mpc, self._interp), status[_T_SOLVE])
+            _Followed(_standstill(plan_at, self.mpc, self._interp), status[_T_SOLVE], None)
         )
-        state.get_mutable_discrete_state(self._status_index).set_value(status)
         self.mpc.reset()
-        self._solve_into(context, state, status, inputs)
+        self._solve_into(context, state, status, hold=_HOLD)
 
     def _update(self, context, state):
         status = context.get_discrete_state(self._status_index).get_value().copy()
-        self._solve_into(context, state, status, self._read_inputs(context))
+        self._solve_into(context, state, status, hold=int(status[_GOAL]))
 
-    def _solve_into(self, context, state, status, inputs):
+    def _solve_into(self, context, state, status, hold):
+        """One re-plan. ``hold``: the goal kind before this update (a refused target keeps
+        holding the measured pose if no valid target was seen yet)."""
         t = context.get_time()
-        if inputs is None:
+        X, v, Xt, constraints = self._read_inputs(context)
+        followed = state.get_abstract_state(self._horizon_index).get_value()
+        goal = followed.goal
+        if Xt is not None:
+            goal, kind = Xt, _TARGET
+        else:
+            status[_REJ_TARGET] += 1
+            kind = _LAST_VALID if hold in (_TARGET, _LAST_VALID) and goal is not None else _HOLD
+            if goal is None:  # nothing held yet: the pose measured now (None if refused)
+                goal = X
+        status[_GOAL] = kind
+        if X is None or Xt is None:
+            status[_REJECTS] += 1
+        if X is None:  # nothing to plan from: keep following the last plan
             status[_OK] = 0.0
             status[_CONSEC] += 1
-            status[_REJECTS] += 1
-            state.get_mutable_discrete_state(self._status_index).set_value(status)
+            status[_REJ_MEASURED] += 1
+            self._store(state, status, followed.horizon, followed.t_solve, goal)
             return
-        X, v, Xt, constraints = inputs
-        hz_old, age = self._followed(context)
+        hz_old, age = followed.horizon, t - followed.t_solve
         elapsed = age if age > 0 else None
         if self._uses_acceleration:
             a_prev = self._executed_acceleration(hz_old, age)
             # a_prev was applied one period ago, even after a streak of failed solves
             hz = self.mpc._solve(  # the inputs are checked (_read_inputs)
-                X, v, Xt, a_prev, constraints, elapsed, self.execution_period
+                X, v, goal, a_prev, constraints, elapsed, self.execution_period
             )
         else:
             # the rate bound (3.49) is on the command: from the twist being executed
             hz = self.mpc._solve(
-                X, v, Xt, constraints, elapsed, self.execution_period, hz_old.sample_twist(age)
+                X, v, goal, constraints, elapsed, self.execution_period, hz_old.sample_twist(age)
             )
         status[_SOLVE_TIME] = hz.solve_time
         if hz.ok:
@@ -216,11 +246,19 @@ class TangentSpaceMPC(LeafSystem):
             status[_CONSEC] = 0.0
             status[_T_SOLVE] = t
             status[_FALLBACK] = float(hz.solver != self.mpc.config.solver.solver)
-            state.get_mutable_abstract_state(self._horizon_index).set_value(_Followed(hz, t))
+            self._store(state, status, hz, t, goal)
         else:
             status[_OK] = 0.0
             status[_CONSEC] += 1
             status[_FAILS] += 1
+            self._store(state, status, hz_old, followed.t_solve, goal)
+
+    def _store(self, state, status, horizon, t_solve, goal):
+        old = state.get_abstract_state(self._horizon_index).get_value()
+        if horizon is not old.horizon or goal is not old.goal:
+            state.get_mutable_abstract_state(self._horizon_index).set_value(
+                _Followed(horizon, t_solve, goal)
+            )
         state.get_mutable_discrete_state(self._status_index).set_value(status)
 
     # ------------------------------------------------------------------ outputs
@@ -252,5 +290,6 @@ class TangentSpaceMPC(LeafSystem):
         s = context.get_discrete_state(self._status_index).get_value()
         _, age = self._followed(context)
         output.SetFromVector(
-            [s[_OK], s[_CONSEC], s[_SOLVE_TIME], s[_FAILS], s[_REJECTS], age, s[_FALLBACK]]
-        )
+            [s[_OK], s[_CONSEC], s[_SOLVE_TIME], s[_FAILS], s[_REJECTS], age, s[_FALLBACK],
+             s[_REJ_TARGET], s[_REJ_MEASURED], s[_GOAL]]
+        )  # fmt: skip

@@ -16,8 +16,11 @@ bound that has fallen since). Every update (at initialisation and each simulator
 also latches the valid inputs into discrete state, which is what an input that is not
 finite, or unconnected, is replaced by: a human position or factor that is not finite is
 rejected (the last valid value is used and the rejection counted); a factor outside
-[0, 1] is clipped into it and counted. Initially humans are far away and the factors are
-those given to the constructor.
+[0, 1] is clipped into it and counted. The factors start as those given to the
+constructor. Where the humans are is *unknown* until a valid position has arrived, and
+again once the last valid one is older than ``max_human_age``: the sources then see NaN
+positions and take the worst case (the human modulation's slowest bound, V_m), and the
+status says so.
 
 Outputs ``constraints`` (the ConstraintSet, computed when the MPC reads it) and
 ``status``, a vector named by :data:`ANALYZER_STATUS_FIELDS`.
@@ -44,12 +47,12 @@ ANALYZER_STATUS_FIELDS = (
     "rejected_humans",  # updates whose human positions were not finite (value kept)
     "rejected_factors",  # non-finite R_q / R_qd values (value kept)
     "clipped_factors",  # R_q / R_qd values outside [0, 1] (clipped)
-    "human_distance",  # m, end effector to the nearest human (inf without humans)
+    "human_distance",  # m, end effector to the nearest human (inf without humans, 0 unknown)
     "R_q",  # the factors in use
     "R_qd",
+    "humans_unknown",  # 1 while no valid human position is known (none yet, or too old)
 )
 SCALING_FACTORS = ("R_q", "R_qd")
-_FAR = 1e3  # m: where humans are assumed before one is seen
 
 
 def _check_factor(name: str, value) -> float:
@@ -82,21 +85,30 @@ class WorkspaceAnalyzer(LeafSystem):
         dynamics: PandaDynamics | None = None,
         R_q: float = 1.0,
         R_qd: float = 1.0,
+        max_human_age: float = 0.1,
     ):
         super().__init__()
         self.sources = tuple(sources)
         for s in self.sources:
             if not callable(getattr(s, "constraints", None)):
                 raise TypeError(f"{s!r} is not a constraint source (no constraints(m) method)")
-        if not (isinstance(max_humans, int) and max_humans >= 0):
+        if isinstance(max_humans, bool) or not (isinstance(max_humans, int) and max_humans >= 0):
             raise ValueError(f"max_humans must be an integer >= 0, got {max_humans!r}")
+        real = isinstance(max_human_age, (int, float)) and not isinstance(max_human_age, bool)
+        if not (real and math.isfinite(max_human_age) and max_human_age > 0):
+            raise ValueError(
+                f"max_human_age must be finite and > 0 seconds, got {max_human_age!r}"
+            )
+        self.max_human_age = float(max_human_age)
         defaults = [_check_factor("R_q", R_q), _check_factor("R_qd", R_qd)]
         self.kin = dynamics if dynamics is not None else PandaDynamics()
         self.max_humans = max_humans
         self._state_port = self.DeclareVectorInputPort("state", 2 * NQ)
         self._humans_port = self.DeclareVectorInputPort("human_positions", 3 * max_humans)
         self._factor_ports = [self.DeclareVectorInputPort(n, 1) for n in SCALING_FACTORS]
-        self._humans = self.DeclareDiscreteState(np.full(3 * max_humans, _FAR))
+        # the last valid human positions and when they arrived (unknown until then)
+        self._humans = self.DeclareDiscreteState(np.full(3 * max_humans, np.nan))
+        self._human_time = self.DeclareDiscreteState([-np.inf])
         self._factors = self.DeclareDiscreteState(defaults)
         self._counts = self.DeclareDiscreteState(3)  # the first three status fields
         self.DeclareInitializationDiscreteUpdateEvent(self._latch)
@@ -115,6 +127,7 @@ class WorkspaceAnalyzer(LeafSystem):
             h = self._humans_port.Eval(context)
             if all_finite(h):
                 discrete_state.set_value(self._humans, h)
+                discrete_state.set_value(self._human_time, [context.get_time()])
             else:
                 counts = context.get_discrete_state(self._counts).get_value().copy()
                 counts[0] += 1
@@ -157,11 +170,15 @@ class WorkspaceAnalyzer(LeafSystem):
 
     def humans(self, context) -> np.ndarray:
         """(k, 3) human positions in use: the input's current value, or the last valid one
-        when it is not finite or not connected."""
+        when it is not finite or not connected, or NaN (unknown) when there is none younger
+        than ``max_human_age``."""
         if self.max_humans and self._humans_port.HasValue(context):
             h = self._humans_port.Eval(context)
             if all_finite(h):
                 return np.array(h, dtype=float).reshape(-1, 3)
+        age = context.get_time() - context.get_discrete_state(self._human_time).get_value()[0]
+        if age > self.max_human_age:
+            return np.full((self.max_humans, 3), np.nan)
         return context.get_discrete_state(self._humans).get_value().reshape(-1, 3)
 
     def measurement(self, context) -> Measurement:
@@ -190,10 +207,15 @@ class WorkspaceAnalyzer(LeafSystem):
 
     def _calc_status(self, context, output: BasicVector):
         counts = context.get_discrete_state(self._counts).get_value()
+        unknown = 0.0
         if self.max_humans:
             m = self.measurement(context)
             distance = nearest_human_distance(m.X[:3, 3], m.humans)
+            if math.isnan(distance):  # assumed as close as can be
+                distance, unknown = 0.0, 1.0
         else:
             distance = np.inf
         f = self.factors(context)
-        output.SetFromVector(np.concatenate((counts, [distance, f["R_q"], f["R_qd"]])))
+        output.SetFromVector(
+            np.concatenate((counts, [distance, f["R_q"], f["R_qd"], unknown]))
+        )

@@ -21,7 +21,8 @@ __all__ = ["ConstraintSource", "Measurement"]
 @dataclass(frozen=True, eq=False)
 class Measurement:
     """The measured robot state a source may use: joint state, EE pose (4×4), body twist
-    ``[v; ω]``, body Jacobian, and the human positions (k×3, world frame)."""
+    ``[v; ω]``, body Jacobian, and the human positions (k×3, world frame; NaN rows where
+    a human's position is unknown, which a source must treat as the worst case)."""
 
     time: float
     q: np.ndarray

@@ -36,6 +36,7 @@ from itertools import combinations, product
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet, Polyhedron, paired_rows
 from ..robot import FRANKA_LIMITS, FrankaLimits, PandaDynamics, damped_pinv
 from .base import Measurement
@@ -277,6 +278,7 @@ class TwistCapacity:
     name: str = "twist_capacity"
 
     def __post_init__(self):
+        check_fields(self, "TwistCapacity.")
         _check_limits("TwistCapacity", self.limits)
         R = _check_unit("TwistCapacity", "R_qd", self.R_qd, 0.0, 1.0, True)
         object.__setattr__(self, "R_qd", R)
@@ -314,6 +316,7 @@ class NonKernelTwistLimit:
     name: str = "nonkernel_twist_limit"
 
     def __post_init__(self):
+        check_fields(self, "NonKernelTwistLimit.")
         cls = "NonKernelTwistLimit"
         _check_limits(cls, self.limits)
         R = _check_unit(cls, "R_qd", self.R_qd, 0.0, 1.0, True)
@@ -346,6 +349,7 @@ class AccelerationCapacity:
     name: str = "acceleration_capacity"
 
     def __post_init__(self):
+        check_fields(self, "AccelerationCapacity.")
         cls = "AccelerationCapacity"
         _check_limits(cls, self.limits)
         _check_flag(cls, "keep_bias", self.keep_bias)
@@ -383,6 +387,7 @@ class JerkCapacity:
     name: str = "jerk_capacity"
 
     def __post_init__(self):
+        check_fields(self, "JerkCapacity.")
         _check_limits("JerkCapacity", self.limits)
         _check_flag("JerkCapacity", "translation_only", self.translation_only)
         object.__setattr__(self, "tol", _check_unit("JerkCapacity", "tol", self.tol, 0, 1, False))

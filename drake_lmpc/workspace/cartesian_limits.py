@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from ..robot import FRANKA_LIMITS
 from .base import Measurement
@@ -22,6 +23,7 @@ class CartesianLimits:
     name: str = "cartesian_limits"
 
     def __post_init__(self):
+        check_fields(self, "CartesianLimits.")
         for f in ("v_max", "a_max", "j_max"):
             arr = np.array(getattr(self, f), dtype=float).reshape(-1)
             if arr.shape != (6,) or not np.isfinite(arr).all() or (arr <= 0).any():

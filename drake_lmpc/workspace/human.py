@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
 
@@ -128,7 +129,9 @@ def _six_vector(name: str, value) -> np.ndarray:
 class HumanVelocityModulation:
     """A symmetric box on the body twist shrinking as the nearest human comes close (3.52).
 
-    ``V_m``, ``V_M``: a scalar, ``(linear, angular)`` or a 6-vector ``[v; ω]``.
+    ``V_m``, ``V_M``: a scalar, ``(linear, angular)`` or a 6-vector ``[v; ω]``. A human
+    whose position is unknown (a NaN in the measurement) may be anywhere, so the bound is
+    the slowest, V_m.
     """
 
     d_m: float = 0.2
@@ -138,6 +141,7 @@ class HumanVelocityModulation:
     name: str = "human_velocity_modulation"
 
     def __post_init__(self):
+        check_fields(self, "HumanVelocityModulation.")
         d_m, d_M = float(self.d_m), float(self.d_M)
         if not (np.isfinite(d_m) and np.isfinite(d_M) and 0 < d_m < d_M):
             raise ValueError(f"HumanVelocityModulation: need 0 < d_m < d_M, got {d_m}, {d_M}")
@@ -163,8 +167,8 @@ class HumanVelocityModulation:
             raise ValueError(f"HumanVelocityModulation: the pose must be 4x4, got {X.shape}")
         humans = np.asarray(m.humans, dtype=float).reshape(-1, 3)
         d, offsets = _modulated_box(X, humans, self.d_m, self.d_M, self.V_m, self.V_M)
-        if math.isnan(d):
-            raise ValueError("HumanVelocityModulation: the distance to the nearest human is NaN")
+        if math.isnan(d):  # a human whose position is unknown may be anywhere: V_m
+            offsets = np.concatenate((self.V_m, self.V_m))
         # V_m, V_M are checked positive and finite, and so are the offsets
         P = Polyhedron._of_valid(_BOX_ROWS, offsets, 6)
         return ConstraintSet._of_valid(twist=P)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet
 from ..robot import (
     FRANKA_LIMITS,
@@ -125,6 +126,7 @@ class ReachableSet:
     name: str = "reachable_set"
 
     def __post_init__(self):
+        check_fields(self, "ReachableSet.")
         if not isinstance(self.limits, FrankaLimits):
             raise ValueError(
                 f"ReachableSet.limits must be a FrankaLimits, got {type(self.limits).__name__}"

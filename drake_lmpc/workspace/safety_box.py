@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
 
@@ -31,6 +32,7 @@ class SafetyBox:
     name: str = "safety_box"
 
     def __post_init__(self):
+        check_fields(self, "SafetyBox.")
         lo = np.array(self.lower, dtype=float).reshape(-1)
         hi = np.array(self.upper, dtype=float).reshape(-1)
         if lo.shape != (3,) or hi.shape != (3,):

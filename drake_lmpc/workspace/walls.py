@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
 
@@ -35,6 +36,7 @@ class VirtualWall:
     name: str = "virtual_wall"
 
     def __post_init__(self):
+        check_fields(self, "VirtualWall.")
         n = np.array(self.normal, dtype=float).reshape(-1)
         c = float(self.offset)
         if n.shape != (3,) or not np.isfinite(n).all() or not np.isfinite(c):
@@ -86,6 +88,7 @@ class VirtualWalls:
     name: str = "virtual_walls"
 
     def __post_init__(self):
+        check_fields(self, "VirtualWalls.")
         walls = tuple(self.walls)
         for w in walls:
             if not isinstance(w, VirtualWall):
