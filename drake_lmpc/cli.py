@@ -26,15 +26,28 @@ Commands:
   the re-planning MPCs against ruckig, 1-DoF (Fig 3.7) and 6-DoF pose targets.
 - ``study position-mpc-polytopes --out DIR [--seed N]``: one position-MPC horizon under
   zonotope and polyhedral constraints (Figs 5.5–5.7).
+
+``--out DIR`` of ``run`` and ``study`` is checked before anything runs (a directory that
+can be written, empty, new, or holding an earlier run of the same scenario or study) and
+receives the run's files only when the run is complete (:mod:`drake_lmpc.results`): it
+holds either the previous complete run or the new one.
+
+Exit status (:data:`EXIT_CODES`): 0 the run is complete and met its aims (or has none, or
+``--duration`` cut it short, when they are not judged), 1 it is complete and missed an
+aim, 2 a usage, configuration or ``--out`` error (nothing ran), 130 interrupted (Ctrl-C;
+``--out`` keeps what it had).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["build_parser", "main"]
+__all__ = ["EXIT_CODES", "build_parser", "main"]
+
+EXIT_CODES = {"ok": 0, "aims_missed": 1, "usage": 2, "interrupted": 130}
 
 _LIMIT_CHOICES = ("collaborative", "franka")
 
@@ -66,19 +79,35 @@ def _output_dir(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Pa
     return out
 
 
+@contextmanager
+def _study_output(out: Path, study: str):
+    """:func:`~drake_lmpc.results.staged_output` for ``study NAME``, whose metrics.json is
+    stamped with the study's name (what a later run into the same folder checks)."""
+    import json
+
+    from drake_lmpc.results import staged_output
+
+    name = f"study {study}"
+    with staged_output(out, name) as tmp:
+        yield tmp
+        path = tmp / "metrics.json"
+        metrics = json.loads(path.read_text())
+        metrics["run"] = {"scenario": name}
+        path.write_text(json.dumps(metrics, indent=2, default=str) + "\n")
+
+
 def _run_study_me2(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from drake_lmpc.studies.me2 import LIMIT_PRESETS, run_me2_study
 
     out = Path(args.out).resolve()
-    if out.exists() and not out.is_dir():
-        parser.error(f"--out {args.out}: exists and is not a directory")
     dt = 1e-3  # the thesis's Δt; --horizon-ms is then the number of steps
-    metrics = run_me2_study(
-        out,
-        horizon_steps=round(args.horizon_ms * 1e-3 / dt),
-        dt=dt,
-        limits=LIMIT_PRESETS[args.limits],
-    )
+    with _study_output(out, "me2") as tmp:
+        metrics = run_me2_study(
+            tmp,
+            horizon_steps=round(args.horizon_ms * 1e-3 / dt),
+            dt=dt,
+            limits=LIMIT_PRESETS[args.limits],
+        )
     print(f"ME2 study ({metrics['horizon_ms']:g} ms horizon) written to {out}:")
     for name in ("metrics.json", "table.md", "errors.png", "horizon_sweep.png"):
         print(f"  {out / name}")
@@ -100,12 +129,13 @@ def _run_study_time_optimality(args: argparse.Namespace, parser: argparse.Argume
         parser.error(f"--duration-factor must be > 1, got {args.duration_factor}")
     if args.targets > len(POSE_TARGETS):
         parser.error(f"--targets must be at most {len(POSE_TARGETS)}, got {args.targets}")
-    metrics = run_time_optimality(
-        out,
-        distance=args.distance,
-        targets=POSE_TARGETS[: args.targets],
-        duration_factor=args.duration_factor,
-    )
+    with _study_output(out, "time-optimality") as tmp:
+        metrics = run_time_optimality(
+            tmp,
+            distance=args.distance,
+            targets=POSE_TARGETS[: args.targets],
+            duration_factor=args.duration_factor,
+        )
     print(f"time-optimality study written to {out}:")
     for name in ("metrics.json", "fig_3_7.png", "pose_targets.png"):
         print(f"  {out / name}")
@@ -134,7 +164,8 @@ def _run_study_position_polytopes(args: argparse.Namespace, parser: argparse.Arg
     from drake_lmpc.studies.position_polytopes import run_position_polytopes
 
     out = _output_dir(args, parser)
-    metrics = run_position_polytopes(out, seed=args.seed)
+    with _study_output(out, "position-mpc-polytopes") as tmp:
+        metrics = run_position_polytopes(tmp, seed=args.seed)
     print(f"position-MPC polytope study written to {out}:")
     print(f"  {out / 'metrics.json'}")
     status = 0
@@ -281,7 +312,8 @@ def _print_requests(name: str, summary: dict) -> None:
     )
 
 
-def _print_summary(name: str, metrics: dict) -> None:
+def _print_summary(name: str, metrics: dict) -> bool:
+    """Print the run's summary; whether it met its aims (True when it has none)."""
     if name == "moving-target":
         _print_moving_target(metrics)
     elif name == "back-and-forth":
@@ -293,6 +325,8 @@ def _print_summary(name: str, metrics: dict) -> None:
     if isinstance(aims, dict):
         missed = [k for k, v in aims.items() if k != "all_met" and not _met(v)]
         print("  aims: " + ("all met" if not missed else "missed: " + ", ".join(missed)))
+        return not missed
+    return True
 
 
 def _met(v) -> bool:
@@ -359,10 +393,13 @@ def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         print(f"  {path}")
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    _print_summary(name, m)
+    met = _print_summary(name, m)
+    shortened = spec.simulated(scenario, args.duration) < spec.simulated(scenario, None)
+    if shortened and not met:
+        print("  (--duration cut the experiment short: its aims are not judged)")
     if args.meshcat and meshcat is not None:
         _wait_for_viewer(meshcat)
-    return 0
+    return EXIT_CODES["ok"] if met or shortened else EXIT_CODES["aims_missed"]
 
 
 def _add_run(commands) -> None:
@@ -522,6 +559,7 @@ BENCHMARKS = {
         "daqp",
     ],
     "polytopes": ["--calls", "300"],
+    "soak": ["--minutes", "0.5"],
 }
 
 
@@ -601,9 +639,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``drake-lmpc`` console script; returns the exit status."""
+    from drake_lmpc.results import ResultsError
+
     parser = build_parser()
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
-    return args.handler(args, parser)
+    try:
+        return args.handler(args, parser)
+    except ResultsError as e:
+        print(f"drake-lmpc: --out {e}", file=sys.stderr)
+        return EXIT_CODES["usage"]
+    except KeyboardInterrupt:
+        out = getattr(args, "out", None)
+        kept = f"; {out} keeps what it had" if out is not None else ""
+        print(f"\ndrake-lmpc: interrupted{kept}", file=sys.stderr)
+        return EXIT_CODES["interrupted"]
 
 
 if __name__ == "__main__":

@@ -9,8 +9,8 @@ keep their defaults::
     hold_model: grip
     static_position: [0.45, 0.17, 0.30]
 
-:func:`load_scenario` reads the file with Drake's YAML reader
-(``pydrake.common.yaml.yaml_load_file``, untyped) and converts each value by the field's
+:func:`load_scenario` reads the file with PyYAML's safe loader (refusing an empty file
+and a key given twice) and converts each value by the field's
 type hint (``float``, ``int``, ``str``, ``bool``, ``tuple``, ``X | None``). A tuple-typed
 field takes a YAML sequence shaped like its default: the same element kinds (numbers,
 strings, nested sequences) and, for fixed-size vectors such as positions, the same
@@ -190,15 +190,45 @@ def scenario_from_mapping(cls, data, *, variable_length=(), source: str = "confi
         raise ConfigError(f"{source}: {e}") from None
 
 
-def load_scenario(cls, path, *, variable_length=()):
-    """Load the YAML file ``path`` into the scenario dataclass ``cls`` (see the module doc)."""
-    from pydrake.common.yaml import yaml_load_file
+def _strict_yaml(text: str, source: str):
+    """The YAML document of ``text``, refusing a key given twice in one mapping (PyYAML and
+    Drake's reader keep the last one silently)."""
+    import yaml
 
+    class Loader(yaml.SafeLoader):
+        pass
+
+    def mapping(loader, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=deep)
+            if key in seen:
+                line = key_node.start_mark.line + 1
+                raise ConfigError(
+                    f"{source}: key {key!r} given twice (lines {seen[key]} and {line})"
+                )
+            seen[key] = key_node.start_mark.line + 1
+        return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+    Loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    return yaml.load(text, Loader=Loader)  # noqa: S506 (a SafeLoader)
+
+
+def load_scenario(cls, path, *, variable_length=()):
+    """Load the YAML file ``path`` into the scenario dataclass ``cls`` (see the module doc).
+    An empty file, or one that sets a key twice, is refused."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{path}: no such configuration file")
     try:
-        data = yaml_load_file(str(p))
+        data = _strict_yaml(p.read_text(), str(path))
+    except ConfigError:
+        raise
     except Exception as e:  # YAML syntax errors come from PyYAML under different types
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    if data is None:
+        raise ConfigError(
+            f"{path}: the file is empty; give at least one {cls.__name__} field, or leave "
+            "--config out for the defaults"
+        )
     return scenario_from_mapping(cls, data, variable_length=variable_length, source=str(path))

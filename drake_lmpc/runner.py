@@ -5,7 +5,8 @@ it reproduces, its scenario dataclass (what a YAML configuration file fills in, 
 :mod:`drake_lmpc.config`), the function that runs it and the function that builds its
 diagram. :func:`run_scenario` then does the per-run plumbing:
 
-1. the output directory;
+1. the output directory: checked before the run and filled only when the run is complete
+   (:func:`drake_lmpc.results.staged_output`);
 2. a Meshcat (:func:`drake_lmpc.viz.make_meshcat`; live if the caller passes one) with a
    recording started (:func:`drake_lmpc.viz.start_recording`), handed to the scenario,
    which passes it to ``build_cascade``/``build_velocity_cascade``;
@@ -34,6 +35,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from .results import staged_output
 
 __all__ = [
     "PROGRESS_MIN_S",
@@ -525,7 +528,9 @@ def run_scenario(
     options: dict | None = None,
     progress_stream=None,
 ) -> RunResult:
-    """Run scenario ``name`` into ``out`` with the plumbing of the module doc.
+    """Run scenario ``name`` into ``out`` with the plumbing of the module doc; ``out`` is
+    checked first and gets the run's files only once it is complete
+    (:func:`~drake_lmpc.results.staged_output`, which raises ``ResultsError``).
 
     ``scenario``: the dataclass (default: from ``config_file``, else the defaults);
     ``meshcat``: a live Meshcat to draw into (default: a headless one, for the replay);
@@ -541,39 +546,39 @@ def run_scenario(
     if realtime is not None and not (math.isfinite(realtime) and realtime >= 0):
         raise ValueError(f"realtime must be finite and >= 0, got {realtime!r}")
     out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
     stream = sys.stderr if progress_stream is None else progress_stream
 
-    m = meshcat if meshcat is not None else viz.make_meshcat()
-    viz.start_recording(m)
-    total = spec.simulated(s, duration)
-    bar = _after(text_progress(total, stream), total) if total > 0 else None
-    progress = paced(bar, realtime if name != "interactive" else None)
-    started = time.perf_counter()
-    spec.run(out, s, duration, progress, m, realtime, opts)
-    wall = time.perf_counter() - started
+    with staged_output(out, name) as tmp:
+        m = meshcat if meshcat is not None else viz.make_meshcat()
+        viz.start_recording(m)
+        total = spec.simulated(s, duration)
+        bar = _after(text_progress(total, stream), total) if total > 0 else None
+        progress = paced(bar, realtime if name != "interactive" else None)
+        started = time.perf_counter()
+        spec.run(tmp, s, duration, progress, m, realtime, opts)
+        wall = time.perf_counter() - started
 
-    warnings = []
-    viz.write_replay(m, out / "replay.html")
-    try:
-        write_graph(build_diagram(name, s, opts), out / "diagram.svg", "svg")
-    except GraphvizError as e:
-        write_graph(build_diagram(name, s, opts), out / "diagram.dot", "dot")
-        warnings.append(f"diagram.svg not written ({e}); wrote diagram.dot instead")
+        warnings = []
+        viz.write_replay(m, tmp / "replay.html")
+        try:
+            write_graph(build_diagram(name, s, opts), tmp / "diagram.svg", "svg")
+        except GraphvizError as e:
+            write_graph(build_diagram(name, s, opts), tmp / "diagram.dot", "dot")
+            warnings.append(f"diagram.svg not written ({e}); wrote diagram.dot instead")
 
-    metrics_path = out / "metrics.json"
-    metrics = json.loads(metrics_path.read_text())
-    files = sorted(p.name for p in out.iterdir() if p.is_file())
-    metrics["run"] = {
-        "scenario": name,
-        "thesis_figure": spec.figure,
-        "config_file": None if config_file is None else str(Path(config_file).resolve()),
-        "scenario_config": dataclasses.asdict(s),
-        "duration_arg_s": duration,
-        "realtime": realtime,
-        "options": opts,
-        "wall_time_s": wall,
-        "files": files,
-    }
-    metrics_path.write_text(json.dumps(metrics, indent=2, default=str) + "\n")
+        metrics_path = tmp / "metrics.json"
+        metrics = json.loads(metrics_path.read_text())
+        files = sorted(p.name for p in tmp.iterdir() if p.is_file())
+        metrics["run"] = {
+            "scenario": name,
+            "thesis_figure": spec.figure,
+            "config_file": None if config_file is None else str(Path(config_file).resolve()),
+            "scenario_config": dataclasses.asdict(s),
+            "duration_arg_s": duration,
+            "realtime": realtime,
+            "options": opts,
+            "wall_time_s": wall,
+            "files": files,
+        }
+        metrics_path.write_text(json.dumps(metrics, indent=2, default=str) + "\n")
     return RunResult(name, out, metrics, [out / f for f in files], warnings)

@@ -1,6 +1,7 @@
 """The ``drake-lmpc`` command line: list, run (every scenario, briefly), graph, bench and
 YAML scenario configurations, through the CLI entry point ``main``."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -233,6 +234,100 @@ def test_a_valid_config_changes_the_run(tmp_path):
     assert m["duration_s"] == pytest.approx(0.4)  # 2 targets x 0.2 s
     assert [r["target"] for r in m["requests"]] == ["0", "1"]
     assert m["run"]["config_file"] == str(cfg.resolve())
+
+
+# --------------------------------------------------------------------------- results
+
+
+def _quick_run(out, *extra):
+    return main(["run", "velocity-cascade", "--duration", "0.1", *extra, "--out", str(out)])
+
+
+def test_an_unwritable_out_is_refused_before_anything_runs(tmp_path, capsys, monkeypatch):
+    """(permission bits do not stop root, who runs CI: the access check's answer is forced)"""
+    import drake_lmpc.results as results
+
+    monkeypatch.setattr(results.os, "access", lambda path, mode: False)
+    started = []
+    monkeypatch.setattr("drake_lmpc.viz.make_meshcat", lambda: started.append(1))
+    assert _quick_run(tmp_path / "run") == 2
+    assert "not writable" in capsys.readouterr().err
+    assert not started  # refused before the run began
+
+
+def test_another_scenarios_run_is_never_mixed_or_overwritten(tmp_path, capsys):
+    out = tmp_path / "shared"
+    assert _quick_run(out) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    status = main(["run", "moving-target", "--duration", "0.1", "--out", str(out)])
+    assert status == 2
+    assert "holds a run of 'velocity-cascade'" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # the same scenario replaces its own run, as a whole
+    (out / "stale.png").write_bytes(b"x")
+    assert _quick_run(out) == 0
+    assert not (out / "stale.png").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+
+
+def test_a_folder_of_other_files_is_refused(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    assert _quick_run(out) == 2
+    assert "not a drake-lmpc run" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "keep me"
+
+
+def test_an_interrupt_while_writing_keeps_the_previous_run(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    assert _quick_run(out) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("drake_lmpc.viz.write_replay", interrupted)
+    assert _quick_run(out) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_the_exit_status_says_whether_the_aims_were_met(tmp_path, monkeypatch):
+    from drake_lmpc import runner
+    from drake_lmpc.cli import EXIT_CODES
+
+    real = runner.SCENARIOS["velocity-cascade"].run
+
+    def missing(out, s, duration, progress, meshcat, realtime, options):
+        metrics = real(out, s, duration, progress, meshcat, realtime, options)
+        metrics["aims"] = {"final_error_mm": {"met": False}}
+        (Path(out) / "metrics.json").write_text(json.dumps(metrics, default=str))
+        return metrics
+
+    spec = runner.SCENARIOS["velocity-cascade"]
+    monkeypatch.setitem(
+        runner.SCENARIOS, "velocity-cascade", dataclasses.replace(spec, run=missing)
+    )
+    cfg = _yaml(tmp_path, "hold_s: 0.05\n")
+    args = ["run", "velocity-cascade", "--config", str(cfg)]
+    assert main([*args, "--out", str(tmp_path / "a")]) == EXIT_CODES["aims_missed"] == 1
+    # cut short by --duration, its aims are not judged
+    assert main([*args, "--duration", "0.05", "--out", str(tmp_path / "b")]) == 0
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [("", "empty"), ("# nothing but a comment\n", "empty"), ("hold_s: 1\nhold_s: 2\n", "twice")],
+)
+def test_an_empty_or_duplicate_key_config_is_refused(text, expected, tmp_path, capsys):
+    cfg = _yaml(tmp_path, text)
+    out = tmp_path / "out"
+    assert main(["run", "velocity-cascade", "--config", str(cfg), "--out", str(out)]) == 2
+    assert expected in capsys.readouterr().err
+    assert not out.exists()
 
 
 # --------------------------------------------------------------------------- bench

@@ -211,10 +211,9 @@ def test_cli_rejects_a_bad_horizon(tmp_path, capsys, bad):
 def test_cli_rejects_an_output_that_is_a_file(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("")
-    with pytest.raises(SystemExit) as exc:
-        main(["study", "me2", "--out", str(f)])
-    assert exc.value.code != 0
+    assert main(["study", "me2", "--out", str(f)]) == 2
     assert "not a directory" in capsys.readouterr().err
+    assert f.read_text() == ""
 
 
 def test_cli_requires_a_command(capsys):
