@@ -730,8 +730,9 @@ def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
         np.testing.assert_allclose(G, np.vstack((np.eye(7), Minv)), rtol=1e-9, atol=1e-12)
         step = lim.taud_max * config.control_period
         qdd_lo, qdd_hi = acceleration_bounds(
-            q, qd, lim, dq, rate_jerk(s.M, lim.taud_max), R_q < 1 or R_qd < 1, q_lo, q_hi, R_qd
-        )
+            q, qd, tsid.aimed, dq, rate_jerk(s.M, lim.taud_max), R_q < 1 or R_qd < 1, q_lo, q_hi,
+            R_qd,
+        )  # fmt: skip
         tau_lo = np.maximum(-lim.tau_max, tau_prev - step)
         tau_hi = np.minimum(lim.tau_max, tau_prev + step)
         np.testing.assert_allclose(lo, np.concatenate((tau_lo, qdd_lo + Minv @ s.b)), rtol=1e-9)

@@ -46,8 +46,7 @@ def assert_within_limits(log, unpushed_only=True):
     assert s.steps > 0 and s.nonfinite_steps == 0
     assert np.isfinite(log.tau).all() and np.isfinite(log.q).all()
     ratio = s.max_qd_ratio_unpushed if unpushed_only else s.max_qd_ratio
-    # a joint driven to q̇_max lands within round-off of it (1e-7 seen): 1e-6 allowed
-    assert ratio <= 1.0 + 1e-6, f"joint velocity {ratio:.7f} x its limit"
+    assert ratio <= 1.0, f"joint velocity {ratio:.7f} x its limit"
     assert s.max_tau_ratio <= 1.0 + 1e-9
     assert s.max_tau_rate <= LIM.taud_max[0] * (1 + 1e-6)
 
@@ -198,3 +197,30 @@ def test_a_100_newton_push_is_survived_and_the_target_regained():
     lin, ang = final_error(log)
     assert lin < 1e-3 and ang < 1e-2
 
+
+def test_a_short_soak_in_bounded_memory_keeps_every_limit(tmp_path):
+    """``benchmarks/soak.py`` (its 10-minute run is in the README) for 20 s: a seeded target
+    jumping every 2 s, recorded at 10 Hz with no horizons kept."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "soak.py"
+    out = tmp_path / "soak.json"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--minutes", str(20 / 60), "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(out.read_text())
+    s = r["summary"]
+    assert s["steps"] >= 20000 and s["nonfinite_steps"] == 0
+    assert s["max_qd_ratio"] <= 1.0
+    assert s["max_tau_ratio"] <= 1 + 1e-9
+    assert s["max_tau_rate"] <= LIM.taud_max[0] * (1 + 1e-6)
+    assert r["targets"] == 10 and r["targets_reached_within_1mm"] >= 5
+    assert r["rows_kept"] <= 202 and r["horizons_kept"] == 0
+    assert "RSS" in proc.stdout

@@ -28,7 +28,7 @@ torque rate allows (:func:`acceleration_bounds`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -176,7 +176,9 @@ class TsidSolver:
         self._brake_qp = make_backend(NQ, SolverSettings(solver="daqp", fallback=None))
         # the most the torque may change in one control period (4.20)
         self._rate_step = self.config.limits.taud_max * self.config.control_period
-        c, lim = self.config, self.config.limits
+        c = self.config
+        # the limits the QP aims at: q̇_M with its margin (QD_MARGIN)
+        self.aimed = lim = replace(c.limits, qd_max=c.limits.qd_max * (1.0 - QD_MARGIN))
         # the QP's per-joint constants as the rows of one array (named by _Q_REG ...
         # _QDD_MAX below): one argument of the compiled builder instead of nine
         self._constants = np.array(
@@ -224,7 +226,7 @@ class TsidSolver:
         The full limits (4.18–4.19) hold in every case, the velocity bound kept viable under
         the torque rate (:func:`acceleration_bounds`).
         """
-        lim = self.config.limits
+        lim = self.aimed
         shrink = R_q < 1.0 or R_qd < 1.0
         q_lo, q_hi = self._shrunk(R_q)
         return _acceleration_bounds(
@@ -295,6 +297,9 @@ class TsidSolver:
 # rate-limited torques and the changing bias forces take the rest (counting on all of it,
 # a joint overshot q̇_M by 1 % in a failure streak at a folded posture; 0.8 kept it under)
 RATE_JERK_SHARE = 0.8
+# the QP aims this share under q̇_M: the plant's integration of a torque that brings a
+# joint exactly to q̇_M lands up to 6e-7 over it (a 10-minute soak)
+QD_MARGIN = 1e-4
 
 
 def rate_jerk(M: np.ndarray, taud_max: np.ndarray) -> np.ndarray:
