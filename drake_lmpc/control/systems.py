@@ -120,7 +120,8 @@ class TSIDController(LeafSystem):
         if X_ref is not None and all_finite(v_ref) and all_finite(a_ref):
             r = self.solver._solve(s, X_ref, v_ref, a_ref, tau_prev, R_q, R_qd)
             tau, ok, solve_time, vdot = r.tau, r.ok, r.solve_time, r.vdot_star
-            status[6], status[7] = self._shortfall(s, tau, vdot, R_q)
+            status[6] = self._blocking_joint(s, r.shortfall, R_q)
+            status[7] = r.shortfall
         else:
             tau = self.solver.safe_torque(s, tau_prev, R_q, R_qd)
             ok, solve_time, vdot = False, 0.0, np.zeros(6)
@@ -134,17 +135,15 @@ class TSIDController(LeafSystem):
         discrete_state.set_value(self._status, status)
         discrete_state.set_value(self._vdot, vdot)
 
-    def _shortfall(self, s, tau, vdot_star, R_q: float) -> tuple[float, float]:
-        """``(blocking_joint, task_shortfall)`` of the status: ‖v̇(τ) − v̇*‖ by (4.1) and
-        (4.8), and 1 + the index of the first joint within ``_AT_LIMIT`` of its (R_q-
-        shrunk) position bound while that exceeds ``_SHORTFALL`` (0 when none)."""
-        vdot = s.J @ np.linalg.solve(s.M, tau - s.b) + s.bias
-        shortfall = float(np.linalg.norm(vdot - vdot_star))
+    def _blocking_joint(self, s, shortfall: float, R_q: float) -> float:
+        """1 + the index of the first joint within ``_AT_LIMIT`` of its (R_q-shrunk)
+        position bound while the task acceleration falls short by more than
+        ``_SHORTFALL``; 0 when none is."""
         if shortfall <= _SHORTFALL:
-            return 0.0, shortfall
+            return 0.0
         q_lo, q_hi = self.solver._shrunk(R_q)
         near = np.flatnonzero((s.q - q_lo < _AT_LIMIT) | (q_hi - s.q < _AT_LIMIT))
-        return (float(near[0] + 1) if near.size else 0.0), shortfall
+        return float(near[0] + 1) if near.size else 0.0
 
     @staticmethod
     def _factor(context, port) -> float:

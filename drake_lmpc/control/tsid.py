@@ -157,11 +157,16 @@ def _desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
 
 @dataclass(frozen=True)
 class TsidResult:
+    """``tau``; whether the QP gave it (``ok``, else the braking law) and its ``status``;
+    ``vdot_star`` (D.16); ``shortfall``: ‖v̇(τ) − v̇*‖, how far the torque's task
+    acceleration (4.1, 4.8) falls short of the plan's (0 for the braking law)."""
+
     tau: np.ndarray
     ok: bool
     status: str
     solve_time: float
     vdot_star: np.ndarray
+    shortfall: float = 0.0
 
 
 class TsidSolver:
@@ -283,7 +288,9 @@ class TsidSolver:
             tau = np.minimum(
                 np.maximum(x, lo[:NQ]), hi[:NQ]
             )  # ufuncs: np.clip's wrapper costs more
-            return TsidResult(tau, True, "ok", total, vdot_star)
+            # v̇(τ) = J M⁻¹(τ − b) + bias, with the M⁻¹ that is G's lower block
+            shortfall = np.linalg.norm(s.J @ (G[NQ:] @ (tau - s.b)) + s.bias - vdot_star)
+            return TsidResult(tau, True, "ok", total, vdot_star, float(shortfall))
         tau = self.safe_torque(s, tau_prev, R_q, R_qd)
         return TsidResult(tau, False, status, total, vdot_star)
 

@@ -6,8 +6,8 @@ outputs sample the stored horizon at the context time (4.58–4.59), so they dep
 state only (no direct feedthrough) and stay smooth between updates.
 
 What the plan goes to, the *goal*, is the target input when it is a pose
-(:func:`~drake_lmpc.lie.checked_pose`). A refused target (not finite, not a pose, not
-connected) never moves the robot anywhere new: the goal stays the last valid target, or,
+(:func:`~drake_lmpc.lie.checked_pose`). A refused target (not finite, not a pose) never
+moves the robot anywhere new: the goal stays the last valid target, or,
 while no valid target has been seen, the end-effector pose measured when the system
 started (or first measured), held at rest. Re-planning goes on from the measured state
 towards that goal, so the robot brakes within the MPC's limits.
@@ -174,15 +174,14 @@ class TangentSpaceMPC(LeafSystem):
 
     def _read_inputs(self, context):
         """``(X, v, X_target, constraints)``: the measured pose and twist (None if either is
-        refused), the target (None if refused) and the constraint set (None if unconnected)."""
+        refused), the target (None if refused; the port must be connected or fixed) and the
+        constraint set (None if unconnected)."""
         pose_port, twist_port, target_port = self._inputs
         X = lie.checked_pose(pose_port.Eval(context))
         v = twist_port.Eval(context)
         if X is None or not all_finite(v):
             X = v = None
-        Xt = None
-        if target_port.HasValue(context):
-            Xt = lie.checked_pose(target_port.Eval(context))
+        Xt = lie.checked_pose(target_port.Eval(context))
         constraints = None
         if self._constraints_port.HasValue(context):
             constraints = self._constraints_port.Eval(context)
@@ -225,7 +224,7 @@ class TangentSpaceMPC(LeafSystem):
             status[_OK] = 0.0
             status[_CONSEC] += 1
             status[_REJ_MEASURED] += 1
-            self._store(state, status, followed.horizon, followed.t_solve, goal)
+            self._store(state, status, followed, followed.horizon, followed.t_solve, goal)
             return
         hz_old, age = followed.horizon, t - followed.t_solve
         elapsed = age if age > 0 else None
@@ -246,15 +245,15 @@ class TangentSpaceMPC(LeafSystem):
             status[_CONSEC] = 0.0
             status[_T_SOLVE] = t
             status[_FALLBACK] = float(hz.solver != self.mpc.config.solver.solver)
-            self._store(state, status, hz, t, goal)
+            self._store(state, status, followed, hz, t, goal)
         else:
             status[_OK] = 0.0
             status[_CONSEC] += 1
             status[_FAILS] += 1
-            self._store(state, status, hz_old, followed.t_solve, goal)
+            self._store(state, status, followed, hz_old, followed.t_solve, goal)
 
-    def _store(self, state, status, horizon, t_solve, goal):
-        old = state.get_abstract_state(self._horizon_index).get_value()
+    def _store(self, state, status, old, horizon, t_solve, goal):
+        """The new status, and the followed horizon and goal if they differ from ``old``."""
         if horizon is not old.horizon or goal is not old.goal:
             state.get_mutable_abstract_state(self._horizon_index).set_value(
                 _Followed(horizon, t_solve, goal)
