@@ -16,6 +16,12 @@ Commands:
   dataclass's fields; ``--realtime R`` paces the simulation at R × real time. Scenario
   options: ``moving-target --seed N --hold {force,grip}``, ``velocity-modulation
   --cascade {ch4,ch3}``.
+- ``run moving-target --station lcm [--lcm-url URL] [--driver-sim]``: the scenario's
+  controller on the LCM station, against a Panda driver (the real one, or the simulated
+  one in-process with ``--driver-sim``), paced by the wall clock; ``metrics.json`` gains
+  the loop's ``"realtime"`` figures.
+- ``driver-sim [--lcm-url URL] [--duration S] [--expire-sec S] [--low-pass-hz HZ]
+  [--delay-ms MS] [--drop-rate P] [--seed N]``: the simulated Panda driver as a program.
 - ``graph SCENARIO [--format dot|svg|png] --out FILE [--config FILE]``: the scenario's
   Drake diagram, ``GetGraphvizString()`` as text or rendered by Graphviz ``dot``.
 - ``bench [NAME] [--full] [-- ARGS]``: list the benchmarks of the source checkout's
@@ -358,6 +364,8 @@ def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         print(f"drake-lmpc run {name}: --config {e}", file=sys.stderr)
         return 2
     options = {k: getattr(args, k) for k in spec.options if getattr(args, k, None) is not None}
+    if options.get("station") != "lcm" and ("lcm_url" in options or "driver_sim" in options):
+        parser.error("--lcm-url and --driver-sim need --station lcm")
     meshcat = None
     if args.meshcat or name == "interactive":
         from drake_lmpc.viz import make_meshcat
@@ -479,6 +487,30 @@ def _add_run(commands) -> None:
                 help="ch4: acceleration MPC + TSID at 1 kHz (default); ch3: velocity MPC at "
                 "50 Hz + IK",
             )
+        if "station" in spec.options:
+            sub.add_argument(
+                "--station",
+                choices=("sim", "lcm"),
+                default=None,
+                help="sim: the in-process plant (default); lcm: a Panda driver on LCM "
+                "(lcmt_panda_status / lcmt_panda_command, torque mode), paced by the wall "
+                "clock: the real driver on a lab network, or the simulated one with "
+                "--driver-sim",
+            )
+            sub.add_argument(
+                "--lcm-url",
+                default=None,
+                metavar="URL",
+                help="LCM URL of --station lcm (default: LCM's own, or memq:// with "
+                "--driver-sim)",
+            )
+            sub.add_argument(
+                "--driver-sim",
+                action="store_true",
+                default=None,
+                help="with --station lcm: run the simulated Panda driver in this process, on "
+                "an in-process memq:// bus (the scenario's push reaches its plant)",
+            )
         module, function = spec.entry_point
         sub.set_defaults(handler=_run_scenario, experiment_module=module, function=function)
 
@@ -560,6 +592,7 @@ BENCHMARKS = {
     ],
     "polytopes": ["--calls", "300"],
     "soak": ["--minutes", "0.5"],
+    "realtime": ["--duration", "5", "--only-default"],
 }
 
 
@@ -622,6 +655,66 @@ def _add_bench(commands) -> None:
     p.set_defaults(handler=_bench)
 
 
+# --------------------------------------------------------------------------- driver-sim
+
+
+def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from pydrake.lcm import DrakeLcm
+
+    from drake_lmpc.station.driver_sim import DriverSimConfig, run_driver
+
+    try:
+        config = DriverSimConfig(
+            expire_sec=args.expire_sec,
+            low_pass_hz=None if args.low_pass_hz == 0 else args.low_pass_hz,
+            delay_periods=round(args.delay_ms),
+            drop_rate=args.drop_rate,
+            seed=args.seed,
+        )
+    except ValueError as e:
+        parser.error(str(e))
+    url = args.lcm_url if args.lcm_url is not None else ""
+    print(
+        f"driver-sim: a simulated Panda on {url or 'LCM default URL'}, status on "
+        f"{config.status_channel}, commands on {config.command_channel} (torque mode), 1 kHz; "
+        "Ctrl-C to stop",
+        file=sys.stderr,
+        flush=True,
+    )
+    driver = run_driver(DrakeLcm(url), config, duration=args.duration)
+    r = driver.report()
+    print(
+        f"driver-sim: {r['cycles']} periods, {r['commands']} commands, command success rate "
+        f"{r['command_success_rate']:.4f}, {r['expired_cycles']} expired, {r['reflexes']} "
+        f"reflexes{': ' + '; '.join(r['reflex_reasons']) if r['reflex_reasons'] else ''}"
+    )
+    return EXIT_CODES["ok"]
+
+
+def _add_driver_sim(commands) -> None:
+    p = commands.add_parser(
+        "driver-sim",
+        help="a simulated Panda driver on the LCM channels of Drake's Franka driver",
+        description="Run a simulated Panda (MultibodyPlant) that speaks what Drake's Franka "
+        "driver speaks in torque mode: lcmt_panda_command in, lcmt_panda_status out at 1 kHz "
+        "in real time; it adds gravity itself, drops commands older than --expire-sec, "
+        "low-passes the torque, and goes into reflex on a torque-rate excess.",
+    )
+    p.add_argument("--lcm-url", default=None, metavar="URL", help="LCM URL (default: LCM's)")
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until Ctrl-C)")  # fmt: skip
+    p.add_argument("--expire-sec", type=_positive_float, default=0.1, metavar="S",
+                   help="drop commands older than S (default 0.1, as the driver)")  # fmt: skip
+    p.add_argument("--low-pass-hz", type=_nonnegative_float, default=30.0, metavar="HZ",
+                   help="low-pass cutoff of the commanded torque, 0: off (default 30)")  # fmt: skip
+    p.add_argument("--delay-ms", type=_nonnegative_float, default=0.0, metavar="MS",
+                   help="one-way delay added on both channels, whole ms (default 0)")  # fmt: skip
+    p.add_argument("--drop-rate", type=_nonnegative_float, default=0.0, metavar="P",
+                   help="share of messages lost on each channel (default 0)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the losses (default 0)")
+    p.set_defaults(handler=_driver_sim)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``drake-lmpc`` argument parser with every command registered."""
     parser = argparse.ArgumentParser(
@@ -634,6 +727,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_graph(commands)
     _add_bench(commands)
     _add_study(commands)
+    _add_driver_sim(commands)
     return parser
 
 

@@ -1,14 +1,21 @@
 """Builders that wire the cascade: the one module that knows every port.
 
-``build_cascade`` (ch. 4–5) ::
+A cascade is a controller on a station, joined at the robot-facing ports only (measured
+joint ``state`` in, joint ``torque`` out), so the controller cannot tell which station it
+drives (the shape of Drake's hardware station)::
 
-    target_pose ─► TangentSpaceMPC ─► TSIDController ─► MultibodyPlant (Panda, 1 kHz)
-                        ▲   ▲                ▲                 │
-     WorkspaceAnalyzer ─┘   └── EndEffectorSensor ◄── state ◄──┘
+    ┌──────────────── build_controller (knows no plant) ────────────────┐
+    │ target_pose ─► TangentSpaceMPC ─► TSIDController ─► torque ────────┼─► station
+    │                     ▲   ▲                ▲                         │   (sim: Panda
+    │  WorkspaceAnalyzer ─┘   └── EndEffectorSensor ◄── state ◄──────────┼──  MultibodyPlant,
+    └────────────────────────────────────────────────────────────────────┘   1 kHz)
 
-``build_velocity_cascade`` (ch. 3) swaps the MPC for the velocity MPC at 50 Hz and the
+``build_velocity_controller`` (ch. 3) swaps the MPC for the velocity MPC at 50 Hz and the
 TSID for the velocity IK at 1 kHz, whose integrated joint command is tracked by Drake's
-``InverseDynamicsController`` on the same torque-controlled plant.
+``InverseDynamicsController`` on the controller's own copy of the Panda.
+``build_sim_station`` is the simulated robot; :mod:`drake_lmpc.station` holds the LCM
+station. ``build_cascade`` / ``build_velocity_cascade`` put a controller on the simulated
+station.
 
 Both return a ``Diagram`` with exported ports: inputs ``target_pose`` (RigidTransform),
 ``external_wrench`` (6: force and torque [f; τ] in the world, applied at the end effector,
@@ -26,26 +33,32 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.multibody.math import SpatialForce
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, ExternallyAppliedSpatialForce
 from pydrake.systems.controllers import InverseDynamicsController
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Saturation
 
 from .checks import check_fields
 from .config import require_positive
 from .control import DiffIkConfig, DiffIKController, EndEffectorSensor, TsidConfig, TSIDController
 from .mpc import AccelerationMPC, MpcConfig, SolverSettings, TangentSpaceMPC, VelocityMPC
-from .robot import HOME_Q, NQ, PandaDynamics, add_panda, make_panda_plant
+from .robot import HOME_Q, NQ, PandaDynamics, make_panda_plant
+from .station import ExternalWrenchApplier, build_sim_station
 from .workspace import WorkspaceAnalyzer
 
 __all__ = [
+    "STATION_KINDS",
+    "StationOptions",
     "CascadeConfig",
     "ExternalWrenchApplier",
     "VelocityCascadeConfig",
     "build_cascade",
+    "build_controller",
+    "build_lcm_cascade",
+    "build_run",
+    "build_sim_station",
     "build_velocity_cascade",
+    "build_velocity_controller",
+    "connect_controller",
 ]
 
 
@@ -135,151 +148,81 @@ class VelocityCascadeConfig:
         object.__setattr__(self, "q0", _check_q0(self.q0, self.ik.limits))
 
 
-class ExternalWrenchApplier(LeafSystem):
-    """A 6-vector ``[f; τ]`` (world frame, at the end-effector origin) → the plant's
-    ``applied_spatial_force`` input (one ``ExternallyAppliedSpatialForce``). A wrench that
-    is not finite is refused: no force is applied, and ``status`` (1 entry) is 1 while it
-    lasts."""
-
-    def __init__(self, ee_frame):
-        super().__init__()
-        self._body = ee_frame.body().index()
-        self._p_BE = ee_frame.GetFixedPoseInBodyFrame().translation()
-        self.DeclareVectorInputPort("wrench", 6)
-        self.DeclareAbstractOutputPort(
-            "spatial_forces",
-            lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
-            self._calc,
-            # a function of the wrench alone: recomputed when it changes, not every step
-            prerequisites_of_calc={self.all_input_ports_ticket()},
-        )
-        self.DeclareVectorOutputPort(
-            "status",
-            1,
-            lambda context, out: out.SetFromVector(
-                [0.0 if np.isfinite(self.get_input_port(0).Eval(context)).all() else 1.0]
-            ),
-            prerequisites_of_calc={self.all_input_ports_ticket()},
-        )
-
-    def _calc(self, context, output):
-        w = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
-        if not np.isfinite(w).all():
-            w = np.zeros(6)
-        f = ExternallyAppliedSpatialForce()
-        f.body_index = self._body
-        f.p_BoBq_B = self._p_BE
-        f.F_Bq_W = SpatialForce(tau=w[3:], f=w[:3])
-        output.set_value([f])
+# outputs of the MPC exported by both controllers, under their exported names
+_MPC_OUTPUTS = (
+    ("horizon", "horizon"),
+    ("status", "mpc_status"),
+    ("desired_pose", "desired_pose"),
+    ("desired_twist", "desired_twist"),
+    ("desired_acceleration", "desired_acceleration"),
+)
 
 
-def _plant_with_panda(builder, time_step, q0, meshcat):
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step)
-    model = add_panda(plant)
-    plant.Finalize()
-    plant.SetDefaultPositions(model.model_instance, q0)
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer
+def _planner(builder, mpc_system, sources, max_humans, dyn):
+    """Sensor and analyzer around the MPC, the ``state`` input they read and the exported
+    ports both controllers share.
 
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
-    return plant, model
-
-
-def _common(builder, plant, model, mpc_system, sources, max_humans, dyn):
-    """Sensor, analyzer, wrench input and the exported ports shared by both cascades.
-
-    ``dyn`` (one controller-side model) is shared by every block that reads the plant
+    ``dyn`` (one controller-side model) is shared by every block that reads the measured
     state, so one tick computes the kinematics once."""
     sensor = builder.AddNamedSystem("EndEffectorSensor", EndEffectorSensor(dyn))
     analyzer = builder.AddNamedSystem(
         "WorkspaceAnalyzer", WorkspaceAnalyzer(sources, max_humans=max_humans, dynamics=dyn)
     )
-    wrench = builder.AddNamedSystem("ExternalWrench", ExternalWrenchApplier(model.ee_frame))
-    state = plant.get_state_output_port(model.model_instance)
-    builder.Connect(state, sensor.GetInputPort("state"))
-    builder.Connect(state, analyzer.GetInputPort("state"))
+    builder.ExportInput(sensor.GetInputPort("state"), "state")
+    builder.ConnectInput("state", analyzer.GetInputPort("state"))
     builder.Connect(sensor.GetOutputPort("ee_pose"), mpc_system.GetInputPort("ee_pose"))
     builder.Connect(sensor.GetOutputPort("ee_twist"), mpc_system.GetInputPort("ee_twist"))
     builder.Connect(analyzer.GetOutputPort("constraints"), mpc_system.GetInputPort("constraints"))
-    builder.Connect(
-        wrench.GetOutputPort("spatial_forces"), plant.get_applied_spatial_force_input_port()
-    )
-    builder.ExportOutput(wrench.GetOutputPort("status"), "external_wrench_status")
-
     builder.ExportInput(mpc_system.GetInputPort("target_pose"), "target_pose")
-    builder.ExportInput(wrench.get_input_port(), "external_wrench")
     if max_humans:
         builder.ExportInput(analyzer.GetInputPort("human_positions"), "human_positions")
     # the modulation factors of §5.4.6-5.4.7; unconnected, the analyzer's defaults apply
     builder.ExportInput(analyzer.GetInputPort("R_q"), "R_q")
     builder.ExportInput(analyzer.GetInputPort("R_qd"), "R_qd")
     builder.ExportOutput(analyzer.GetOutputPort("status"), "analyzer_status")
-    builder.ExportOutput(state, "state")
     builder.ExportOutput(sensor.GetOutputPort("ee_pose"), "ee_pose")
     builder.ExportOutput(sensor.GetOutputPort("ee_twist"), "ee_twist")
     builder.ExportOutput(analyzer.GetOutputPort("constraints"), "constraints")
-    for name, exported in [
-        ("horizon", "horizon"),
-        ("status", "mpc_status"),
-        ("desired_pose", "desired_pose"),
-        ("desired_twist", "desired_twist"),
-        ("desired_acceleration", "desired_acceleration"),
-    ]:
+    for name, exported in _MPC_OUTPUTS:
         builder.ExportOutput(mpc_system.GetOutputPort(name), exported)
-    return sensor, analyzer
 
 
-def _add_scene(builder, meshcat, mpc, sensor, analyzer, c):
-    """The target, horizon, humans and polytopes drawn next to the robot."""
-    # imported only to draw: viz depends on the mpc types alone, never on this module
-    from .viz import add_scene
+def build_controller(config: CascadeConfig | None = None) -> Diagram:
+    """The ch. 4–5 controller, which knows no plant: WorkspaceAnalyzer, TangentSpaceMPC
+    and TSIDController on one controller-side model (the nominal Panda).
 
-    add_scene(
-        builder,
-        meshcat,
-        target_pose="target_pose",
-        ee_pose=sensor.GetOutputPort("ee_pose"),
-        horizon=mpc.GetOutputPort("horizon"),
-        constraints=analyzer.GetOutputPort("constraints"),
-        human_positions="human_positions",
-        max_humans=c.max_humans,
-        sources=c.workspace_sources,
-    )
-
-
-def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
-    """The ch. 4–5 cascade: TangentSpaceMPC → TSIDController → Panda, at 1 kHz."""
+    Robot-facing ports: ``state`` (14: measured q, q̇) in, ``torque`` (7, gravity
+    included) out. Task inputs ``target_pose``, ``human_positions`` (3k, if
+    ``max_humans``), ``R_q``, ``R_qd``; outputs ``controller_status``, ``ee_pose``,
+    ``ee_twist``, ``horizon``, ``mpc_status``, ``desired_pose``, ``desired_twist``,
+    ``desired_acceleration``, ``constraints``, ``analyzer_status``."""
     c = config if config is not None else CascadeConfig()
     builder = DiagramBuilder()
-    plant, model = _plant_with_panda(builder, c.time_step, c.q0, meshcat)
     mpc = builder.AddNamedSystem(
         "TangentSpaceMPC", TangentSpaceMPC(AccelerationMPC(c.mpc), period=c.mpc_period)
     )
     dyn = PandaDynamics()
     tsid = builder.AddNamedSystem("TSIDController", TSIDController(c.tsid, dynamics=dyn))
-    sensor, analyzer = _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
-    if meshcat is not None:
-        _add_scene(builder, meshcat, mpc, sensor, analyzer, c)
-    state = plant.get_state_output_port(model.model_instance)
-    builder.Connect(state, tsid.GetInputPort("state"))
+    _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn)
+    builder.ConnectInput("state", tsid.GetInputPort("state"))
     for name in ("desired_pose", "desired_twist", "desired_acceleration"):
         builder.Connect(mpc.GetOutputPort(name), tsid.GetInputPort(name))
     # the modulation factors reach the joint limits of the tracker as well as the planner
     builder.ConnectInput("R_q", tsid.GetInputPort("R_q"))
     builder.ConnectInput("R_qd", tsid.GetInputPort("R_qd"))
-    builder.Connect(tsid.GetOutputPort("torque"), plant.get_actuation_input_port())
     builder.ExportOutput(tsid.GetOutputPort("torque"), "torque")
     builder.ExportOutput(tsid.GetOutputPort("status"), "controller_status")
     diagram = builder.Build()
-    diagram.set_name("chapter4_cascade")
+    diagram.set_name("chapter4_controller")
     return diagram
 
 
-def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=None) -> Diagram:
-    """The ch. 3 cascade: velocity MPC (50 Hz) → DiffIKController (1 kHz) → joint tracking."""
+def build_velocity_controller(config: VelocityCascadeConfig | None = None) -> Diagram:
+    """The ch. 3 controller: velocity MPC (50 Hz) → DiffIKController (1 kHz) → joint
+    tracking by Drake's ``InverseDynamicsController`` on a continuous copy of the nominal
+    Panda, saturated at τ_max. The same ports as :func:`build_controller`."""
     c = config if config is not None else VelocityCascadeConfig()
     builder = DiagramBuilder()
-    plant, model = _plant_with_panda(builder, c.time_step, c.q0, meshcat)
     mpc = builder.AddNamedSystem(
         "TangentSpaceMPC",
         TangentSpaceMPC(
@@ -288,10 +231,7 @@ def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=
     )
     dyn = PandaDynamics()
     ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik, dynamics=dyn))
-    sensor, analyzer = _common(builder, plant, model, mpc, c.workspace_sources, c.max_humans, dyn)
-    if meshcat is not None:
-        _add_scene(builder, meshcat, mpc, sensor, analyzer, c)
-    # the joint loop's model: a continuous copy of the Panda
+    _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn)
     ctrl_plant, _ = make_panda_plant(0.0)
     kp = np.full(NQ, c.joint_kp)
     kd = np.full(NQ, c.joint_kd)
@@ -301,19 +241,167 @@ def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=
             ctrl_plant, kp, np.zeros(NQ), kd, has_reference_acceleration=False
         ),
     )
-    # the joint loop does not know the torque limits: saturate before the plant
+    # the joint loop does not know the torque limits: saturate before the robot
     tau_max = c.ik.limits.tau_max
     saturation = builder.AddNamedSystem("TorqueSaturation", Saturation(-tau_max, tau_max))
-    state = plant.get_state_output_port(model.model_instance)
-    builder.Connect(state, ik.GetInputPort("state"))
+    builder.ConnectInput("state", ik.GetInputPort("state"))
     builder.Connect(mpc.GetOutputPort("desired_pose"), ik.GetInputPort("desired_pose"))
     builder.Connect(mpc.GetOutputPort("desired_twist"), ik.GetInputPort("desired_twist"))
-    builder.Connect(state, joint_loop.get_input_port_estimated_state())
+    builder.ConnectInput("state", joint_loop.get_input_port_estimated_state())
     builder.Connect(ik.GetOutputPort("desired_state"), joint_loop.get_input_port_desired_state())
     builder.Connect(joint_loop.get_output_port_control(), saturation.get_input_port())
-    builder.Connect(saturation.get_output_port(), plant.get_actuation_input_port())
     builder.ExportOutput(saturation.get_output_port(), "torque")
     builder.ExportOutput(ik.GetOutputPort("status"), "controller_status")
+    diagram = builder.Build()
+    diagram.set_name("chapter3_controller")
+    return diagram
+
+
+def connect_controller(builder, controller, station, c, meshcat=None) -> None:
+    """Add ``controller`` and ``station`` to ``builder``, joined at their robot-facing
+    ports (``state`` → ``state``, ``torque`` → ``torque``), and export what the cascade
+    exports (the module doc); ``meshcat`` draws the target, horizon, humans and polytopes
+    next to the robot."""
+    builder.AddNamedSystem("controller", controller)
+    builder.AddNamedSystem("station", station)
+    builder.Connect(station.GetOutputPort("state"), controller.GetInputPort("state"))
+    builder.Connect(controller.GetOutputPort("torque"), station.GetInputPort("torque"))
+    for i in range(controller.num_input_ports()):
+        port = controller.get_input_port(i)
+        if port.get_name() != "state":
+            builder.ExportInput(port, port.get_name())
+    for i in range(station.num_input_ports()):
+        port = station.get_input_port(i)
+        if port.get_name() != "torque":
+            builder.ExportInput(port, port.get_name())
+    for system in (controller, station):
+        for i in range(system.num_output_ports()):
+            port = system.get_output_port(i)
+            builder.ExportOutput(port, port.get_name())
+    if meshcat is not None:
+        # imported only to draw: viz depends on the mpc types alone, never on this module
+        from .viz import add_scene
+
+        add_scene(
+            builder,
+            meshcat,
+            target_pose="target_pose",
+            ee_pose=controller.GetOutputPort("ee_pose"),
+            horizon=controller.GetOutputPort("horizon"),
+            constraints=controller.GetOutputPort("constraints"),
+            human_positions="human_positions",
+            max_humans=c.max_humans,
+            sources=c.workspace_sources,
+        )
+
+
+def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
+    """The ch. 4–5 cascade: :func:`build_controller` on :func:`build_sim_station`, 1 kHz."""
+    c = config if config is not None else CascadeConfig()
+    builder = DiagramBuilder()
+    station = build_sim_station(c.time_step, c.q0, meshcat)
+    connect_controller(builder, build_controller(c), station, c, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("chapter4_cascade")
+    return diagram
+
+
+def build_lcm_cascade(config=None, lcm=None, station=None, meshcat=None) -> Diagram:
+    """A controller (:func:`build_controller` for a :class:`CascadeConfig`,
+    :func:`build_velocity_controller` for a :class:`VelocityCascadeConfig`) on the LCM
+    station (:func:`drake_lmpc.station.lcm.build_lcm_station`) on the DrakeLcm ``lcm``,
+    with ``station`` its :class:`~drake_lmpc.station.lcm.LcmStationConfig`. The same
+    ports as the simulated cascade, but ``external_wrench`` (the world's, not the
+    controller's) and with the station's ``torque_external``, ``station_status`` and
+    ``torque_command`` (what is published, without gravity). Run it with
+    :class:`~drake_lmpc.station.realtime.LcmBridge`."""
+    from .station.lcm import build_lcm_station
+
+    c = config if config is not None else CascadeConfig()
+    if lcm is None:
+        raise ValueError("build_lcm_cascade needs the DrakeLcm to talk on")
+    velocity = isinstance(c, VelocityCascadeConfig)
+    controller = build_velocity_controller(c) if velocity else build_controller(c)
+    builder = DiagramBuilder()
+    connect_controller(builder, controller, build_lcm_station(lcm, station), c, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("lcm_cascade")
+    return diagram
+
+
+STATION_KINDS = ("sim", "lcm")
+
+
+@dataclass(frozen=True)
+class StationOptions:
+    """Which station a run's controller drives: ``"sim"`` (the in-process plant) or
+    ``"lcm"`` (a driver on ``lcm_url``: the real one on a lab network, LCM's default URL,
+    or with ``driver_sim`` the simulated driver in this process on ``memq://``).
+    ``paced``: the LCM loop keeps to the wall clock (False: as fast as it can, with the
+    in-process driver only, for tests); ``driver``: the simulated driver's options."""
+
+    kind: str = "sim"
+    lcm_url: str | None = None
+    driver_sim: bool = False
+    paced: bool = True
+    driver: object = None  # DriverSimConfig; None: its defaults
+
+    def __post_init__(self):
+        check_fields(self, "station.")
+        if self.kind not in STATION_KINDS:
+            raise ValueError(f"station.kind must be one of {STATION_KINDS}, got {self.kind!r}")
+        if self.kind == "sim" and (self.driver_sim or self.lcm_url is not None):
+            raise ValueError("station.driver_sim and station.lcm_url need kind 'lcm'")
+        if not self.paced and not self.driver_sim:
+            raise ValueError("an unpaced LCM loop needs the in-process driver (driver_sim)")
+        if self.driver is not None:
+            from .station.driver_sim import DriverSimConfig
+
+            if not isinstance(self.driver, DriverSimConfig):
+                raise TypeError(
+                    f"station.driver must be a DriverSimConfig or None, got "
+                    f"{type(self.driver).__name__}"
+                )
+
+    @property
+    def url(self) -> str:
+        """The LCM URL: ``lcm_url``, else ``memq://`` with the in-process driver, else
+        LCM's default (its multicast group, for a lab network)."""
+        if self.lcm_url is not None:
+            return self.lcm_url
+        return "memq://" if self.driver_sim else ""
+
+
+def build_run(config=None, station: StationOptions | None = None, meshcat=None):
+    """``(diagram, bridge)`` for a run of ``config`` on ``station``: the simulated cascade
+    and None, or a controller on the LCM station and its
+    :class:`~drake_lmpc.station.realtime.LcmBridge` (with the in-process driver if asked;
+    ``meshcat`` then draws its robot). Pass both to :func:`drake_lmpc.runs.simulate`."""
+    st = station if station is not None else StationOptions()
+    c = config if config is not None else CascadeConfig()
+    velocity = isinstance(c, VelocityCascadeConfig)
+    if st.kind == "sim":
+        build = build_velocity_cascade if velocity else build_cascade
+        return build(c, meshcat=meshcat), None
+    from pydrake.lcm import DrakeLcm
+
+    from .station.driver_sim import DriverSim
+    from .station.realtime import LcmBridge
+
+    lcm = DrakeLcm(st.url)
+    diagram = build_lcm_cascade(c, lcm, meshcat=meshcat)
+    driver = None
+    if st.driver_sim:
+        driver = DriverSim(lcm, st.driver, q0=c.q0, meshcat=meshcat)
+    return diagram, LcmBridge(diagram, lcm, driver=driver, paced=st.paced)
+
+
+def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=None) -> Diagram:
+    """The ch. 3 cascade: :func:`build_velocity_controller` on :func:`build_sim_station`."""
+    c = config if config is not None else VelocityCascadeConfig()
+    builder = DiagramBuilder()
+    station = build_sim_station(c.time_step, c.q0, meshcat)
+    connect_controller(builder, build_velocity_controller(c), station, c, meshcat)
     diagram = builder.Build()
     diagram.set_name("chapter3_cascade")
     return diagram

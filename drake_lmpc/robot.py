@@ -467,6 +467,17 @@ class PandaDynamics:
             return X, J, self._snap.v
         return X, J, J @ np.asarray(qd, dtype=float)
 
+    def gravity_forces(self, q) -> np.ndarray:
+        """τ_g(q), the generalized gravity forces (the holding torque is −τ_g); the
+        snapshot's when one was taken at ``q``."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (NQ,):
+            raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
+        self._kinematics(q)
+        if self._snap is not None:
+            return self._snap.tau_g
+        return self.plant.CalcGravityGeneralizedForces(self._context)
+
     def snapshot(self, q, qd) -> DynamicsSnapshot:
         """The :class:`DynamicsSnapshot` at ``(q, q̇)`` (the last one again if unchanged)."""
         q = np.asarray(q, dtype=float)

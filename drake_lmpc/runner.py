@@ -110,6 +110,20 @@ def _run_moving_target(out, s, duration, progress, meshcat, realtime, options):
         progress=progress,
         scenario=s,
         meshcat=meshcat,
+        station=station_options(options),
+    )
+
+
+def station_options(options: dict):
+    """The run's :class:`~drake_lmpc.diagram.StationOptions` from the CLI's ``station``,
+    ``lcm_url`` and ``driver_sim`` options."""
+    from drake_lmpc.diagram import StationOptions
+
+    kind = options.get("station") or "sim"
+    if kind == "sim":
+        return StationOptions()
+    return StationOptions(
+        kind="lcm", lcm_url=options.get("lcm_url"), driver_sim=bool(options.get("driver_sim"))
     )
 
 
@@ -254,10 +268,14 @@ def _ch4(config_fn):
     return build
 
 
-def _moving_target_config(s, options):
-    from drake_lmpc.diagram import CascadeConfig
+def _moving_target_diagram(s, options):
+    from drake_lmpc.diagram import CascadeConfig, build_cascade, build_lcm_cascade
 
-    return CascadeConfig()
+    if station_options(options).kind == "lcm":  # drawn on an in-process bus
+        from pydrake.lcm import DrakeLcm
+
+        return build_lcm_cascade(CascadeConfig(), DrakeLcm("memq://"))
+    return build_cascade(CascadeConfig())
 
 
 def _velocity_modulation_diagram(s, options):
@@ -321,9 +339,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "§4.4, Fig 4.5",
             "drake_lmpc.scenarios.moving_target:MovingTargetScenario",
             _run_moving_target,
-            _ch4(_moving_target_config),
+            _moving_target_diagram,
             lambda s, d: _cut(s.duration_s, d),
-            options=("seed", "hold"),
+            options=("seed", "hold", "station", "lcm_url", "driver_sim"),
             entry="drake_lmpc.scenarios.moving_target:run_moving_target",
         ),
         ScenarioSpec(
@@ -553,7 +571,8 @@ def run_scenario(
         viz.start_recording(m)
         total = spec.simulated(s, duration)
         bar = _after(text_progress(total, stream), total) if total > 0 else None
-        progress = paced(bar, realtime if name != "interactive" else None)
+        paced_here = name != "interactive" and opts.get("station", "sim") != "lcm"
+        progress = paced(bar, realtime if paced_here else None)
         started = time.perf_counter()
         spec.run(tmp, s, duration, progress, m, realtime, opts)
         wall = time.perf_counter() - started

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
@@ -50,6 +51,7 @@ class RunLog:
     horizons: list = field(default_factory=list)  # (t_solve, Horizon)
     wall_time: float = 0.0
     summary: RunSummary | None = None
+    realtime: dict | None = None  # the LCM bridge's report (LcmBridge.report)
 
     @property
     def duration(self) -> float:
@@ -156,17 +158,62 @@ class RunSummary:
     max_tau_ratio: float = 0.0
     max_tau_rate: float = 0.0  # N·m/s
     settle_s: float = 0.5
+    record_s: float = 0.0  # wall seconds spent recording (the cost of the log itself)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
+def step_extremes(x, tau, tau_prev, dt, unpushed, qd_max, tau_max, extremes) -> None:
+    """Fold one plant step into ``extremes`` = [max |q̇|/q̇_M, the same over unpushed steps,
+    max |τ|/τ_M, max |Δτ|/Δt, non-finite steps] (numpy; :func:`_step_extremes` is the
+    compiled twin the recorder calls every step)."""
+    if not (np.isfinite(x).all() and np.isfinite(tau).all()):
+        extremes[4] += 1
+        return
+    r = np.max(np.abs(x[NQ:]) / qd_max)
+    extremes[0] = max(extremes[0], r)
+    if unpushed:
+        extremes[1] = max(extremes[1], r)
+    extremes[2] = max(extremes[2], np.max(np.abs(tau) / tau_max))
+    if dt > 0:
+        extremes[3] = max(extremes[3], np.max(np.abs(tau - tau_prev)) / dt)
+
+
+@njit(cache=True)
+def _step_extremes(x, tau, tau_prev, dt, unpushed, qd_max, tau_max, extremes) -> None:
+    """:func:`step_extremes` in one compiled call."""
+    n = tau.shape[0]
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            extremes[4] += 1
+            return
+    for i in range(n):
+        if not math.isfinite(tau[i]):
+            extremes[4] += 1
+            return
+    r = 0.0
+    tr = 0.0
+    rate = 0.0
+    for i in range(n):
+        r = max(r, abs(x[n + i]) / qd_max[i])
+        tr = max(tr, abs(tau[i]) / tau_max[i])
+        if dt > 0:
+            rate = max(rate, abs(tau[i] - tau_prev[i]) / dt)
+    extremes[0] = max(extremes[0], r)
+    if unpushed:
+        extremes[1] = max(extremes[1], r)
+    extremes[2] = max(extremes[2], tr)
+    extremes[3] = max(extremes[3], rate)
+
+
 class _Buffers:
-    """Preallocated rows (growing by doubling if a run records more than planned)."""
+    """Preallocated rows (growing by doubling if a run records more than planned), filled
+    at allocation so that their memory is the process's from the start."""
 
     def __init__(self, shapes: dict[str, tuple], rows: int):
         self.n = 0
-        self.data = {k: np.empty((rows, *shape)) for k, shape in shapes.items()}
+        self.data = {k: np.full((rows, *shape), np.nan) for k, shape in shapes.items()}
 
     def row(self) -> int:
         if self.n == len(self.data["t"]):
@@ -192,6 +239,7 @@ def simulate(
     progress: Callable[[float], None] | None = None,
     horizons: str | int = "all",
     limits: FrankaLimits = FRANKA_LIMITS,
+    bridge=None,
 ) -> RunLog:
     """Advance ``diagram`` (a cascade from :mod:`drake_lmpc.diagram`) by ``duration`` s.
 
@@ -203,6 +251,11 @@ def simulate(
     (``"none"``) or every k-th (an integer k): with a long ``record_period`` and
     ``"none"`` a long run keeps little beyond its :class:`RunSummary`, which covers every
     plant step against ``limits``.
+
+    ``bridge``: an :class:`~drake_lmpc.station.realtime.LcmBridge` when ``diagram`` is a
+    controller on the LCM station: it steps one control period at a time, the wrench
+    goes to the bridge's driver, rows are recorded after each command is published (off
+    the latency path) and the log's ``realtime`` holds the bridge's report.
     """
     duration = _check_period("duration", duration)
     input_period = _check_period("input_period", input_period)
@@ -212,7 +265,11 @@ def simulate(
     ):
         raise ValueError(f"horizons must be 'all', 'none' or an integer >= 1, got {horizons!r}")
     stride = {"all": 1, "none": 0}.get(horizons, horizons)
-    ports = {n: diagram.GetInputPort(n) for n in ("target_pose", "external_wrench")}
+    ports = {"target_pose": diagram.GetInputPort("target_pose")}
+    if bridge is None:
+        ports["external_wrench"] = diagram.GetInputPort("external_wrench")
+    else:
+        input_period = bridge.period
     has_humans = diagram.HasInputPort("human_positions")
     if has_humans:
         ports["human_positions"] = diagram.GetInputPort("human_positions")
@@ -227,7 +284,7 @@ def simulate(
         humans = _vector("humans", humans, n_humans)
 
     # constants are written once; functions of time every input_period
-    varying = any(callable(v) for v in (target, wrench, humans))
+    varying = bridge is not None or any(callable(v) for v in (target, wrench, humans))
     target_fn, wrench_fn, humans_fn = _as_fn(target), _as_fn(wrench), _as_fn(humans)
     if wrench_fn is None:
         wrench_fn = _as_fn(np.zeros(6))
@@ -243,7 +300,10 @@ def simulate(
         w = np.asarray(wrench_fn(t), dtype=float)
         if np.any(w != 0):
             pushed["t"] = t
-        ports["external_wrench"].FixValue(ctx, w)
+        if bridge is None:
+            ports["external_wrench"].FixValue(ctx, w)
+        else:
+            bridge.apply_wrench(w)
         if has_humans:
             ports["human_positions"].FixValue(ctx, np.asarray(humans_fn(t), dtype=float))
 
@@ -273,21 +333,23 @@ def simulate(
     last = {"hz": None, "rec": -np.inf, "tau": None, "t": None, "new": 0}
     qd_max, tau_max = limits.qd_max, limits.tau_max
 
+    # [max qd ratio, max qd ratio unpushed, max tau ratio, max tau rate, non-finite steps]
+    extremes = np.zeros(5)
+
     def check(t, x, tau):
         summary.steps += 1
-        if not (np.isfinite(x).all() and np.isfinite(tau).all()):
-            summary.nonfinite_steps += 1
-            return
-        r = float(np.max(np.abs(x[NQ:]) / qd_max))
-        summary.max_qd_ratio = max(summary.max_qd_ratio, r)
-        if t - pushed["t"] >= summary.settle_s:
-            summary.max_qd_ratio_unpushed = max(summary.max_qd_ratio_unpushed, r)
-        summary.max_tau_ratio = max(summary.max_tau_ratio, float(np.max(np.abs(tau) / tau_max)))
-        if last["tau"] is not None and t > last["t"]:
-            rate = float(np.max(np.abs(tau - last["tau"]))) / (t - last["t"])
-            summary.max_tau_rate = max(summary.max_tau_rate, rate)
+        unpushed = t - pushed["t"] >= summary.settle_s
+        prev = last["tau"] if last["tau"] is not None else tau
+        dt = t - last["t"] if last["t"] is not None else 0.0
+        _step_extremes(x, tau, prev, dt, unpushed, qd_max, tau_max, extremes)
 
     def record(context):
+        started = time.perf_counter()
+        _record(context)
+        summary.record_s += time.perf_counter() - started
+        return EventStatus.Succeeded()
+
+    def _record(context):
         t = context.get_time()
         x = out["state"].Eval(context)
         tau = out["torque"].Eval(context)
@@ -303,7 +365,7 @@ def simulate(
                     kept.append((t - age, hz))
                 last["new"] += 1
         if t - last["rec"] < record_period - 1e-9:
-            return EventStatus.Succeeded()
+            return
         last["rec"] = t
         i = buf.row()
         d = buf.data
@@ -319,26 +381,39 @@ def simulate(
         d["X_target"][i] = ports["target_pose"].Eval(context).GetAsMatrix4()
         d["mpc"][i] = out["mpc_status"].Eval(context)
         d["ctrl"][i] = out["controller_status"].Eval(context)
-        return EventStatus.Succeeded()
 
     t0 = ctx.get_time()
     write_inputs(t0)
-    sim.set_monitor(record)
-    sim.Initialize()
-    wall = time.perf_counter()
+    if bridge is None:
+        sim.set_monitor(record)
     step = input_period if varying else min(max(duration / 100, input_period), 0.1)
     n = max(int(round(duration / step)), 1)
     try:
+        if bridge is not None:
+            bridge.start(sim)
+        sim.Initialize()
+        if bridge is not None:
+            record(ctx)
+        wall = time.perf_counter()
         for i in range(1, n + 1):
-            t = t0 + i * duration / n
+            # with a bridge, on the periods' own times k·T (Drake's event times), so that
+            # each advance takes exactly one period's events
+            t = t0 + (i * step if bridge is not None else i * duration / n)
             sim.AdvanceTo(t)
+            if bridge is not None:  # recorded after the command is out, not before
+                bridge.cycle(t - t0, sim, after_publish=record)
             if varying:
                 write_inputs(t)
             if progress is not None:
                 progress(t - t0)
     finally:
         sim.clear_monitor()
+        if bridge is not None:
+            bridge.stop()
     wall = time.perf_counter() - wall
+    (summary.max_qd_ratio, summary.max_qd_ratio_unpushed, summary.max_tau_ratio,
+     summary.max_tau_rate) = (float(v) for v in extremes[:4])  # fmt: skip
+    summary.nonfinite_steps = int(extremes[4])
     stack = buf.arrays()
     return RunLog(
         t=stack["t"],
@@ -356,4 +431,5 @@ def simulate(
         horizons=kept,
         wall_time=wall,
         summary=summary,
+        realtime=None if bridge is None else bridge.report(),
     )

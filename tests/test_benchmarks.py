@@ -99,3 +99,13 @@ def test_side_by_side_compares_two_checkouts_at_once():
     assert len(rows) == 1 and all(float(x) > 0 and math.isfinite(float(x)) for x in rows[0])
     assert "median ratio" in proc.stdout
     assert worktrees() == before  # the temporary worktree is gone
+
+
+def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
+    out = tmp_path / "rt.json"
+    proc = run_benchmark("realtime", "--duration", "0.3", "--only-default", "--json", str(out))
+    assert "latency ms median" in proc.stdout and "Aims" in proc.stdout
+    data = json.loads(out.read_text())
+    r = data["default ch. 4"]
+    assert r["cycles"] == 300 and r["reflexes"] == 0 and r["paced"] is True
+    assert r["latency_ms"]["median"] > 0 and r["record_us_per_step"] > 0

@@ -11,7 +11,10 @@ from drake_lmpc.diagram import (
     CascadeConfig,
     VelocityCascadeConfig,
     build_cascade,
+    build_controller,
+    build_sim_station,
     build_velocity_cascade,
+    build_velocity_controller,
 )
 from drake_lmpc.mpc import GOALS, STATUS_FIELDS
 from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaKinematics
@@ -137,9 +140,25 @@ def test_diagram_exports_the_documented_ports():
         "desired_pose",
         "constraints",
     } <= outputs
-    names = {s.get_name() for s in d.GetSystems()}
+    assert {s.get_name() for s in d.GetSystems()} == {"controller", "station"}
+    names = {s.get_name() for s in d.GetSubsystemByName("controller").GetSystems()}
     assert {"TangentSpaceMPC", "TSIDController", "WorkspaceAnalyzer"} <= names
     assert "TangentSpaceMPC" in d.GetGraphvizString()
+
+
+@pytest.mark.parametrize("build", [build_controller, build_velocity_controller])
+def test_the_controller_knows_no_plant_and_meets_the_robot_at_state_and_torque(build):
+    from pydrake.multibody.plant import MultibodyPlant
+
+    controller = build()
+    assert not any(isinstance(s, MultibodyPlant) for s in controller.GetSystems())
+    inputs = {controller.get_input_port(i).get_name() for i in range(controller.num_input_ports())}
+    assert inputs == {"state", "target_pose", "human_positions", "R_q", "R_qd"}
+    assert controller.GetInputPort("state").size() == 14
+    assert controller.GetOutputPort("torque").size() == 7
+    station = build_sim_station()
+    assert station.GetInputPort("torque").size() == 7
+    assert station.GetOutputPort("state").size() == 14
 
 
 def test_cascade_config_validation():

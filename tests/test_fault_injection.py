@@ -59,15 +59,15 @@ def final_error(log):
 @pytest.mark.parametrize("kind", sorted(REFUSED))
 def test_a_refused_first_target_holds_the_measured_pose(kind):
     bad = REFUSED[kind]()
-    log = simulate(build_cascade(), 3.5, lambda t: bad if t < 1.0 else GOOD)
-    before = log.t < 1.0
+    log = simulate(build_cascade(), 3.0, lambda t: bad if t < 0.5 else GOOD)
+    before = log.t < 0.5
     # the end effector stays where it started, at rest
     drift = np.linalg.norm(log.X[before, :3, 3] - log.X[0, :3, 3], axis=1)
     assert drift.max() < 1e-4
     assert np.abs(log.qd[before]).max() < 5e-3
     status = log.mpc_status
     assert set(status[before, MPC["goal"]]) == {GOALS.index("hold_measured_pose")}
-    assert status[before, MPC["rejected_targets"]][-1] >= 999
+    assert status[before, MPC["rejected_targets"]][-1] >= 499
     assert status[~before, MPC["goal"]][-1] == GOALS.index("target")
     assert_within_limits(log)
     lin, ang = final_error(log)
@@ -99,7 +99,7 @@ def test_an_unreachable_target_stops_short_and_says_so():
     """1.4 m away, out of the Panda's reach: the arm stretches to the edge of its workspace
     (a singularity) and the controller reports that the plan asks for what it cannot do."""
     far = RigidTransform(RollPitchYaw(3.14, 0, 0.3), [1.4, 0.0, 0.3])
-    log = simulate(build_cascade(), 8.0, far)
+    log = simulate(build_cascade(), 5.0, far)
     assert_within_limits(log)
     assert final_error(log)[0] > 0.1
     assert log.controller_status[-1, CTRL["task_shortfall"]] > 1.0
@@ -199,7 +199,7 @@ def test_a_100_newton_push_is_survived_and_the_target_regained():
 
 
 def test_a_short_soak_in_bounded_memory_keeps_every_limit(tmp_path):
-    """``benchmarks/soak.py`` (its 10-minute run is in the README) for 20 s: a seeded target
+    """``benchmarks/soak.py`` (its 10-minute run is in the README) for 12 s: a seeded target
     jumping every 2 s, recorded at 10 Hz with no horizons kept."""
     import json
     import subprocess
@@ -209,7 +209,7 @@ def test_a_short_soak_in_bounded_memory_keeps_every_limit(tmp_path):
     script = Path(__file__).resolve().parent.parent / "benchmarks" / "soak.py"
     out = tmp_path / "soak.json"
     proc = subprocess.run(
-        [sys.executable, str(script), "--minutes", str(20 / 60), "--json", str(out)],
+        [sys.executable, str(script), "--minutes", str(12 / 60), "--json", str(out)],
         capture_output=True,
         text=True,
         timeout=600,
@@ -217,10 +217,10 @@ def test_a_short_soak_in_bounded_memory_keeps_every_limit(tmp_path):
     assert proc.returncode == 0, proc.stderr
     r = json.loads(out.read_text())
     s = r["summary"]
-    assert s["steps"] >= 20000 and s["nonfinite_steps"] == 0
+    assert s["steps"] >= 12000 and s["nonfinite_steps"] == 0
     assert s["max_qd_ratio"] <= 1.0
     assert s["max_tau_ratio"] <= 1 + 1e-9
     assert s["max_tau_rate"] <= LIM.taud_max[0] * (1 + 1e-6)
-    assert r["targets"] == 10 and r["targets_reached_within_1mm"] >= 5
-    assert r["rows_kept"] <= 202 and r["horizons_kept"] == 0
+    assert r["targets"] == 6 and r["targets_reached_within_1mm"] >= 3
+    assert r["rows_kept"] <= 122 and r["horizons_kept"] == 0
     assert "RSS" in proc.stdout

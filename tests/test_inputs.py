@@ -158,3 +158,23 @@ def test_simulate_takes_a_4x4_target_and_keeps_horizons_at_a_stride():
     assert none.horizons == [] and len(none.t) == 6
     assert none.summary.steps == every.summary.steps
     np.testing.assert_array_equal(none.q[-1], every.q[-1])
+
+
+def test_the_step_extremes_kernel_matches_its_numpy_twin():
+    from drake_lmpc.robot import FRANKA_LIMITS
+    from drake_lmpc.runs import _step_extremes, step_extremes
+
+    rng = np.random.default_rng(9)
+    a, b = np.zeros(5), np.zeros(5)
+    for k in range(200):
+        x = rng.normal(size=14) * 2
+        tau, prev = rng.normal(size=7) * 30, rng.normal(size=7) * 30
+        if k % 17 == 0:
+            x[k % 14] = np.nan
+        if k % 23 == 0:
+            tau[k % 7] = np.inf
+        args = (tau, prev, 1e-3 * (k % 3), bool(k % 2), FRANKA_LIMITS.qd_max, FRANKA_LIMITS.tau_max)
+        step_extremes(x, *args, a)
+        _step_extremes(x, *args, b)
+    np.testing.assert_allclose(a, b, rtol=1e-15)
+    assert a[4] > 0 and a[0] > a[1] > 0 and a[3] > 0

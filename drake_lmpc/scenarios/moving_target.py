@@ -736,9 +736,12 @@ def run_moving_target(
     progress: Callable[[float], None] | None = None,
     scenario: MovingTargetScenario | None = None,
     meshcat=None,
+    station=None,
 ) -> dict:
     """Simulate the §4.4 experiment and write ``metrics.json``, ``fig_4_5.png`` and
-    ``fig_4_5_static.png`` to ``out_dir``; return the metrics.
+    ``fig_4_5_static.png`` to ``out_dir``; return the metrics. ``station``: a
+    :class:`~drake_lmpc.diagram.StationOptions` (default: the in-process plant); on the
+    LCM station the metrics gain the loop's ``"realtime"`` figures.
 
     ``duration`` shortens the run (:func:`phases_for`); ``seed`` draws the operator's
     path; ``config`` is a :class:`~drake_lmpc.diagram.CascadeConfig` (default: the
@@ -747,7 +750,7 @@ def run_moving_target(
     """
     from pydrake.systems.analysis import Simulator
 
-    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.diagram import CascadeConfig, StationOptions, build_run
     from drake_lmpc.robot import HOME_Q, PandaKinematics
     from drake_lmpc.runs import simulate
 
@@ -763,13 +766,16 @@ def run_moving_target(
     # the target before the switch, and the orientation the brick's are placed from
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     brick = BrickTrajectory(X_home, s, seed)
-    diagram = build_cascade(cfg, meshcat=meshcat)
+    st = station if station is not None else StationOptions()
+    diagram, bridge = build_run(cfg, st, meshcat)
     sim = Simulator(diagram)
     if s.hold_model == "grip":
         operator = OperatorGrip(s, diagram, sim.get_mutable_context())
     else:
         operator = OperatorPush(s)
-    log = simulate(diagram, total, brick, wrench=operator, simulator=sim, progress=progress)
+    log = simulate(
+        diagram, total, brick, wrench=operator, simulator=sim, progress=progress, bridge=bridge
+    )
 
     per_phase = phase_metrics(log, phases, cfg.mpc, window, cfg.tsid.limits.tau_max)
     for ph, e in zip(phases, per_phase, strict=True):
@@ -794,11 +800,15 @@ def run_moving_target(
             "peak_torque_Nm": operator.peak_torque,
         },
         "tracking_error_mm_outside_hold": outside_mm,
+        # every plant step's extremes; "unpushed": away from the operator's hold
+        "limits": log.summary.as_dict(),
         "tracking_error_rad_outside_hold": _stats(ta[outside]),
         "mpc_failures": int(sum(p["mpc_failures"] for p in per_phase)),
         "violation_tolerance": VIOLATION_TOL,
         "aims": _aims(per_phase, outside_mm),
         "thesis_hardware": THESIS_HARDWARE,
+        "station": {"kind": st.kind, "lcm_url": st.url if st.kind == "lcm" else None,
+                    "driver_sim": st.driver_sim, "paced": st.paced},  # fmt: skip
         "config": _config_dict(cfg),
         "scenario": asdict(s),
         "poses": {
@@ -810,6 +820,8 @@ def run_moving_target(
     }
     _plot(out / "fig_4_5.png", log, phases, window, cfg.mpc, None, seed)
     _plot(out / "fig_4_5_static.png", log, phases[:1], None, cfg.mpc, phases[0], seed)
+    if log.realtime is not None:
+        metrics["realtime"] = log.realtime
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -1,0 +1,8 @@
+"""Stations: what a controller drives through its robot-facing ports (``state`` out of
+the station, ``torque`` into it). :func:`build_sim_station` is the simulated Panda;
+:mod:`drake_lmpc.station.lcm` the Franka LCM bridge to a driver (the real one, or
+:mod:`drake_lmpc.station.driver_sim`)."""
+
+from .sim import ExternalWrenchApplier, build_sim_station
+
+__all__ = ["ExternalWrenchApplier", "build_sim_station"]

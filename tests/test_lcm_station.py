@@ -1,0 +1,341 @@
+"""The controller on the LCM station against the simulated Panda driver, in one process on
+an in-process ``memq://`` bus (real ``lcmt_panda_*`` messages, Drake's C++ status
+receiver), stepped as fast as it goes (unpaced)."""
+
+import numpy as np
+import pytest
+from drake import lcmt_panda_command, lcmt_panda_status
+from pydrake.lcm import DrakeLcm
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from drake_lmpc.diagram import StationOptions, build_lcm_cascade
+from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics
+from drake_lmpc.runs import simulate
+from drake_lmpc.station.driver_sim import DRIVER_DAMPING, DriverSim, DriverSimConfig
+from drake_lmpc.station.lcm import STATION_STATUS_FIELDS, LcmStationConfig
+from drake_lmpc.station.realtime import LcmBridge
+
+GOOD = RigidTransform(RollPitchYaw(3.14, 0, 0.3), [0.45, 0.2, 0.35])
+LIM = FRANKA_LIMITS
+ST = {n: i for i, n in enumerate(STATION_STATUS_FIELDS)}
+
+
+class Wire:
+    """Every command published on the command channel, decoded."""
+
+    def __init__(self, lcm, channel="PANDA_COMMAND"):
+        self.torques = []
+        lcm.Subscribe(channel, lambda data: self.torques.append(
+            lcmt_panda_command.decode(data).joint_torque))  # fmt: skip
+
+    def check(self):
+        tau = np.array(self.torques)
+        assert len(tau) > 0 and np.isfinite(tau).all()
+        assert np.all(np.abs(tau) <= LIM.tau_max + 1e-12)
+        assert np.all(np.abs(tau[0]) == 0.0)  # the first command is zero
+        rate = np.abs(np.diff(tau, axis=0)) / 1e-3
+        assert rate.max() <= LIM.taud_max[0] * (1 + 1e-9)
+        return tau
+
+
+def lcm_run(driver_config=None, station_config=None):
+    lcm = DrakeLcm("memq://")
+    diagram = build_lcm_cascade(lcm=lcm, station=station_config)
+    driver = DriverSim(lcm, driver_config)
+    wire = Wire(lcm)
+    bridge = LcmBridge(diagram, lcm, station_config, driver=driver, paced=False)
+    return diagram, driver, bridge, wire
+
+
+@pytest.mark.parametrize("low_pass_hz", [None, 30.0])
+def test_the_lcm_path_reaches_the_target_with_gravity_off_the_wire(low_pass_hz):
+    diagram, driver, bridge, wire = lcm_run(DriverSimConfig(low_pass_hz=low_pass_hz))
+    log = simulate(diagram, 3.0, GOOD, bridge=bridge, record_period=0.01)
+    lin, ang = log.target_error()
+    assert lin[-1] < 1e-3 and ang[-1] < 1e-2
+    r = log.realtime
+    assert r["reflexes"] == 0 and r["deadline_misses"] == 0
+    assert r["command_success_rate"] > 0.999
+    tau = wire.check()
+    # at rest at the target the controller's torque holds the arm against gravity, and the
+    # wire carries that torque without gravity: the driver adds it back
+    holding = -PandaDynamics().gravity_forces(log.q[-1])
+    np.testing.assert_allclose(log.tau[-1], holding, atol=0.05)
+    assert np.abs(tau[-1]).max() < 0.05 < np.abs(holding).max()
+    assert log.summary.max_qd_ratio <= 1.0
+
+
+def test_moving_target_through_the_lcm_station_meets_its_aims(tmp_path):
+    from drake_lmpc.scenarios.moving_target import run_moving_target
+
+    st = StationOptions(kind="lcm", driver_sim=True, paced=False)
+    m = run_moving_target(tmp_path, station=st)
+    assert m["aims"]["all_met"], m["aims"]
+    r = m["realtime"]
+    assert m["station"]["kind"] == "lcm" and r["latency_ms"]["median"] > 0
+    # the operator's push drives a joint past q̇_max (in-process too, to 1.05 q̇_max): a
+    # real Panda stops in a reflex then, and so does the simulated driver; before the
+    # push every period applied a fresh command
+    start, end = m["hold"]["window_s"]
+    assert r["reflexes"] <= 1
+    for why in r["reflex_reasons"]:
+        t = float(why.split("t=")[1].split(" s")[0])
+        assert start <= t <= end and "joint velocity" in why
+    d = r["driver"]
+    assert d["fresh_cycles"] >= start / 1e-3 - 1
+
+
+def run_with(fault, duration=3.0):
+    """A run towards GOOD with ``fault(driver, t)`` called before each driver period."""
+    diagram, driver, bridge, wire = lcm_run()
+    statuses = []
+    step = driver.step
+    context = {}
+
+    def faulty():
+        fault(driver, driver.cycle * 1e-3)
+        step()
+
+    driver.step = faulty
+    port = diagram.GetOutputPort("station_status")
+
+    def progress(t):
+        statuses.append((t, port.Eval(context["sim"]).copy()))
+
+    from pydrake.systems.analysis import Simulator
+
+    sim = Simulator(diagram)
+    context["sim"] = sim.get_context()
+    log = simulate(
+        diagram, duration, GOOD, bridge=bridge, simulator=sim, progress=progress,
+        record_period=0.01,
+    )  # fmt: skip
+    t = np.array([s[0] for s in statuses])
+    s = np.array([s[1] for s in statuses])
+    return log, t, s, wire.check(), driver
+
+
+def test_a_50_ms_status_gap_stops_the_motion_and_resumes_cleanly():
+    def gap(driver, t):
+        if abs(t - 0.6) < 5e-4:
+            driver.drop_status(50)
+
+    log, t, s, tau, driver = run_with(gap)
+    during = (t > 0.62) & (t < 0.65)
+    assert s[during, ST["ready"]].max() == 0 and set(s[during, ST["not_ready_reason"]]) == {2}
+    assert s[t > 0.7, ST["ready"]].min() == 1 and s[-1, ST["stale_events"]] == 1
+    # the commands ramp towards zero while stale (robot-side gravity compensation holds)
+    stale = np.abs(tau[605:650])
+    assert np.all(np.diff(stale, axis=0) <= 1e-12)
+    assert np.all(tau[615:650] == 0.0) and np.abs(tau[600]).max() > 0
+    assert driver.report()["reflexes"] == 0
+    lin, ang = log.target_error()
+    assert lin[-1] < 1e-3 and ang[-1] < 1e-2
+
+
+def test_a_reflex_stops_commanding_motion_until_recovery():
+    def reflex(driver, t):
+        if abs(t - 0.5) < 5e-4:
+            driver.reflex("test")
+        if abs(t - 1.0) < 5e-4:
+            driver.recover()
+
+    log, t, s, tau, driver = run_with(reflex, 3.5)
+    during = (t > 0.55) & (t < 1.0)
+    assert s[during, ST["ready"]].max() == 0 and set(s[during, ST["not_ready_reason"]]) == {3}
+    assert np.abs(tau[560:1000]).max() < np.abs(tau[500]).max()  # ramped down, not up
+    assert s[t > 1.05, ST["ready"]].min() == 1 and s[-1, ST["mode_events"]] == 1
+    assert driver.report()["reflexes"] == 1  # the forced one only: the resume is smooth
+    lin, ang = log.target_error()
+    assert lin[-1] < 1e-3 and ang[-1] < 1e-2
+
+
+@pytest.mark.parametrize("kind", ["nan target", "inside the base"])
+def test_no_published_command_breaks_a_limit_whatever_the_controller_gets(kind):
+    """With the driver's low-pass off, as the README recommends (a 30 Hz filter delays the
+    braking the controller plans: a joint then overshot q̇_M by 6e-4 in this fault, and the
+    driver's reflex caught it)."""
+    diagram, driver, bridge, wire = lcm_run(DriverSimConfig(low_pass_hz=None))
+    if kind == "nan target":
+        bad = RigidTransform()
+        bad.set_translation([np.nan, 0.0, 0.0])
+    else:
+        bad = RigidTransform(RollPitchYaw(3.14, 0, 0.3), [0.0, 0.0, 0.05])
+    log = simulate(diagram, 2.0, lambda t: bad if t < 1.5 else GOOD, bridge=bridge,
+                   record_period=0.01)  # fmt: skip
+    wire.check()
+    assert log.realtime["reflexes"] == 0
+    assert log.summary.max_qd_ratio <= 1.0
+
+
+# --------------------------------------------------------------------------- the driver
+
+
+def command(torque, utime):
+    msg = lcmt_panda_command()
+    msg.utime = int(utime)
+    msg.control_mode_expected = lcmt_panda_status.CONTROL_MODE_TORQUE
+    msg.num_joint_position = msg.num_joint_velocity = 0
+    msg.joint_position, msg.joint_velocity = [], []
+    msg.num_joint_torque = 7
+    msg.joint_torque = list(map(float, torque))
+    return msg
+
+
+class Clock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self):
+        return self.now
+
+
+def driver_with(**kw):
+    lcm = DrakeLcm("memq://")
+    clock = Clock()
+    driver = DriverSim(lcm, DriverSimConfig(**kw), clock=clock)
+    statuses = []
+    lcm.Subscribe("PANDA_STATUS", lambda d: statuses.append(lcmt_panda_status.decode(d)))
+    return lcm, driver, clock, statuses
+
+
+def send(lcm, driver, torque, utime):
+    lcm.Publish("PANDA_COMMAND", command(torque, utime).encode())
+    lcm.HandleSubscriptions(0)
+    driver.step()
+    lcm.HandleSubscriptions(0)
+
+
+def test_the_driver_adds_gravity_and_holds_the_arm_on_zero_torque():
+    lcm, driver, clock, statuses = driver_with(low_pass_hz=None)
+    for _ in range(200):
+        send(lcm, driver, np.zeros(7), clock.now * 1e6)
+        clock.now += 1e-3
+    q = np.array(statuses[-1].joint_position)
+    assert np.abs(q - HOME_Q).max() < 1e-6
+    assert statuses[-1].robot_mode == lcmt_panda_status.kMove
+    assert statuses[-1].control_command_success_rate == 1.0
+    holding = -PandaDynamics().gravity_forces(q)
+    np.testing.assert_allclose(statuses[-1].joint_torque, holding, atol=1e-9)
+
+
+def test_an_expired_command_gives_the_drivers_damping():
+    lcm, driver, clock, statuses = driver_with(low_pass_hz=None, expire_sec=0.1)
+    push = np.zeros(7)
+    push[0] = 5.0
+    for _ in range(50):  # spin joint 1 up
+        send(lcm, driver, push, clock.now * 1e6)
+        clock.now += 1e-3
+    qd = np.array(statuses[-1].joint_velocity)
+    assert qd[0] > 0.05
+    old = (clock.now - 0.2) * 1e6  # 200 ms old: dropped
+    send(lcm, driver, push, old)
+    q = np.array(statuses[-1].joint_position)
+    holding = -PandaDynamics().gravity_forces(np.array(statuses[-2].joint_position))
+    applied = np.array(statuses[-1].joint_torque) - holding
+    np.testing.assert_allclose(applied[0], -DRIVER_DAMPING[0] * qd[0], rtol=1e-6)
+    assert driver.report()["expired_cycles"] == 1 and np.isfinite(q).all()
+
+
+def test_a_torque_rate_above_the_limit_is_a_reflex():
+    lcm, driver, clock, statuses = driver_with(low_pass_hz=None)
+    send(lcm, driver, np.zeros(7), clock.now * 1e6)
+    clock.now += 1e-3
+    jump = np.zeros(7)
+    jump[3] = 1.5  # 1500 N·m/s
+    send(lcm, driver, jump, clock.now * 1e6)
+    assert statuses[-1].robot_mode == lcmt_panda_status.kReflex
+    assert "torque rate" in driver.report()["reflex_reasons"][0]
+    for _ in range(100):  # commands are ignored, the arm is braked to rest
+        clock.now += 1e-3
+        send(lcm, driver, jump, clock.now * 1e6)
+    assert np.abs(statuses[-1].joint_velocity).max() < 1e-3
+    assert statuses[-1].control_command_success_rate == 0.0
+    driver.recover()
+    send(lcm, driver, jump * 0.5, clock.now * 1e6)
+    assert statuses[-1].robot_mode == lcmt_panda_status.kMove
+
+
+def test_silence_longer_than_tolerated_is_a_reflex():
+    lcm, driver, clock, statuses = driver_with(silence_reflex_s=0.05)
+    send(lcm, driver, np.zeros(7), clock.now * 1e6)
+    for _ in range(60):
+        clock.now += 1e-3
+        driver.step()
+        lcm.HandleSubscriptions(0)
+    assert statuses[-1].robot_mode == lcmt_panda_status.kReflex
+    assert "no fresh command" in driver.report()["reflex_reasons"][0]
+
+
+def test_the_low_pass_filters_the_commanded_torque_at_its_cutoff():
+    lcm, driver, clock, statuses = driver_with(low_pass_hz=30.0)
+    target = np.zeros(7)
+    sent = []
+    for k in range(200):  # a ramp to 0.5 N·m on joint 1, within the rate limit
+        target[0] = min(0.5, 0.9e-3 * 1000 * k * 1e-3)
+        sent.append(target[0])
+        send(lcm, driver, target, clock.now * 1e6)
+        clock.now += 1e-3
+    # first-order filter, y += a/(a+1) (x - y), a = 2π·30 Hz·1 ms
+    a = 2 * np.pi * 30.0 * 1e-3
+    y = 0.0
+    for x in sent:
+        y += a / (a + 1) * (x - y)
+    holding = -PandaDynamics().gravity_forces(np.array(statuses[-2].joint_position))
+    assert statuses[-1].joint_torque[0] - holding[0] == pytest.approx(y, rel=1e-6)
+
+
+def test_a_delayed_and_lossy_link_still_reaches_the_target():
+    diagram, driver, bridge, wire = lcm_run(
+        DriverSimConfig(delay_periods=1, drop_rate=0.01, seed=3),
+        LcmStationConfig(stale_after=0.01),
+    )
+    log = simulate(diagram, 3.0, GOOD, bridge=bridge, record_period=0.01)
+    wire.check()
+    d = log.realtime["driver"]
+    assert d["dropped_commands"] > 0 and d["dropped_statuses"] > 0 and d["reflexes"] == 0
+    lin, ang = log.target_error()
+    assert lin[-1] < 1e-3 and ang[-1] < 1e-2
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures(tmp_path):
+    import json
+
+    from drake_lmpc.cli import main
+
+    out = tmp_path / "lcm"
+    args = ["run", "moving-target", "--station", "lcm", "--driver-sim", "--duration", "0.3"]
+    assert main([*args, "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    r = m["realtime"]
+    assert set(r["latency_ms"]) == {"median", "p99", "p999", "max"}
+    assert {"deadline_misses", "command_success_rate", "reflexes"} <= set(r)
+    assert r["cycles"] == 300 and r["paced"] is True and r["reflexes"] == 0
+    assert m["station"] == {"kind": "lcm", "lcm_url": "memq://", "driver_sim": True,
+                            "paced": True}  # fmt: skip
+    assert m["run"]["options"]["station"] == "lcm"
+
+
+def test_lcm_options_need_the_lcm_station(capsys):
+    from drake_lmpc.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["run", "moving-target", "--driver-sim", "--out", "x"])
+    assert "--station lcm" in capsys.readouterr().err
+
+
+def test_the_driver_sim_program_runs_and_reports(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "drake_lmpc.cli", "driver-sim", "--lcm-url", "memq://",
+         "--duration", "0.2", "--delay-ms", "1", "--drop-rate", "0.1"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "driver-sim: 200 periods, 0 commands" in proc.stdout
+    assert "memq://" in proc.stderr
