@@ -70,7 +70,8 @@ def run(config, duration: float, paced: bool, record_period: float, seed: int):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per cascade")
-    parser.add_argument("--record-period", type=float, default=1e-3)
+    parser.add_argument("--record-period", type=float, default=0.01,
+                        help="seconds between recorded rows (default 0.01)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only-default", action="store_true")
     parser.add_argument("--json", type=Path, default=None)

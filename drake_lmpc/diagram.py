@@ -187,7 +187,7 @@ def _planner(builder, mpc_system, sources, max_humans, dyn):
         builder.ExportOutput(mpc_system.GetOutputPort(name), exported)
 
 
-def build_controller(config: CascadeConfig | None = None) -> Diagram:
+def build_controller(config: CascadeConfig | None = None, dynamics=None) -> Diagram:
     """The ch. 4–5 controller, which knows no plant: WorkspaceAnalyzer, TangentSpaceMPC
     and TSIDController on one controller-side model (the nominal Panda).
 
@@ -195,13 +195,15 @@ def build_controller(config: CascadeConfig | None = None) -> Diagram:
     included) out. Task inputs ``target_pose``, ``human_positions`` (3k, if
     ``max_humans``), ``R_q``, ``R_qd``; outputs ``controller_status``, ``ee_pose``,
     ``ee_twist``, ``horizon``, ``mpc_status``, ``desired_pose``, ``desired_twist``,
-    ``desired_acceleration``, ``constraints``, ``analyzer_status``."""
+    ``desired_acceleration``, ``constraints``, ``analyzer_status``. ``dynamics``: the
+    controller-side model (a :class:`PandaDynamics`, shared by every block; a new one by
+    default)."""
     c = config if config is not None else CascadeConfig()
     builder = DiagramBuilder()
     mpc = builder.AddNamedSystem(
         "TangentSpaceMPC", TangentSpaceMPC(AccelerationMPC(c.mpc), period=c.mpc_period)
     )
-    dyn = PandaDynamics()
+    dyn = dynamics if dynamics is not None else PandaDynamics()
     tsid = builder.AddNamedSystem("TSIDController", TSIDController(c.tsid, dynamics=dyn))
     _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn)
     builder.ConnectInput("state", tsid.GetInputPort("state"))
@@ -217,7 +219,9 @@ def build_controller(config: CascadeConfig | None = None) -> Diagram:
     return diagram
 
 
-def build_velocity_controller(config: VelocityCascadeConfig | None = None) -> Diagram:
+def build_velocity_controller(
+    config: VelocityCascadeConfig | None = None, dynamics=None
+) -> Diagram:
     """The ch. 3 controller: velocity MPC (50 Hz) → DiffIKController (1 kHz) → joint
     tracking by Drake's ``InverseDynamicsController`` on a continuous copy of the nominal
     Panda, saturated at τ_max. The same ports as :func:`build_controller`."""
@@ -229,7 +233,7 @@ def build_velocity_controller(config: VelocityCascadeConfig | None = None) -> Di
             VelocityMPC(c.mpc), period=c.mpc_period, execution_period=c.ik.control_period
         ),
     )
-    dyn = PandaDynamics()
+    dyn = dynamics if dynamics is not None else PandaDynamics()
     ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik, dynamics=dyn))
     _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn)
     ctrl_plant, _ = make_panda_plant(0.0)
@@ -320,10 +324,14 @@ def build_lcm_cascade(config=None, lcm=None, station=None, meshcat=None) -> Diag
     c = config if config is not None else CascadeConfig()
     if lcm is None:
         raise ValueError("build_lcm_cascade needs the DrakeLcm to talk on")
+    # one nominal model for the controller and the station's gravity removal: both ask it
+    # about the same measured state, so the station's gravity is the controller's, cached
+    dyn = PandaDynamics()
     velocity = isinstance(c, VelocityCascadeConfig)
-    controller = build_velocity_controller(c) if velocity else build_controller(c)
+    build = build_velocity_controller if velocity else build_controller
     builder = DiagramBuilder()
-    connect_controller(builder, controller, build_lcm_station(lcm, station), c, meshcat)
+    station_diagram = build_lcm_station(lcm, station, dynamics=dyn)
+    connect_controller(builder, build(c, dynamics=dyn), station_diagram, c, meshcat)
     diagram = builder.Build()
     diagram.set_name("lcm_cascade")
     return diagram

@@ -392,8 +392,8 @@ def simulate(
         if bridge is not None:
             bridge.start(sim)
         sim.Initialize()
-        if bridge is not None:
-            record(ctx)
+        if bridge is not None:  # the period at t0: its events, the first command (zero)
+            bridge.cycle(0.0, sim, after_publish=record)
         wall = time.perf_counter()
         for i in range(1, n + 1):
             # with a bridge, on the periods' own times k·T (Drake's event times), so that

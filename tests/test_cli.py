@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import have, needs
 
 from drake_lmpc.cli import main
 
@@ -82,7 +83,8 @@ def test_every_scenario_runs_briefly_and_leaves_its_results(name, tmp_path, caps
     stdout = capsys.readouterr().out
     assert str(out) in stdout  # says where the results went
     files = {p.name for p in out.iterdir()}
-    assert {"metrics.json", "diagram.svg", "replay.html"} <= files
+    graph = "diagram.svg" if have("dot") else "diagram.dot"  # a .dot and a warning without it
+    assert {"metrics.json", graph, "replay.html"} <= files
     assert FIGURES[name] <= files
     for png in FIGURES[name]:
         assert (out / png).read_bytes()[:8] == PNG_MAGIC
@@ -91,7 +93,7 @@ def test_every_scenario_runs_briefly_and_leaves_its_results(name, tmp_path, caps
     assert set(metrics["run"]["files"]) == files
     if name not in ("position-mpc-polytopes",):
         assert metrics["duration_s"] == pytest.approx(0.2 if name == "moving-target" else 0.3)
-    text = _svg_text(out / "diagram.svg")
+    text = _svg_text(out / graph) if graph.endswith(".svg") else (out / graph).read_text()
     for block in CH3_BLOCKS if name == "velocity-cascade" else CH4_BLOCKS:
         assert block in text
     html = (out / "replay.html").read_text()
@@ -136,6 +138,7 @@ def test_meshcat_flag_prints_the_live_url_and_still_writes_the_replay(tmp_path, 
 # --------------------------------------------------------------------------- graph
 
 
+@needs("dot")
 def test_graph_svg_is_valid_and_names_the_three_blocks(tmp_path, capsys):
     out = tmp_path / "cascade.svg"
     assert main(["graph", "joint-bounds", "--format", "svg", "--out", str(out)]) == 0
@@ -154,6 +157,7 @@ def test_graph_dot_writes_the_graphviz_text(tmp_path):
         assert block in text
 
 
+@needs("dot")
 def test_graph_png_is_an_image(tmp_path):
     out = tmp_path / "cascade.png"
     assert main(["graph", "moving-target", "--format", "png", "--out", str(out)]) == 0

@@ -12,6 +12,7 @@ import urllib.request
 
 import numpy as np
 import pytest
+from conftest import needs
 from matplotlib.image import imread
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
@@ -219,7 +220,7 @@ def _screenshot(html_path, png_path, ready="true", settle=1.5):
     return imread(png_path)[..., :3]
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="Debian chromium is not installed (.ci/run does)")
+@needs("chromium")
 def test_replay_renders_in_headless_chromium(recorded, tmp_path):
     *_, path = recorded
     empty = tmp_path / "empty.html"

@@ -132,6 +132,7 @@ class DriverSim:
         self._filtered = np.zeros(NQ)
         self._applied = np.zeros(NQ)
         self._window: deque = deque(maxlen=_WINDOW)
+        self._window_fresh = 0  # how many of the window's periods were fresh
         self.wrench = np.zeros(6)
         self.counts = {"commands": 0, "fresh_cycles": 0, "expired_cycles": 0, "reflexes": 0}
         self.reflex_reasons: list[str] = []
@@ -150,11 +151,11 @@ class DriverSim:
         once with ``now``: the first status, when a controller connects)."""
         x = np.asarray(self._state.Eval(self.context), dtype=float)
         q, qd = x[:NQ], x[NQ:]
-        X, J = self.model.ee_pose_and_jacobian(q)
-        # the wrench [f; τ] acts at the end effector in the world: τ = J_Wᵀ [τ; f] ...
-        R = X[:3, :3]
-        f_E, m_E = R.T @ self.wrench[:3], R.T @ self.wrench[3:]
-        tau_ext = J.T @ np.concatenate((f_E, m_E))  # body Jacobian [v; ω]
+        tau_ext = np.zeros(NQ)
+        if np.any(self.wrench):  # [f; m] at the end effector, world: τ = J_Bᵀ [Rᵀf; Rᵀm]
+            X, J = self.model.ee_pose_and_jacobian(q)
+            R = X[:3, :3]
+            tau_ext = J.T @ np.concatenate((R.T @ self.wrench[:3], R.T @ self.wrench[3:]))
         msg = lcmt_panda_status()
         msg.utime = int(self.clock() * 1e6)
         msg.num_joints = NQ
@@ -181,7 +182,7 @@ class DriverSim:
     # ------------------------------------------------------------------ the robot
     @property
     def success_rate(self) -> float:
-        return float(np.mean(self._window)) if self._window else 0.0
+        return self._window_fresh / len(self._window) if self._window else 0.0
 
     def drop_status(self, periods: int) -> None:
         """Lose the status of the next ``periods`` periods (a dropped run of packets)."""
@@ -260,8 +261,12 @@ class DriverSim:
         x = np.asarray(self._state.Eval(self.context), dtype=float)
         q, qd = x[:NQ], x[NQ:]
         tau = self._commanded(q, qd)
-        self._window.append(self._fresh and self.mode == lcmt_panda_status.kMove)
-        self.counts["fresh_cycles"] += self._window[-1]
+        fresh = self._fresh and self.mode == lcmt_panda_status.kMove
+        if len(self._window) == _WINDOW:
+            self._window_fresh -= self._window[0]
+        self._window.append(fresh)
+        self._window_fresh += fresh
+        self.counts["fresh_cycles"] += fresh
         self._applied = tau - self.model.gravity_forces(q)  # + the holding torque −τ_g
         self._torque.FixValue(self.context, self._applied)
         self._wrench.FixValue(self.context, self.wrench)

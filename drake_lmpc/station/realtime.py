@@ -7,23 +7,26 @@
    the status that has just arrived, and the command they give is published at once
    (``ForcedPublish``) and recorded as published (the guard's rate reference); the time
    from the status message's arrival to here is the cycle's latency;
-2. paced, the loop waits for the wall clock's next period;
-3. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
-   takes the command, steps its plant and publishes the next status;
-4. the loop handles the status channel until a new status arrives (at most one period
+2. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
+   takes the command, steps its plant at its next period of the wall clock (paced) and
+   publishes the next status;
+3. the loop handles the status channel until a new status arrives (at most one period
    past the tick's deadline, so that a driver that stops sending leaves the watchdog to
    act); the next period of the controller then computes from it.
 
-A deadline miss is a period whose command was published more than one period after its
-status arrived (with an in-process driver: a driver period that applied no fresh command). Python's
-own late cycles are kept out of the loop: the garbage collector is stopped while it runs
-(``gc.freeze`` first, a collection after), and the controller is warmed up (its compiled
-kernels loaded) by a first period before timing starts.
+A deadline miss is a driver period that began before its command was out (with a driver
+elsewhere: a command published more than a period after its status arrived).
+
+Of Python's own causes of a late cycle, the garbage collector is stopped while the loop
+runs (``gc.freeze`` first, a collection after) and rows are recorded after the command is
+out; first-call compilation is the caller's to take out of the loop
+(``benchmarks/realtime.py`` runs an unpaced warm-up first).
 """
 
 from __future__ import annotations
 
 import gc
+import math
 import time
 
 import numpy as np
@@ -106,6 +109,7 @@ class LcmBridge:
         gc.freeze()
         gc.disable()
         self._start = self.clock()
+        self._driver_next = self._start + self.period  # the in-process driver's next period
 
     def cycle(self, t: float, simulator, after_publish=None) -> None:
         """After the controller has advanced to ``t``: its events at ``t``, publish,
@@ -125,17 +129,32 @@ class LcmBridge:
             self._arrival = None
         if after_publish is not None:
             after_publish(context)
-        tick = self._start + t  # the wall time of this period's end, when paced
-        if self._latency and self._latency[-1] > self.period:
-            self.deadline_misses += 1  # too late for the driver's next period
-        if self.paced:
-            while self.clock() < tick:
-                pass
         if self.driver is not None:
-            self.driver.step()
-            if not self._wait_for_status(self.clock() + self.period):
-                self.status_timeouts += 1
-        elif not self._wait_for_status((tick + self.period) if self.paced else None):
+            self._step_driver(now)
+        elif not self._wait_for_status(self._start + t + self.period if self.paced else None):
+            self.status_timeouts += 1
+        elif self._latency and self._latency[-1] > self.period:
+            self.deadline_misses += 1  # too late for the driver's next period
+
+    def _step_driver(self, published: float) -> None:
+        """The in-process driver's next period, with the command just published (memq
+        delivers it at once). Paced, the driver's periods keep to the wall clock: those
+        that began before the command was out are deadline misses (a robot would run them
+        on the last command; the in-process driver, which shares this thread, skips them
+        rather than fall further behind), and the loop waits for the next one."""
+        if self.paced:
+            if published >= self._driver_next:  # the driver's periods began without it
+                missed = math.floor((published - self._driver_next) / self.period) + 1
+                self.deadline_misses += missed
+                self._driver_next += missed * self.period
+            self.lcm.HandleSubscriptions(0)
+            while self.clock() < self._driver_next:
+                pass
+            self._driver_next += self.period
+        else:
+            self.lcm.HandleSubscriptions(0)
+        self.driver.step()
+        if not self._wait_for_status(self.clock() + self.period):
             self.status_timeouts += 1
 
     def stop(self) -> None:
@@ -161,10 +180,10 @@ class LcmBridge:
         }
         if self.driver is not None:
             d = self.driver.report()
-            # the driver's periods that applied no fresh command (the first has none yet)
+            # paced, the wall clock's periods that the loop missed had no command either
+            periods = d["cycles"] + (self.deadline_misses if self.paced else 0)
             out.update(
-                deadline_misses=max(d["cycles"] - 1 - d["fresh_cycles"], 0),
-                command_success_rate=d["command_success_rate"],
+                command_success_rate=d["fresh_cycles"] / max(periods, 1),
                 reflexes=d["reflexes"],
                 reflex_reasons=d["reflex_reasons"],
                 driver=d,
