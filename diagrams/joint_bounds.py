@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drake_lmpc.experiments.progress import text_progress
 from drake_lmpc.scenarios.joint_bounds import JointBoundsScenario, run_joint_bounds
-from drake_lmpc.scenarios.moving_target import text_progress
 
 
 def main() -> None:

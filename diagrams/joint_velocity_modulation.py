@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drake_lmpc.experiments.progress import text_progress
 from drake_lmpc.scenarios.joint_velocity_modulation import (
-    VelocityModulationScenario,
+    JointVelocityModulationScenario,
     run_joint_velocity_modulation,
 )
-from drake_lmpc.scenarios.moving_target import text_progress
 
 
 def main() -> None:
@@ -24,7 +24,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("results/joint_velocity_modulation"))
     parser.add_argument("--duration", type=float, default=None, help="simulate only S seconds")
     args = parser.parse_args()
-    s = VelocityModulationScenario()
+    s = JointVelocityModulationScenario()
     total = (args.duration or s.duration_s) * len(s.variants)
     m = run_joint_velocity_modulation(
         args.out, duration=args.duration, progress=text_progress(total)

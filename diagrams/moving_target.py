@@ -15,11 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from drake_lmpc.scenarios.moving_target import (
-    MovingTargetScenario,
-    run_moving_target,
-    text_progress,
-)
+from drake_lmpc.experiments.progress import text_progress
+from drake_lmpc.scenarios.moving_target import MovingTargetScenario, run_moving_target
 
 
 def main() -> None:

@@ -17,11 +17,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from drake_lmpc.experiments.progress import text_progress
 from drake_lmpc.scenarios.velocity_modulation import (
     CASCADES,
     VelocityModulationScenario,
     run_velocity_modulation,
-    text_progress,
 )
 
 

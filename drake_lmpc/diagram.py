@@ -40,7 +40,8 @@ from pydrake.systems.primitives import Saturation
 from .checks import check_fields
 from .config import require_positive
 from .control import DiffIkConfig, DiffIKController, EndEffectorSensor, TsidConfig, TSIDController
-from .mpc import AccelerationMPC, MpcConfig, SolverSettings, TangentSpaceMPC, VelocityMPC
+from .mpc import AccelerationMPC, MpcConfig, TangentSpaceMPC, VelocityMPC
+from .presets import chapter3_mpc, chapter4_mpc, chapter4_tsid
 from .robot import HOME_Q, NQ, PandaDynamics, make_panda_plant
 from .station import ExternalWrenchApplier, build_sim_station
 from .workspace import WorkspaceAnalyzer
@@ -76,20 +77,6 @@ def _check_q0(value, limits) -> np.ndarray:
     return q0
 
 
-def _chapter4_mpc() -> MpcConfig:
-    # h = 5, T = 150 ms and Table 4.2 limits (§4.4); DAQP so that re-planning fits in 1 ms
-    return MpcConfig(solver=SolverSettings(solver="daqp"))
-
-
-def _chapter4_tsid() -> TsidConfig:
-    # Table 4.1 gains; DAQP (≈ 30 µs) rather than OSQP through MathematicalProgram
-    # (≈ 0.2 ms) so the 1 kHz loop has time for the MPC
-    return TsidConfig(
-        q_reg=HOME_Q,
-        solver=SolverSettings(solver="daqp", eps_abs=1e-7, eps_rel=1e-7, fallback="osqp"),
-    )
-
-
 @dataclass(frozen=True, eq=False)
 class CascadeConfig:
     """The ch. 4 cascade: plant step, MPC (+ its update period), TSID, initial joints,
@@ -100,9 +87,9 @@ class CascadeConfig:
     1 into its velocity limit within 0.4 s."""
 
     time_step: float = 1e-3
-    mpc: MpcConfig = field(default_factory=_chapter4_mpc)
+    mpc: MpcConfig = field(default_factory=chapter4_mpc)
     mpc_period: float = 1e-3
-    tsid: TsidConfig = field(default_factory=_chapter4_tsid)
+    tsid: TsidConfig = field(default_factory=chapter4_tsid)
     q0: object = tuple(HOME_Q)
     workspace_sources: tuple = ()
     max_humans: int = 1
@@ -114,24 +101,13 @@ class CascadeConfig:
         object.__setattr__(self, "q0", _check_q0(self.q0, self.tsid.limits))
 
 
-def _velocity_mpc() -> MpcConfig:
-    # §3.4: a 75 ms horizon of 15 steps of 5 ms, re-planned at 50 Hz
-    return MpcConfig(
-        horizon_steps=15,
-        step_duration=5e-3,
-        first_step_fraction=1.0,
-        j_max=None,
-        solver=SolverSettings(solver="daqp"),
-    )
-
-
 @dataclass(frozen=True, eq=False)
 class VelocityCascadeConfig:
     """The ch. 3 cascade: velocity MPC at ``mpc_period``, IK at ``ik.control_period``,
     joint tracking gains of the inverse-dynamics controller (kp, ki, kd per joint)."""
 
     time_step: float = 1e-3
-    mpc: MpcConfig = field(default_factory=_velocity_mpc)
+    mpc: MpcConfig = field(default_factory=chapter3_mpc)
     mpc_period: float = 0.02
     ik: DiffIkConfig = field(default_factory=DiffIkConfig)
     joint_kp: float = 1600.0

@@ -21,6 +21,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, Leaf
 from pydrake.systems.primitives import ConstantVectorSource
 
 from .mpc.constraints import ConstraintSet, Polyhedron
+from .runs import note_simulated
 from .viz import set_default_camera
 
 __all__ = [
@@ -243,6 +244,7 @@ def run_interactive(
         raise TypeError(f"history must be a list or None, got {type(history).__name__}")
     diagram = build_interactive(meshcat, config)
     simulator = Simulator(diagram)
+    note_simulated(diagram)
     simulator.set_target_realtime_rate(float(realtime))
     if history is not None:
         ports = [diagram.GetOutputPort(n) for n in ("ee_pose", "target_pose", "ee_twist")]

@@ -13,10 +13,13 @@ diagram. :func:`run_scenario` then does the per-run plumbing:
 3. a progress bar on stderr once a run has taken :data:`PROGRESS_MIN_S` wall seconds
    (shorter runs print only its final line), and pacing at ``realtime`` × real time
    (the simulator's progress callback waits for the wall clock);
-4. after the run: ``replay.html`` (:func:`drake_lmpc.viz.write_replay`), ``diagram.svg``
-   (:func:`write_graph`: ``Diagram.GetGraphvizString()`` rendered by Graphviz ``dot``)
-   and a ``run`` entry added to the scenario's ``metrics.json`` (the scenario name, the
-   thesis figure, the configuration file and every scenario field, the files written).
+4. after the run: ``replay.html`` (:func:`drake_lmpc.viz.write_replay`), the graph of
+   each diagram the run simulated (:func:`drake_lmpc.runs.simulated_diagrams`, in order:
+   ``diagram.svg``, ``diagram_2.svg``, ...; :func:`write_graph` renders
+   ``Diagram.GetGraphvizString()`` with Graphviz ``dot``, or writes the ``.dot`` text
+   without it) and a ``run`` entry added to the metrics the scenario returned (the
+   scenario name, the thesis figure, the configuration file and every scenario field,
+   the diagrams drawn, the files written).
 
 Everything here imports pydrake and the scenarios lazily, so that ``drake-lmpc list``
 stays fast.
@@ -226,12 +229,10 @@ def _run_interactive(out, s, duration, progress, meshcat, realtime, options):
 
 def _plot_interactive(path: Path, h) -> None:
     """Target and end-effector positions, speed and the factors over a live session."""
-    import matplotlib
+    from drake_lmpc.experiments.figures import figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True, constrained_layout=True)
+    fig, axes = figure(3, 1, (9, 7), sharex=True)
+    ax = axes[:, 0]
     if len(h):
         t = h[:, 0]
         for i, axis in enumerate("xyz"):
@@ -253,7 +254,6 @@ def _plot_interactive(path: Path, h) -> None:
         a.grid(alpha=0.3)
     fig.suptitle("Interactive session: the sliders' target and factors, and the robot")
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------- diagrams
@@ -286,21 +286,22 @@ def _velocity_modulation_diagram(s, options):
 
 
 def _joint_bounds_config(s, options):
-    from drake_lmpc.diagram import CascadeConfig, _chapter4_tsid
+    from drake_lmpc.diagram import CascadeConfig
+    from drake_lmpc.presets import chapter4_tsid
     from drake_lmpc.scenarios.joint_bounds import mid_range_q
     from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
 
     q0 = mid_range_q()
     return CascadeConfig(
         q0=q0,
-        tsid=dataclasses.replace(_chapter4_tsid(), q_reg=q0),
+        tsid=dataclasses.replace(chapter4_tsid(), q_reg=q0),
         workspace_sources=(ReachableSet(), TwistCapacity(), AccelerationCapacity()),
     )
 
 
 def _capacity_config(s, options):
     from drake_lmpc.diagram import CascadeConfig
-    from drake_lmpc.scenarios.joint_velocity_modulation import chapter5_mpc
+    from drake_lmpc.presets import chapter5_mpc
     from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
 
     return CascadeConfig(
@@ -372,7 +373,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "back and forth with and without re-orientation, and a moving target, while R_qd "
             "steps 1, 0.5, 0.25, 1",
             "§5.4.7, Figs 5.13-5.16",
-            "drake_lmpc.scenarios.joint_velocity_modulation:VelocityModulationScenario",
+            "drake_lmpc.scenarios.joint_velocity_modulation:JointVelocityModulationScenario",
             _run_plain(
                 "drake_lmpc.scenarios.joint_velocity_modulation:run_joint_velocity_modulation"
             ),
@@ -554,7 +555,8 @@ def run_scenario(
     ``meshcat``: a live Meshcat to draw into (default: a headless one, for the replay);
     ``options``: the scenario-specific CLI options (``seed``, ``hold``, ``cascade``)."""
     from drake_lmpc import viz
-    from drake_lmpc.scenarios.moving_target import text_progress
+    from drake_lmpc.experiments.progress import text_progress
+    from drake_lmpc.runs import simulated_diagrams
 
     spec = _spec(name)
     opts = dict(options or {})
@@ -574,19 +576,26 @@ def run_scenario(
         paced_here = name != "interactive" and opts.get("station", "sim") != "lcm"
         progress = paced(bar, realtime if paced_here else None)
         started = time.perf_counter()
-        spec.run(tmp, s, duration, progress, m, realtime, opts)
+        with simulated_diagrams() as diagrams:
+            metrics = spec.run(tmp, s, duration, progress, m, realtime, opts)
         wall = time.perf_counter() - started
+        if not isinstance(metrics, dict):
+            raise TypeError(f"scenario {name!r} returned {type(metrics).__name__}, not metrics")
 
         warnings = []
         viz.write_replay(m, tmp / "replay.html")
-        try:
-            write_graph(build_diagram(name, s, opts), tmp / "diagram.svg", "svg")
-        except GraphvizError as e:
-            write_graph(build_diagram(name, s, opts), tmp / "diagram.dot", "dot")
-            warnings.append(f"diagram.svg not written ({e}); wrote diagram.dot instead")
+        graphs, no_dot = [], None
+        for k, diagram in enumerate(diagrams):  # the diagrams that ran, in order
+            stem = "diagram" if k == 0 else f"diagram_{k + 1}"
+            try:
+                path = write_graph(diagram, tmp / f"{stem}.svg", "svg")
+            except GraphvizError as e:
+                path, no_dot = write_graph(diagram, tmp / f"{stem}.dot", "dot"), e
+            graphs.append({"file": path.name, "diagram": diagram.get_name()})
+        if no_dot is not None:
+            warnings.append(f"diagram.svg not written ({no_dot}); wrote diagram.dot instead")
 
         metrics_path = tmp / "metrics.json"
-        metrics = json.loads(metrics_path.read_text())
         files = sorted(p.name for p in tmp.iterdir() if p.is_file())
         metrics["run"] = {
             "scenario": name,
@@ -597,6 +606,7 @@ def run_scenario(
             "realtime": realtime,
             "options": opts,
             "wall_time_s": wall,
+            "diagrams": graphs,
             "files": files,
         }
         metrics_path.write_text(json.dumps(metrics, indent=2, default=str) + "\n")

@@ -13,7 +13,9 @@ import dataclasses
 import math
 import numbers
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +29,31 @@ from . import lie
 from .mpc import STATUS_FIELDS
 from .robot import FRANKA_LIMITS, NQ, FrankaLimits
 
-__all__ = ["RunLog", "RunSummary", "prepare_run", "simulate"]
+__all__ = ["RunLog", "RunSummary", "note_simulated", "prepare_run", "simulate",
+           "simulated_diagrams"]  # fmt: skip
+
+# the diagrams simulated inside a ``simulated_diagrams()`` block (None: nobody asks)
+_SIMULATED: ContextVar[list | None] = ContextVar("simulated_diagrams", default=None)
+
+
+@contextmanager
+def simulated_diagrams() -> Iterator[list]:
+    """Collect, in order and each once, the Diagrams that :func:`simulate` (or another
+    loop calling :func:`note_simulated`) runs inside the block: what a run's
+    ``diagram.svg`` shows, so the picture is the diagram that ran."""
+    seen: list = []
+    token = _SIMULATED.set(seen)
+    try:
+        yield seen
+    finally:
+        _SIMULATED.reset(token)
+
+
+def note_simulated(diagram) -> None:
+    """Tell an enclosing :func:`simulated_diagrams` block that ``diagram`` is simulated."""
+    seen = _SIMULATED.get()
+    if seen is not None and not any(d is diagram for d in seen):
+        seen.append(diagram)
 
 _HORIZON_AGE = STATUS_FIELDS.index("horizon_age")
 
@@ -291,6 +317,7 @@ def simulate(
     if has_humans and humans_fn is None:
         humans_fn = _as_fn(np.full(n_humans, 1e3))  # nobody near
     sim = simulator if simulator is not None else Simulator(diagram)
+    note_simulated(diagram)
     ctx = sim.get_mutable_context()
     summary = RunSummary()
     pushed = {"t": -np.inf}

@@ -3,12 +3,17 @@
 Everything is drawn under :data:`ROOT` (``/drake_lmpc``) next to the robot that Drake's
 ``MeshcatVisualizer`` draws:
 
-- ``/drake_lmpc/target``: a triad at the target pose;
+- ``/drake_lmpc/table``: the work table the robot stands on (``models/table.sdf``), its top
+  the plane z = 0 of the robot's base;
+- ``/drake_lmpc/target``: a triad at the target pose, with the brick of §4.4
+  (``models/brick.sdf``, the thing to be grasped) centred on it;
 - ``/drake_lmpc/horizon/line`` and ``/drake_lmpc/horizon/knot_<k>``: the planned horizon
   (4.50) as a polyline through the knot positions and a small triad per knot, redrawn
   whenever the MPC re-plans;
-- ``/drake_lmpc/humans/h<i>/{body,d_m,d_M}``: each human as a sphere with translucent
-  shells at the distances d_m and d_M of the velocity modulation (3.52–3.53);
+- ``/drake_lmpc/humans/h<i>/{body,d_m,d_M,proxy}``: each human's measured point as a sphere
+  with translucent shells at the distances d_m and d_M of the velocity modulation
+  (3.52–3.53), and a person (``models/human.sdf``) standing on the floor below it, facing
+  the robot;
 - ``/drake_lmpc/twist_polytope``: the linear part of the twist set the MPC is given,
   multiplied by Δt = 0.15 s and drawn at the end effector: the "equivalently occupied
   space" of Fig. 5.3 (5.8);
@@ -36,20 +41,22 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import Cylinder, Meshcat, Rgba, Sphere
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.geometry import Box, Capsule, Cylinder, Meshcat, Rgba, Sphere
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from .mpc.constraints import ConstraintSet, Polyhedron
 from .mpc.horizon import Horizon
+from .robot import model_path
 
 __all__ = [
     "DT_VISUAL",
     "ROOT",
     "MeshcatScene",
     "add_scene",
+    "draw_model",
     "horizon_positions",
     "linear_part",
     "make_meshcat",
@@ -65,6 +72,10 @@ _FAR = 50.0  # m: humans farther than this from the origin are hidden (the analy
 # The default view: the Panda's base is at the world origin and it reaches ≈ 0.85 m.
 CAMERA_IN_WORLD = np.array([1.35, -1.05, 0.95])
 CAMERA_TARGET = np.array([0.25, 0.0, 0.35])
+# The work table's top centre: the base stands 0.2 m in from its back edge, the workspace
+# in front of it over the table; the floor is the table's height (0.75 m) below.
+X_WORLD_TABLE = RigidTransform([0.3, 0.0, 0.0])
+FLOOR_Z = -0.75
 
 _TARGET_RGBA = (Rgba(0.9, 0.1, 0.1, 1), Rgba(0.1, 0.8, 0.1, 1), Rgba(0.1, 0.2, 0.9, 1))
 _HORIZON_RGBA = Rgba(1.0, 0.55, 0.0, 1.0)
@@ -199,6 +210,50 @@ def _triad(meshcat: Meshcat, path: str, length: float, radius: float, opacity: f
         meshcat.SetTransform(f"{path}/{name}", RigidTransform(R, p))
 
 
+def _sdf_visuals(name: str):
+    """``(visual name, shape, X_LG, rgba)`` of each ``<visual>`` of a shipped scene file
+    (:func:`~drake_lmpc.robot.model_path`): boxes, cylinders, spheres and capsules posed
+    in the model's one link frame, which is what ``models/*.sdf`` hold."""
+    import xml.etree.ElementTree as ET
+
+    shapes = {
+        "box": lambda g: Box(*_floats(g.findtext("size"))),
+        "cylinder": lambda g: Cylinder(float(g.findtext("radius")), float(g.findtext("length"))),
+        "sphere": lambda g: Sphere(float(g.findtext("radius"))),
+        "capsule": lambda g: Capsule(float(g.findtext("radius")), float(g.findtext("length"))),
+    }
+    out = []
+    for visual in ET.parse(model_path(name)).getroot().iter("visual"):
+        (geometry,) = list(visual.find("geometry"))
+        if geometry.tag not in shapes:
+            raise ValueError(f"{name}: visual {visual.get('name')!r} is a {geometry.tag}, "
+                             f"not one of {sorted(shapes)}")  # fmt: skip
+        pose = _floats(visual.findtext("pose") or "0 0 0 0 0 0")
+        X_LG = RigidTransform(RollPitchYaw(pose[3:]), pose[:3])
+        diffuse = _floats(visual.findtext("material/diffuse") or "0.7 0.7 0.7 1")
+        out.append((visual.get("name"), shapes[geometry.tag](geometry), X_LG, Rgba(*diffuse)))
+    return out
+
+
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split()]
+
+
+def draw_model(meshcat: Meshcat, path: str, name: str) -> None:
+    """Draw the visuals of the shipped scene file ``name`` (e.g. ``"table.sdf"``) under
+    ``path``, in its link frame: place it with ``meshcat.SetTransform(path, X)``."""
+    for visual, shape, X_LG, rgba in _sdf_visuals(name):
+        meshcat.SetObject(f"{path}/{visual}", shape, rgba)
+        meshcat.SetTransform(f"{path}/{visual}", X_LG)
+
+
+def _facing_robot(p: np.ndarray) -> RigidTransform:
+    """The human proxy's pose under its measured point ``p``: feet on the floor, facing
+    the robot's base (the proxy faces +x in its own frame)."""
+    yaw = math.atan2(-p[1], -p[0]) if np.hypot(p[0], p[1]) > 1e-9 else 0.0
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw), [0.0, 0.0, FLOOR_Z - p[2]])
+
+
 def _see_through(meshcat: Meshcat, path: str) -> None:
     """Let a translucent object not hide what lies inside or behind it (three.js writes
     the depth of transparent surfaces too: a polytope inside a shell would vanish)."""
@@ -307,9 +362,13 @@ class MeshcatScene(LeafSystem):
 
         # static geometry, drawn once
         m = meshcat
+        draw_model(m, f"{ROOT}/table", "table.sdf")
+        m.SetTransform(f"{ROOT}/table", X_WORLD_TABLE)
         _triad(m, f"{ROOT}/target", 0.12, 0.006)
+        draw_model(m, f"{ROOT}/target/brick", "brick.sdf")
         for i in range(max_humans):
             base = f"{ROOT}/humans/h{i}"
+            draw_model(m, f"{base}/proxy", "human.sdf")
             m.SetObject(f"{base}/body", Sphere(human_radius), _HUMAN_RGBA)
             m.SetObject(f"{base}/d_m", Sphere(d_m), _D_M_RGBA)
             m.SetObject(f"{base}/d_M", Sphere(d_M), _D_MM_RGBA)
@@ -337,6 +396,7 @@ class MeshcatScene(LeafSystem):
                 m.SetProperty(path, "visible", visible, t)
                 if visible:
                     m.SetTransform(path, RigidTransform(p), t)
+                    m.SetTransform(f"{path}/proxy", _facing_robot(p), t)
         if t - self._shapes_time >= self.polytope_period - 1e-9:
             self._shapes_time = t
             sets = None

@@ -50,6 +50,17 @@ FIGURES = {
     "interactive": {"fig_interactive.png"},
 }
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# how many diagrams each run simulates (variants and parts are diagrams of their own)
+SIMULATED_DIAGRAMS = {
+    "moving-target": 1,
+    "velocity-modulation": 1,
+    "joint-bounds": 3,
+    "joint-velocity-modulation": 3,
+    "back-and-forth": 2,
+    "velocity-cascade": 1,
+    "position-mpc-polytopes": 0,
+    "interactive": 1,
+}
 
 
 def _svg_text(path: Path) -> str:
@@ -83,19 +94,26 @@ def test_every_scenario_runs_briefly_and_leaves_its_results(name, tmp_path, caps
     stdout = capsys.readouterr().out
     assert str(out) in stdout  # says where the results went
     files = {p.name for p in out.iterdir()}
-    graph = "diagram.svg" if have("dot") else "diagram.dot"  # a .dot and a warning without it
-    assert {"metrics.json", graph, "replay.html"} <= files
+    assert {"metrics.json", "replay.html"} <= files
     assert FIGURES[name] <= files
     for png in FIGURES[name]:
         assert (out / png).read_bytes()[:8] == PNG_MAGIC
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["run"]["scenario"] == name
     assert set(metrics["run"]["files"]) == files
-    if name not in ("position-mpc-polytopes",):
-        assert metrics["duration_s"] == pytest.approx(0.2 if name == "moving-target" else 0.3)
-    text = _svg_text(out / graph) if graph.endswith(".svg") else (out / graph).read_text()
-    for block in CH3_BLOCKS if name == "velocity-cascade" else CH4_BLOCKS:
-        assert block in text
+    # one graph per diagram the run simulated (a .dot and a warning without Graphviz)
+    graphs = [g["file"] for g in metrics["run"]["diagrams"]]
+    suffix = ".svg" if have("dot") else ".dot"
+    assert graphs == [f"diagram{'' if k == 0 else f'_{k + 1}'}{suffix}" for k in range(len(graphs))]
+    assert set(graphs) <= files
+    assert len(graphs) == SIMULATED_DIAGRAMS[name]
+    if name == "position-mpc-polytopes":
+        return  # one horizon solved outside a Diagram: nothing to draw
+    assert metrics["duration_s"] == pytest.approx(0.2 if name == "moving-target" else 0.3)
+    for graph in graphs:
+        text = _svg_text(out / graph) if suffix == ".svg" else (out / graph).read_text()
+        for block in CH3_BLOCKS if name == "velocity-cascade" else CH4_BLOCKS:
+            assert block in text
     html = (out / "replay.html").read_text()
     assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:500].lower()
     assert "meshcat" in html.lower()
@@ -411,3 +429,19 @@ def test_require_positive_names_the_field_and_the_range(bad):
     require_positive(Fields(a=np.float64(0.5), b=3), "a", "b")  # numbers > 0 pass
     with pytest.raises(ValueError, match=r"^b must be finite and > 0, got "):
         require_positive(Fields(b=bad), "a", "b")
+
+
+def test_a_run_collects_the_diagrams_it_simulated_once_each_in_order():
+    from drake_lmpc.diagram import build_cascade
+    from drake_lmpc.robot import HOME_Q, PandaKinematics
+    from drake_lmpc.runs import simulate, simulated_diagrams
+
+    target = PandaKinematics().ee_pose(HOME_Q)
+    a, b = build_cascade(), build_cascade()
+    with simulated_diagrams() as seen:
+        for d in (a, b, a):
+            simulate(d, 0.002, target, horizons="none")
+        assert len(seen) == 2 and seen[0] is a and seen[1] is b
+    with simulated_diagrams() as inner:
+        pass
+    assert inner == [] and len(seen) == 2  # each block its own list, closed on exit

@@ -693,17 +693,17 @@ def test_compiled_rows_match_the_rows_mapped_one_by_one():
 
 
 @pytest.mark.parametrize("posture_in_nullspace", [True, False])
-def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
-    """``TsidSolver.qp`` (one compiled call) against the module docstring's QP written
-    with numpy products, at random states, with and without the shrunk joint ranges."""
+def test_compiled_tsid_qp_matches_its_numpy_twin(posture_in_nullspace):
+    """``TsidSolver.qp`` (one compiled call) against ``tsid_qp`` (the module docstring's
+    QP in numpy products), at random states, with and without the shrunk joint ranges."""
     from drake_lmpc.control import TsidConfig, TsidSolver
-    from drake_lmpc.control.tsid import acceleration_bounds, rate_jerk
+    from drake_lmpc.control.tsid import tsid_qp
     from drake_lmpc.robot import shrunk_joint_bounds
 
     dyn = PandaDynamics()
     config = TsidConfig(posture_in_nullspace=posture_in_nullspace)
     tsid = TsidSolver(config)
-    g, lim, dq = config.gains, FRANKA_LIMITS, config.joint_lookahead
+    lim = FRANKA_LIMITS
     rng = np.random.default_rng(17)
     for R_q, R_qd in [(1.0, 1.0), (0.6, 0.5), (0.3, 1.0)]:
         q_lo, q_hi = shrunk_joint_bounds(R_q)
@@ -713,30 +713,18 @@ def test_compiled_tsid_qp_matches_the_matrix_formulas(posture_in_nullspace):
         s = dyn.snapshot(q, qd)
         vdot_star = rng.normal(size=6)
         tau_prev = rng.uniform(-0.5, 0.5, 7) * lim.tau_max
-        H, f, G, lo, hi = tsid.qp(s, vdot_star, tau_prev, R_q, R_qd)
-
-        Minv = np.linalg.inv(s.M)
-        A = s.J @ Minv
-        a0 = s.bias - A @ s.b
-        tau_reg = g.kq * (config.q_reg - s.q) - g.kqd * s.qd
-        if posture_in_nullspace:
-            N = nullspace_projector(s.J)  # I − J⁺J, the posture tasks' own
-            M2 = (N @ Minv).T @ (N @ Minv)
-        else:
-            M2 = Minv @ Minv
-        np.testing.assert_allclose(H, 2 * (A.T @ A + g.w_reg * M2), rtol=1e-9, atol=1e-12)
-        f_ref = 2 * (A.T @ (a0 - vdot_star) - g.w_reg * M2 @ tau_reg)
-        np.testing.assert_allclose(f, f_ref, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(G, np.vstack((np.eye(7), Minv)), rtol=1e-9, atol=1e-12)
+        got = tsid.qp(s, vdot_star, tau_prev, R_q, R_qd)
+        want = tsid_qp(s, vdot_star, tau_prev, config, R_q, R_qd)
+        for name, a, b in zip("H f G lo hi".split(), got, want, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=name)
+        # and the twin is the docstring's QP: the torque box and q̈(τ) = M⁻¹(τ − b)
+        H, f, G, lo, hi = want
+        np.testing.assert_allclose(G, np.vstack((np.eye(7), np.linalg.inv(s.M))), rtol=1e-12)
         step = lim.taud_max * config.control_period
-        qdd_lo, qdd_hi = acceleration_bounds(
-            q, qd, tsid.aimed, dq, rate_jerk(s.M, lim.taud_max), R_q < 1 or R_qd < 1, q_lo, q_hi,
-            R_qd,
-        )  # fmt: skip
-        tau_lo = np.maximum(-lim.tau_max, tau_prev - step)
-        tau_hi = np.minimum(lim.tau_max, tau_prev + step)
-        np.testing.assert_allclose(lo, np.concatenate((tau_lo, qdd_lo + Minv @ s.b)), rtol=1e-9)
-        np.testing.assert_allclose(hi, np.concatenate((tau_hi, qdd_hi + Minv @ s.b)), rtol=1e-9)
+        np.testing.assert_array_equal(lo[:7], np.maximum(-lim.tau_max, tau_prev - step))
+        np.testing.assert_array_equal(hi[:7], np.minimum(lim.tau_max, tau_prev + step))
+        np.testing.assert_allclose(H, H.T, atol=1e-12)
+        assert np.linalg.eigvalsh(H).min() > 0
 
 
 def test_compiled_joint_acceleration_bounds_match_their_numpy_twin():

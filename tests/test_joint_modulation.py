@@ -11,7 +11,7 @@ from drake_lmpc.scenarios.joint_bounds import (
     shrunk_range_excursion,
 )
 from drake_lmpc.scenarios.joint_velocity_modulation import (
-    VelocityModulationScenario,
+    JointVelocityModulationScenario,
     _velocities,
     run_variant,
 )
@@ -30,7 +30,7 @@ def test_shrunk_range_excursion_is_zero_inside_and_the_distance_outside():
 @pytest.fixture(scope="module")
 def rqd_03_run():
     # R_q̇ = 0.3 throughout, one move there and back (Table 5.3 Cartesian limits)
-    s = VelocityModulationScenario(factors=(0.3,), segment_s=2.4, hold_s=1.2)
+    s = JointVelocityModulationScenario(factors=(0.3,), segment_s=2.4, hold_s=1.2)
     log, _, _ = run_variant(s, "translation", 2.4)
     return log
 
@@ -95,7 +95,7 @@ def test_cli_registers_the_workspace_experiments():
 
 def test_moving_target_variant_follows_the_path_within_the_factor():
     """§5.4.7's interactive variant: a target on a closed path, R_q̇ = 0.3 throughout."""
-    s = VelocityModulationScenario(factors=(0.3,), segment_s=2.5, variants=("moving-target",))
+    s = JointVelocityModulationScenario(factors=(0.3,), segment_s=2.5, variants=("moving-target",))
     log, _, _ = run_variant(s, "moving-target", 2.5)
     raw, nonker = _velocities(log)
     assert raw.max() <= 0.3 + 1e-4 and nonker.max() <= 0.35

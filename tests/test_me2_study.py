@@ -159,7 +159,7 @@ def test_errors_grow_with_the_horizon(result):
 def test_profile_respects_its_bounds_and_limits():
     X0 = study.home_pose()
     spec = study.TRAJECTORIES[0]
-    traj = study.geodesic_trajectory(X0, study.end_pose(X0, spec), dt=1e-3)
+    traj = study.geodesic_trajectory(X0, spec.from_pose(X0), dt=1e-3)
     assert traj.s[0] == 0.0 and traj.s[-1] == 1.0
     sdot = np.diff(traj.s) / traj.dt
     assert np.all(sdot >= -1e-12) and sdot.max() <= traj.sdot_max * (1 + 1e-9)

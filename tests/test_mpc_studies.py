@@ -15,6 +15,7 @@ import pytest
 
 from drake_lmpc import lie
 from drake_lmpc.cli import main
+from drake_lmpc.experiments.metrics import limit_excess, settle_time
 from drake_lmpc.mpc import ConstraintSet, Polyhedron, PositionMPC, SolverSettings
 from drake_lmpc.studies import position_polytopes as pp
 from drake_lmpc.studies import time_optimality as to
@@ -45,18 +46,18 @@ def poly(tmp_path_factory):
 
 def test_settle_time_needs_the_error_to_stay_inside():
     t = np.arange(6) * 0.1
-    assert to.settle_time(t, [5, 0.5, 2, 0.5, 0.2, 0.1], lin_tol=1) == pytest.approx((0.1, 0.3))
-    assert to.settle_time(t, [5, 0.5, 2, 0.5, 0.2, 3], lin_tol=1) == (pytest.approx(0.1), None)
-    assert to.settle_time(t, [0.0] * 6, [0, 0, 0, 1, 0, 0], ang_tol=0.5) == pytest.approx(
+    assert settle_time(t, [5, 0.5, 2, 0.5, 0.2, 0.1], lin_tol=1) == pytest.approx((0.1, 0.3))
+    assert settle_time(t, [5, 0.5, 2, 0.5, 0.2, 3], lin_tol=1) == (pytest.approx(0.1), None)
+    assert settle_time(t, [0.0] * 6, [0, 0, 0, 1, 0, 0], ang_tol=0.5) == pytest.approx(
         (0.0, 0.4)
     )
-    assert to.settle_time(t, [2.0] * 6, lin_tol=1) == (None, None)
+    assert settle_time(t, [2.0] * 6, lin_tol=1) == (None, None)
 
 
 def test_limit_excess_is_relative_and_signed():
     bound = np.array([0.2, 0.8])
-    assert to.limit_excess([[0.1, -0.4]], bound) == pytest.approx(-0.5)
-    assert to.limit_excess([[0.1, 0.0], [0.0, -1.2]], bound) == pytest.approx(0.5)
+    assert limit_excess([[0.1, -0.4]], bound) == pytest.approx(-0.5)
+    assert limit_excess([[0.1, 0.0], [0.0, -1.2]], bound) == pytest.approx(0.5)
 
 
 def test_ruckig_reference_is_the_trapezoid_with_jerk_ramps():
@@ -71,7 +72,7 @@ def test_ruckig_reference_is_the_trapezoid_with_jerk_ramps():
 def test_pose_targets_span_the_requested_range():
     assert len(to.POSE_TARGETS) >= 3
     for spec in to.POSE_TARGETS:
-        X = to.target_pose(spec)
+        X = spec.from_pose()
         assert 0.3 <= np.linalg.norm(X[:3, 3]) <= 0.5
         angle = np.linalg.norm(lie.so3_log(X[:3, :3]))
         assert 0.6 - 1e-12 <= angle <= 1.0 + 1e-12

@@ -71,9 +71,8 @@ def test_no_motion_inside_dm_and_no_limit_broken(short_run):
     assert s["after_braking"] <= 0.02
     assert m["planned_limit_violation"] <= 1e-6
     assert m["mpc_failures"] == 0
-    # every aim but the twist-under-bound one (see the xfail above) holds
     failed = {k for k, e in m["aims"].items() if k != "all_met" and not e["met"]}
-    assert failed <= {"max_twist_to_bound_ratio_excluding_transient"}, failed
+    assert not failed and m["aims"]["all_met"], failed
 
 
 def test_a_human_at_the_end_effector_keeps_the_robot_still(tmp_path):

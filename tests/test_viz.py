@@ -56,7 +56,10 @@ def test_scene_paths_exist_after_a_run(recorded):
     meshcat, diagram, log, _ = recorded
     root = viz.ROOT
     for path in (
+        "table/top_visual",
         "target",
+        "target/brick/visual",
+        "humans/h0/proxy/torso_visual",
         "horizon/line",
         "horizon/knot_0",
         "humans/h0/body",
@@ -240,6 +243,60 @@ def test_replay_renders_in_headless_chromium(recorded, tmp_path):
     assert (saturation > 0.15).mean() > 0.03
     assert ((blank.max(axis=2) - blank.min(axis=2)) > 0.15).mean() < 0.01
     assert blank.std() > 0.05  # the empty page did render (its gradient and grid)
+
+
+def _evaluate(html_path, profile, expressions):
+    """The values of JavaScript ``expressions`` in the page once its animation is loaded."""
+    browser = _DevTools(profile)
+    try:
+        page = browser.call("Target.createTarget", url="about:blank")["targetId"]
+        s = browser.call("Target.attachToTarget", targetId=page, flatten=True)["sessionId"]
+        browser.call("Page.navigate", s, url=html_path.as_uri())
+        ready = (
+            "document.readyState === 'complete' && typeof viewer !== 'undefined' && "
+            "viewer.animator.actions.length > 0"
+        )
+        deadline = time.monotonic() + 60
+        while not browser.call("Runtime.evaluate", s, expression=ready)["result"].get("value"):
+            assert time.monotonic() < deadline, "the replay never loaded its animation"
+            time.sleep(0.2)
+        return [
+            browser.call("Runtime.evaluate", s, expression=e, returnByValue=True)["result"]["value"]
+            for e in expressions
+        ]
+    finally:
+        browser.close()
+
+
+def _placed(path: str) -> str:
+    """JavaScript: the pose of the scene object at ``path`` in Meshcat's (Drake's) world, as
+    a row-major 4×4 matrix."""
+    parts = json.dumps(path.strip("/").split("/"))
+    return (
+        "(() => { const root = viewer.scene_tree.object; root.updateMatrixWorld(true);"
+        f" const o = viewer.scene_tree.find({parts}).object;"
+        " const m = root.matrixWorld.clone().invert().multiply(o.matrixWorld);"
+        " return m.transpose().elements; })()"
+    )
+
+
+@needs("chromium")
+def test_replay_draws_the_brick_at_the_target_the_table_and_the_person(recorded, tmp_path):
+    _, _, log, path = recorded
+    brick, table, person = _evaluate(
+        path,
+        tmp_path / "profile",
+        [_placed("/drake_lmpc/target/brick/visual"), _placed("/drake_lmpc/table"),
+         _placed("/drake_lmpc/humans/h0/proxy")],  # fmt: skip
+    )
+    X_target = log.X_target[-1]  # constant over the run
+    np.testing.assert_allclose(np.reshape(brick, (4, 4)), X_target, atol=1e-6)  # float32
+    np.testing.assert_allclose(np.reshape(table, (4, 4)), viz.X_WORLD_TABLE.GetAsMatrix4())
+    X_person = np.reshape(person, (4, 4))
+    assert X_person[2, 3] == pytest.approx(viz.FLOOR_Z, abs=1e-6)  # standing on the floor
+    np.testing.assert_allclose(X_person[:2, 3], HUMAN[:2], atol=1e-6)  # below the point
+    facing = X_person[:2, 0] @ -HUMAN[:2] / np.linalg.norm(HUMAN[:2])
+    assert facing == pytest.approx(1.0, abs=1e-6)  # towards the robot's base
 
 
 def test_live_server_answers_on_localhost(recorded):

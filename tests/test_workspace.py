@@ -21,8 +21,10 @@ from drake_lmpc.workspace import (
     VirtualWall,
     VirtualWalls,
     WorkspaceAnalyzer,
+    capacity,
     modulated_velocity_bound,
     nearest_human_distance,
+    reachable,
     stopping_displacement,
     stopping_excursion,
     viable_joint_limits,
@@ -467,8 +469,6 @@ def test_analyzer_rejects_configured_factors_outside_the_unit_interval(dyn, name
 
 
 def test_factors_reach_the_capacity_and_reachable_sources():
-    capacity = pytest.importorskip("drake_lmpc.workspace.capacity")
-    reachable = pytest.importorskip("drake_lmpc.workspace.reachable")
     f = {"R_q": 0.6, "R_qd": 0.3}
     tc = with_factors(capacity.TwistCapacity(), f)
     rs = with_factors(reachable.ReachableSet(), f)

@@ -45,9 +45,10 @@ from ..robot import (
     shrunk_joint_bounds,
     spd_solve,
 )
-from .nullspace import NULLSPACE_DAMPING
+from .nullspace import NULLSPACE_DAMPING, nullspace_projector
 
-__all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration"]
+__all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration",
+           "tsid_qp"]  # fmt: skip
 
 _EYE = np.eye(NQ)  # the torque rows of the constraint matrix
 _NO_INVERSE = np.zeros((0, 0))
@@ -381,6 +382,35 @@ def _acceleration_bounds(q, qd, q_min, q_max, qd_max, qdd_max, dq, jerk, shrink,
             lo[i] = max(lo[i], max(lo_q, (v_lo - qd[i]) / dq))
         lo[i] = min(lo[i], hi[i])  # never tighter than the limits make feasible
     return lo, hi
+
+
+def tsid_qp(s: DynamicsSnapshot, vdot_star, tau_prev, config: TsidConfig, R_q=1.0, R_qd=1.0):
+    """``H, f, G, lo, hi`` of the module docstring's QP, (4.7), (4.11), (4.14), (4.18)–(4.20)
+    and the viability rows, in numpy products: the readable twin of the compiled
+    :func:`_tsid_qp` that :meth:`TsidSolver.qp` calls (the tests compare the two).
+    ``G = [I; M⁻¹]``: the torque rows, then q̈(τ) = M⁻¹(τ − b) with b moved to the bounds."""
+    c, g = config, config.gains
+    lim = replace(c.limits, qd_max=c.limits.qd_max * (1.0 - QD_MARGIN))  # TsidSolver.aimed
+    tau_prev = np.asarray(tau_prev, dtype=float)
+    Minv = np.linalg.inv(s.M)
+    A = s.J @ Minv  # v̇(τ) = A τ + a0  (4.1, 4.8)
+    a0 = s.bias - A @ s.b
+    tau_reg = g.kq * (c.q_reg - s.q) - g.kqd * s.qd  # (4.12)
+    B = nullspace_projector(s.J) @ Minv if c.posture_in_nullspace else Minv
+    M2 = B.T @ B  # w_reg ‖B(τ_reg − τ)‖²  (4.11)
+    H = 2.0 * (A.T @ A + g.w_reg * M2)
+    f = 2.0 * (A.T @ (a0 - np.asarray(vdot_star, dtype=float)) - g.w_reg * M2 @ tau_reg)
+    step = c.limits.taud_max * c.control_period  # (4.20)
+    q_lo, q_hi = shrunk_joint_bounds(R_q, c.limits)
+    jerk = rate_jerk(s.M, lim.taud_max)
+    shrink = R_q < 1.0 or R_qd < 1.0
+    qdd_lo, qdd_hi = acceleration_bounds(
+        s.q, s.qd, lim, c.joint_lookahead, jerk, shrink, q_lo, q_hi, R_qd
+    )  # (4.18), (4.19), viability
+    G = np.vstack((np.eye(s.M.shape[0]), Minv))
+    lo = np.concatenate((np.maximum(-lim.tau_max, tau_prev - step), qdd_lo + Minv @ s.b))
+    hi = np.concatenate((np.minimum(lim.tau_max, tau_prev + step), qdd_hi + Minv @ s.b))
+    return H, f, G, lo, hi
 
 
 def _unpacked(packed: np.ndarray, n: int):

@@ -118,11 +118,11 @@ def poses(s, variant: str) -> tuple[np.ndarray, np.ndarray]:
 
 def cascade_config(s: BackAndForthScenario):
     """The :class:`~drake_lmpc.diagram.CascadeConfig` of this scenario."""
-    from drake_lmpc.diagram import CascadeConfig, _chapter4_mpc
-    from drake_lmpc.scenarios.joint_velocity_modulation import chapter5_mpc
+    from drake_lmpc.diagram import CascadeConfig
+    from drake_lmpc.presets import chapter4_mpc, chapter5_mpc
     from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
 
-    mpc = chapter5_mpc() if s.limits == "table_5_3" else _chapter4_mpc()
+    mpc = chapter5_mpc() if s.limits == "table_5_3" else chapter4_mpc()
     sources = (TwistCapacity(), AccelerationCapacity()) if s.capacity_sets else ()
     return CascadeConfig(mpc=mpc, workspace_sources=sources)
 

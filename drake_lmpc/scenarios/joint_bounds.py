@@ -44,6 +44,10 @@ import numpy as np
 
 from drake_lmpc import lie
 from drake_lmpc.config import require_positive
+from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.metrics import mpc_failures
+from drake_lmpc.experiments.poses import pose
+from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.runs import prepare_run
 
 __all__ = [
@@ -159,22 +163,6 @@ def _bound_margin(q) -> np.ndarray:
     return np.minimum(q - L.q_min, L.q_max - q)
 
 
-def _pose(p, R) -> np.ndarray:
-    X = np.eye(4)
-    X[:3, :3] = R
-    X[:3, 3] = p
-    return X
-
-
-def _figure(nrows, ncols, size, sharex=True):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, ncols, squeeze=False, sharex=sharex)
-
-
 def _plan_lead(log) -> tuple[np.ndarray, np.ndarray]:
     """Per horizon: its solve time and the distance (m) from its first to its last knot."""
     ok = [(t, hz) for t, hz in log.horizons if hz.ok]
@@ -185,26 +173,12 @@ def _plan_lead(log) -> tuple[np.ndarray, np.ndarray]:
     return t, d
 
 
-def _mpc_failures(log) -> int:
-    from drake_lmpc.mpc import STATUS_FIELDS
-
-    return int(log.mpc_status[-1, STATUS_FIELDS.index("total_failures")])
-
-
 def _config(mpc_cfg, tsid_cfg, sources) -> dict:
-    def vec(x):
-        return None if x is None else [float(v) for v in np.atleast_1d(x)]
-
+    mpc = mpc_record(mpc_cfg)
+    keys = ("horizon_steps", "step_duration_s", "v_max", "a_max", "j_max", "solver")
     return {
-        "mpc": {
-            "horizon_steps": mpc_cfg.horizon_steps,
-            "step_duration_s": mpc_cfg.step_duration,
-            "v_max": vec(mpc_cfg.v_max),
-            "a_max": vec(mpc_cfg.a_max),
-            "j_max": vec(mpc_cfg.j_max),
-            "solver": mpc_cfg.solver.solver,
-        },
-        "tsid_q_reg": vec(tsid_cfg.q_reg),
+        "mpc": {k: mpc[k] for k in keys},
+        "tsid_q_reg": vector(tsid_cfg.q_reg),
         "workspace_sources": [type(s).__name__ for s in sources],
     }
 
@@ -216,7 +190,8 @@ def _motionless(s: JointBoundsScenario, duration: float, with_reachable: bool):
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
 
-    from drake_lmpc.diagram import CascadeConfig, _chapter4_tsid, build_cascade
+    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.presets import chapter4_tsid
     from drake_lmpc.robot import PandaKinematics
     from drake_lmpc.runs import simulate
     from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
@@ -226,11 +201,11 @@ def _motionless(s: JointBoundsScenario, duration: float, with_reachable: bool):
     out = X0[:3, 3].copy()
     out[2] = 0.0
     out /= np.linalg.norm(out)
-    X_t = _pose(X0[:3, 3] - s.reach_m * out, X0[:3, :3])  # towards the base axis
+    X_t = pose(X0[:3, 3] - s.reach_m * out, X0[:3, :3])  # towards the base axis
     sources = (TwistCapacity(), AccelerationCapacity())
     if with_reachable:
         sources = (ReachableSet(), *sources)
-    tsid = _chapter4_tsid()
+    tsid = chapter4_tsid()
     from dataclasses import replace
 
     tsid = replace(tsid, q_reg=q0)
@@ -262,7 +237,7 @@ def _motionless_metrics(log, X_t) -> dict:
         "plan_lead_mm_max": float(1e3 * lead.max()) if lead.size else None,
         "tracking_error_mm_end": float(1e3 * tl[-1]),
         "target_error_mm_end": float(1e3 * el[-1]),
-        "mpc_failures": _mpc_failures(log),
+        "mpc_failures": mpc_failures(log),
     }
 
 
@@ -275,7 +250,8 @@ def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, mesh
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
 
-    from drake_lmpc.diagram import CascadeConfig, _chapter4_tsid, build_cascade
+    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.presets import chapter4_tsid
     from drake_lmpc.robot import PandaKinematics
     from drake_lmpc.runs import simulate
     from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
@@ -286,7 +262,7 @@ def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, mesh
     rigid = {k: RigidTransform(X) for k, X in poses.items()}
     q0 = mid_range_q()
     sources = (ReachableSet(), TwistCapacity(), AccelerationCapacity())
-    cfg = CascadeConfig(q0=q0, tsid=replace(_chapter4_tsid(), q_reg=q0), workspace_sources=sources)
+    cfg = CascadeConfig(q0=q0, tsid=replace(chapter4_tsid(), q_reg=q0), workspace_sources=sources)
     diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 
@@ -361,7 +337,7 @@ def run_joint_bounds(
             k: [float(v) for v in b]
             for k, b in zip(("q_min", "q_max"), _shrunk(s.R_q_low), strict=True)
         },
-        "mpc_failures": _mpc_failures(log),
+        "mpc_failures": mpc_failures(log),
         "realtime_factor": float(log.realtime_factor),
         "motionless": {k: m for k, (_, m) in runs_a.items()},
         "scenario": asdict(s),
@@ -393,7 +369,7 @@ def _shrunk(R_q):
 
 
 def _plot_motionless(path: Path, runs, L) -> None:
-    fig, ax = _figure(3, 1, (9, 9))
+    fig, ax = figure(3, 1, (9, 9), sharex=True)
     colors = {"without_reachable_set": "tab:red", "with_reachable_set": "tab:blue"}
     for key, (log, m) in runs.items():
         c = colors[key]
@@ -427,7 +403,7 @@ def _plot_back_and_forth(path: Path, log, s, R_q, el, ea, L) -> None:
     t = log.t
     qn = normalized_joint_bound_distance(log.q)
     rq = np.array([R_q(x) for x in t])
-    fig, ax = _figure(4, 1, (10, 11))
+    fig, ax = figure(4, 1, (10, 11), sharex=True)
     for j in range(7):
         ax[0, 0].plot(t, qn[:, j], lw=1.0, label=f"q̂{j + 1}")
     ax[0, 0].plot(t, rq, color="k", lw=1.5, label="R_q")

@@ -40,20 +40,22 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.metrics import mpc_failures
+from drake_lmpc.presets import chapter5_mpc
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.back_and_forth import poses
-from drake_lmpc.scenarios.joint_bounds import _figure, _mpc_failures, factor_driver
+from drake_lmpc.scenarios.joint_bounds import factor_driver
 
 __all__ = [
     "AIM_MARGIN",
     "VARIANTS",
-    "VelocityModulationScenario",
-    "chapter5_mpc",
+    "JointVelocityModulationScenario",
     "run_joint_velocity_modulation",
     "run_variant",
     "segment_metrics",
@@ -64,7 +66,7 @@ AIM_MARGIN = 0.1  # the non-kernel peak may exceed R_q̇ by this much
 
 
 @dataclass(frozen=True)
-class VelocityModulationScenario:
+class JointVelocityModulationScenario:
     factors: tuple = (1.0, 0.5, 0.25, 1.0)
     segment_s: float = 3.0
     hold_s: float = 1.5
@@ -114,17 +116,7 @@ class VelocityModulationScenario:
         return float(self.factors[min(int(t / self.segment_s), len(self.factors) - 1)])
 
 
-def chapter5_mpc():
-    """The default cascade MPC with Table 5.3's Cartesian limits and T = 100 ms (Table 5.2)."""
-    from drake_lmpc.diagram import _chapter4_mpc
-    from drake_lmpc.robot import FRANKA_LIMITS as L
-
-    return replace(
-        _chapter4_mpc(), step_duration=0.1, v_max=L.v_max6, a_max=L.a_max6, j_max=L.j_max6
-    )
-
-
-def _moving_target(s: VelocityModulationScenario, X_home: np.ndarray):
+def _moving_target(s: JointVelocityModulationScenario, X_home: np.ndarray):
     """t ↦ the moving target's pose: the ellipse starts at home with zero speed (the
     phase ramps in over the first lap) so the first request is not a jump."""
     from drake_lmpc import lie
@@ -145,7 +137,7 @@ def _moving_target(s: VelocityModulationScenario, X_home: np.ndarray):
 
 
 def run_variant(
-    s: VelocityModulationScenario,
+    s: JointVelocityModulationScenario,
     variant: str,
     duration: float,
     progress=None,
@@ -201,7 +193,7 @@ def _velocities(log):
     return normalized_joint_velocity(log.qd), nonkernel_normalized_joint_velocity(log.qd, J)
 
 
-def segment_metrics(log, s: VelocityModulationScenario) -> list[dict]:
+def segment_metrics(log, s: JointVelocityModulationScenario) -> list[dict]:
     """Per R_q̇ segment that the run reached: peaks of (5.86) and (5.88), also after the
     braking transient that follows a step down."""
     from drake_lmpc.mpc import STATUS_FIELDS
@@ -243,14 +235,14 @@ def run_joint_velocity_modulation(
     *,
     duration: float | None = None,
     progress: Callable[[float], None] | None = None,
-    scenario: VelocityModulationScenario | None = None,
+    scenario: JointVelocityModulationScenario | None = None,
     meshcat=None,
 ) -> dict:
     """Run each variant, write ``metrics.json`` and one figure per variant to ``out_dir``;
     return the metrics. ``duration`` shortens each variant; ``progress`` gets the
     simulated time summed over the variants; ``meshcat`` draws the first variant."""
     started = time.perf_counter()
-    s = scenario if scenario is not None else VelocityModulationScenario()
+    s = scenario if scenario is not None else JointVelocityModulationScenario()
     out, total = prepare_run(out_dir, duration, s.duration_s)
     metrics = {
         "experiment": "joint-velocity-modulation",
@@ -272,7 +264,7 @@ def run_joint_velocity_modulation(
         el, ea = log.target_error()
         metrics["variants"][variant] = {
             "segments": segs,
-            "mpc_failures": _mpc_failures(log),
+            "mpc_failures": mpc_failures(log),
             "realtime_factor": float(log.realtime_factor),
             "target_error_mm_end": float(1e3 * el[-1]),
             "target_error_rad_end": float(ea[-1]),
@@ -298,12 +290,12 @@ def run_joint_velocity_modulation(
     return metrics
 
 
-def _plot(path: Path, log, s: VelocityModulationScenario, variant: str) -> None:
+def _plot(path: Path, log, s: JointVelocityModulationScenario, variant: str) -> None:
     t = log.t
     norm, nonker = _velocities(log)
     R = np.array([s.factor(x) for x in t])
     el, ea = log.target_error()
-    fig, ax = _figure(4, 1, (10, 11))
+    fig, ax = figure(4, 1, (10, 11), sharex=True)
     for j in range(7):
         ax[0, 0].plot(t, norm[:, j], lw=0.9, label=f"joint {j + 1}")
         ax[1, 0].plot(t, nonker[:, j], lw=0.9, label=f"joint {j + 1}")

@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -68,6 +67,16 @@ import numpy as np
 
 from drake_lmpc import lie
 from drake_lmpc.config import require_positive
+from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.metrics import (
+    VIOLATION_TOL,
+    horizon_arrays,
+    limit_excess,
+    settle_time,
+    stats,
+)
+from drake_lmpc.experiments.poses import pose, smootherstep
+from drake_lmpc.experiments.records import mpc_record, vector
 
 __all__ = [
     "HOLD_MODELS",
@@ -83,7 +92,6 @@ __all__ = [
     "phase_metrics",
     "phases_for",
     "run_moving_target",
-    "text_progress",
 ]
 
 PHASE_NAMES = ("static", "slow", "operator_hold")
@@ -108,7 +116,6 @@ AIMS = {
     "static_final_target_error_mm": 2.0,
     "static_final_target_error_rad": 0.01,
 }
-VIOLATION_TOL = 1e-6
 
 
 # --------------------------------------------------------------------------- phases
@@ -279,20 +286,6 @@ def hold_envelope(t: float, window: tuple[float, float], ramp: float) -> float:
 # --------------------------------------------------------------------------- the brick
 
 
-def _pose(p, R) -> np.ndarray:
-    X = np.eye(4)
-    X[:3, :3] = R
-    X[:3, 3] = p
-    return X
-
-
-def _smootherstep(u: float) -> float:
-    """σ = 6u⁵ − 15u⁴ + 10u³ on [0, 1]: rest to rest with zero acceleration at both ends,
-    so the target's twist and its rate are continuous."""
-    u = min(max(u, 0.0), 1.0)
-    return u**3 * (10 - 15 * u + 6 * u * u)
-
-
 def _ramp_integral(u: float) -> float:
     """∫₀ᵘ s(x) dx of the smoothstep s = 3x² − 2x³, clamped to [0, 1]."""
     u = min(max(u, 0.0), 1.0)
@@ -320,8 +313,8 @@ class BrickTrajectory:
         p1, p2, p3 = s.phases
         self.phases = (p1, p2, p3)
         self.jump_times = (s.switch_s, p2.start_s)
-        self.X_static = _pose(s.static_position, lie.so3_exp(s.static_rotation) @ R_home)
-        self.X_slow_start = _pose(s.slow_position, lie.so3_exp(s.slow_rotation) @ R_home)
+        self.X_static = pose(s.static_position, lie.so3_exp(s.static_rotation) @ R_home)
+        self.X_slow_start = pose(s.slow_position, lie.so3_exp(s.slow_rotation) @ R_home)
         self._slow_d = np.array(s.slow_displacement, dtype=float)
         self._slow_b = np.array(s.slow_bow, dtype=float)
         self._slow_psi = np.array(s.slow_turn, dtype=float)
@@ -332,7 +325,7 @@ class BrickTrajectory:
     def _slow_pose(self, sigma: float) -> np.ndarray:
         X0 = self.X_slow_start
         p = X0[:3, 3] + sigma * self._slow_d + math.sin(math.pi * sigma) * self._slow_b
-        return _pose(p, lie._so3_exp(sigma * self._slow_psi) @ X0[:3, :3])
+        return pose(p, lie._so3_exp(sigma * self._slow_psi) @ X0[:3, :3])
 
     def pose(self, t: float) -> np.ndarray:
         s = self.scenario
@@ -343,10 +336,10 @@ class BrickTrajectory:
             return self.X_static
         if t < p3.start_s:
             a, b = s.slow_move_at_s
-            return self._slow_pose(_smootherstep((t - p2.start_s - a) / (b - a)))
+            return self._slow_pose(smootherstep((t - p2.start_s - a) / (b - a)))
         dp, phi = self._op.offset(t - p3.start_s)
         X0 = self.X_slow_end
-        return _pose(X0[:3, 3] + dp, lie._so3_exp(phi) @ X0[:3, :3])
+        return pose(X0[:3, 3] + dp, lie._so3_exp(phi) @ X0[:3, :3])
 
     def __call__(self, t: float):
         return self._rigid(self.pose(t))
@@ -504,32 +497,6 @@ def _saturate(x: np.ndarray, limit: float) -> np.ndarray:
 # --------------------------------------------------------------------------- metrics
 
 
-def _stats(x: np.ndarray, scale: float = 1.0) -> dict:
-    if x.size == 0:
-        return {"max": None, "mean": None}
-    return {"max": float(scale * x.max()), "mean": float(scale * x.mean())}
-
-
-def _excess(values: np.ndarray, bound) -> float:
-    """``max |y|/y_max − 1`` over everything in ``values`` (last axis: components)."""
-    if bound is None or values.size == 0:
-        return -1.0
-    return float(np.max(np.abs(values) / np.asarray(bound, dtype=float)) - 1.0)
-
-
-def _horizon_arrays(log) -> dict:
-    ok = [(t, hz) for t, hz in log.horizons if hz.ok]
-    if not ok:
-        empty = np.zeros((0, 1, 6))
-        return {"t": np.zeros(0), "twists": empty, "acc": empty, "jerks": empty}
-    return {
-        "t": np.array([t for t, _ in ok]),
-        "twists": np.array([hz.twists for _, hz in ok]),
-        "acc": np.array([hz.accelerations for _, hz in ok]),
-        "jerks": np.array([hz.jerks for _, hz in ok]),
-    }
-
-
 def phase_metrics(
     log, phases: Sequence[Phase], mpc_config, hold_window=None, tau_max=None
 ) -> list[dict]:
@@ -547,7 +514,7 @@ def phase_metrics(
     t = log.t
     tl, ta = log.tracking_error()
     el, ea = log.target_error()
-    hz = _horizon_arrays(log)
+    hz = horizon_arrays(log)
     fails = log.mpc_status[:, STATUS_FIELDS.index("total_failures")]
     # the executed first jerk steps: a_des changes once per re-planning, between records
     jerk_steps = np.diff(log.a_des, axis=0) / np.diff(t)[:, None]
@@ -561,25 +528,25 @@ def phase_metrics(
         hm = (hz["t"] >= ph.start_s) & ((hz["t"] <= ph.end_s) if last else (hz["t"] < ph.end_s))
         jm = m[1:]
         violation = {
-            "velocity": _excess(hz["twists"][hm][:, 1:], c.v_max),
-            "acceleration": _excess(hz["acc"][hm][:, :-1], c.a_max),
-            "jerk": _excess(hz["jerks"][hm][:, :-1], c.j_max),
+            "velocity": limit_excess(hz["twists"][hm][:, 1:], c.v_max),
+            "acceleration": limit_excess(hz["acc"][hm][:, :-1], c.a_max),
+            "jerk": limit_excess(hz["jerks"][hm][:, :-1], c.j_max),
         }
         before = fails[idx[0] - 1] if idx[0] > 0 else 0.0
         e = {
             "name": ph.name,
             "start_s": ph.start_s,
             "end_s": ph.end_s,
-            "tracking_error_mm": _stats(tl[m], 1e3),
-            "tracking_error_rad": _stats(ta[m]),
-            "target_error_mm": _stats(el[m], 1e3),
-            "target_error_rad": _stats(ea[m]),
+            "tracking_error_mm": stats(tl[m], 1e3),
+            "tracking_error_rad": stats(ta[m]),
+            "target_error_mm": stats(el[m], 1e3),
+            "target_error_rad": stats(ea[m]),
             "final_target_error_mm": float(1e3 * el[idx[-1]]),
             "final_target_error_rad": float(ea[idx[-1]]),
-            "settled_at_s": _settled_at(t[m], el[m], ea[m]),
+            "settled_at_s": settle_time(t[m], el[m], ea[m], lin_tol=2e-3, ang_tol=0.01)[1],
             "planned_limit_violation": max(violation.values()),
             "planned_limit_violation_by_kind": violation,
-            "executed_jerk_step_excess": _excess(jerk_steps[jm], c.j_max),
+            "executed_jerk_step_excess": limit_excess(jerk_steps[jm], c.j_max),
             "horizons": int(hm.sum()),
             "max_torque_ratio": float(np.max(np.abs(log.tau[m]) / tau_max)),
             "max_actual_twist_ratio": float(np.max(np.abs(log.v[m]) / np.asarray(c.v_max))),
@@ -594,11 +561,13 @@ def phase_metrics(
             outside = m & ~((t >= a) & (t <= b))
             inside = m & (t >= a) & (t <= b)
             e["hold_window_s"] = [float(a), float(b)]
-            e["tracking_error_mm_outside_hold"] = _stats(tl[outside], 1e3)
-            e["tracking_error_rad_outside_hold"] = _stats(ta[outside])
-            e["tracking_error_mm_during_hold"] = _stats(tl[inside], 1e3)
-            e["tracking_error_rad_during_hold"] = _stats(ta[inside])
-            e["executed_jerk_step_excess_outside_hold"] = _excess(jerk_steps[outside[1:]], c.j_max)
+            e["tracking_error_mm_outside_hold"] = stats(tl[outside], 1e3)
+            e["tracking_error_rad_outside_hold"] = stats(ta[outside])
+            e["tracking_error_mm_during_hold"] = stats(tl[inside], 1e3)
+            e["tracking_error_rad_during_hold"] = stats(ta[inside])
+            e["executed_jerk_step_excess_outside_hold"] = limit_excess(
+                jerk_steps[outside[1:]], c.j_max
+            )
             ii = np.flatnonzero(inside)
             if ii.size:
                 p0 = log.X[ii[0], :3, 3]
@@ -615,16 +584,6 @@ def phase_metrics(
     return out
 
 
-def _settled_at(t, lin, ang, lin_tol: float = 2e-3, ang_tol: float = 0.01) -> float | None:
-    """The time after which the target error stays within ``lin_tol`` (m) and ``ang_tol``
-    (rad) to the end of ``t`` (None if it is outside at the end)."""
-    out = (lin > lin_tol) | (ang > ang_tol)
-    if out[-1]:
-        return None
-    bad = np.flatnonzero(out)
-    return float(t[0] if bad.size == 0 else t[bad[-1] + 1])
-
-
 def _outside_hold(log, hold_window) -> np.ndarray:
     if hold_window is None:
         return np.ones(log.t.shape, dtype=bool)
@@ -633,29 +592,12 @@ def _outside_hold(log, hold_window) -> np.ndarray:
 
 
 def _config_dict(config) -> dict:
-    c, g = config.mpc, config.tsid.gains
-
-    def vec(x):
-        return None if x is None else [float(v) for v in np.atleast_1d(x)]
-
+    c, g, vec = config.mpc, config.tsid.gains, vector
     return {
         "time_step_s": config.time_step,
         "mpc_period_s": config.mpc_period,
         "q0": vec(config.q0),
-        "mpc": {
-            "horizon_steps": c.horizon_steps,
-            "step_duration_s": c.step_duration,
-            "first_step_fraction": c.first_step_fraction,
-            "horizon_duration_s": c.horizon_duration,
-            "acceleration_interpolation": c.acceleration_interpolation,
-            "v_max": vec(c.v_max),
-            "a_max": vec(c.a_max),
-            "j_max": vec(c.j_max),
-            "weights": c.weights.as_dict(),
-            "solver": c.solver.solver,
-            "fallback": c.solver.fallback,
-            "limits_source": "Table 4.2",
-        },
+        "mpc": {**mpc_record(c), "limits_source": "Table 4.2"},
         "tsid": {
             "kp": vec(g.kp),
             "kd": vec(g.kd),
@@ -696,37 +638,6 @@ def _aims(phases: list[dict], outside: dict) -> dict:
 # --------------------------------------------------------------------------- the run
 
 
-def text_progress(total: float, stream=None, width: int = 30) -> Callable[[float], None]:
-    """A ``simulate(progress=...)`` callback drawing a text bar on ``stream`` (stderr):
-    redrawn in place on a terminal at most 5 times a second, one line per 10 % otherwise."""
-    stream = sys.stderr if stream is None else stream
-    tty = hasattr(stream, "isatty") and stream.isatty()
-    started = time.perf_counter()
-    state = {"shown": -1.0, "decile": -1}
-
-    def show(t: float) -> None:
-        now = time.perf_counter()
-        frac = min(max(t / total, 0.0), 1.0) if total > 0 else 1.0
-        done = frac >= 1.0
-        if tty:
-            if not done and now - state["shown"] < 0.2:
-                return
-        elif int(10 * frac) == state["decile"] and not done:
-            return
-        state["shown"], state["decile"] = now, int(10 * frac)
-        n = int(round(width * frac))
-        bar = "#" * n + "." * (width - n)
-        line = f"[{bar}] {t:6.2f}/{total:.2f} s simulated, {now - started:6.1f} s wall"
-        if tty:
-            stream.write("\r" + line + ("\n" if done else ""))
-        elif state.get("last_line") != line:
-            stream.write(line + "\n")
-            state["last_line"] = line
-        stream.flush()
-
-    return show
-
-
 def run_moving_target(
     out_dir,
     *,
@@ -745,8 +656,9 @@ def run_moving_target(
 
     ``duration`` shortens the run (:func:`phases_for`); ``seed`` draws the operator's
     path; ``config`` is a :class:`~drake_lmpc.diagram.CascadeConfig` (default: the
-    chapter-4 cascade); ``progress`` is called with the simulated time (see
-    :func:`text_progress`); ``meshcat`` (a ``pydrake.geometry.Meshcat``) draws the run.
+    chapter-4 cascade); ``progress`` is called with the simulated time (e.g.
+    ``experiments.progress.text_progress``); ``meshcat`` (a ``pydrake.geometry.Meshcat``)
+    draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -784,7 +696,7 @@ def run_moving_target(
         e["target_peak_rate_rad_s"] = ang
     tl, ta = log.tracking_error()
     outside = _outside_hold(log, window)
-    outside_mm = _stats(tl[outside], 1e3)
+    outside_mm = stats(tl[outside], 1e3)
     metrics = {
         "experiment": "moving-target",
         "thesis": "section 4.4, Figs 4.4-4.6 (Fig 4.5: the static phase)",
@@ -802,7 +714,7 @@ def run_moving_target(
         "tracking_error_mm_outside_hold": outside_mm,
         # every plant step's extremes; "unpushed": away from the operator's hold
         "limits": log.summary.as_dict(),
-        "tracking_error_rad_outside_hold": _stats(ta[outside]),
+        "tracking_error_rad_outside_hold": stats(ta[outside]),
         "mpc_failures": int(sum(p["mpc_failures"] for p in per_phase)),
         "violation_tolerance": VIOLATION_TOL,
         "aims": _aims(per_phase, outside_mm),
@@ -832,15 +744,6 @@ def run_moving_target(
 _XYZ = ("tab:red", "tab:green", "tab:blue")  # x, y, z as in Fig 4.5
 
 
-def _figure(nrows, ncols, size):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)  # Agg, without touching pyplot's global backend
-    return fig, fig.subplots(nrows, ncols, squeeze=False, sharex=True)
-
-
 def _target_error_components(log) -> tuple[np.ndarray, np.ndarray]:
     """``p_t − p`` (world, m) and ``log(Rᵀ R_t)`` (body, rad) at each step."""
     lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
@@ -856,7 +759,7 @@ def _plot(path: Path, log, phases, window, c, only: Phase | None, seed: int) -> 
     if only is not None and m.sum() < 2:
         m = np.ones(t.shape, dtype=bool)
     ts = t[m]
-    hz = _horizon_arrays(log)
+    hz = horizon_arrays(log)
     hm = (
         np.ones(hz["t"].shape, dtype=bool)
         if only is None
@@ -867,7 +770,7 @@ def _plot(path: Path, log, phases, window, c, only: Phase | None, seed: int) -> 
     el, ea = log.target_error()
     jerk_steps = np.diff(log.a_des, axis=0) / np.diff(t)[:, None]
 
-    fig, ax = _figure(5, 2, (13, 15))
+    fig, ax = figure(5, 2, (13, 15), sharex=True)
     rows = [
         ("(a) target error", "mm", "rad"),
         ("(b) tracking error (vs MPC plan)", "mm", "rad"),

@@ -99,7 +99,7 @@ _XYZ = ("tab:red", "tab:green", "tab:blue")
 def plot_requests(path: Path, log, requests, v_max, title: str) -> None:
     """Target error (a: position, b: orientation) and body twist (c: linear, d: angular,
     the MPC's box shaded, planned twist dotted), request times dashed."""
-    from drake_lmpc.scenarios.moving_target import _figure
+    from drake_lmpc.experiments.figures import figure
 
     t = log.t
     lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
@@ -108,7 +108,7 @@ def plot_requests(path: Path, log, requests, v_max, title: str) -> None:
     )
     el, ea = log.target_error()
     v_max = np.asarray(v_max, dtype=float)
-    fig, ax = _figure(4, 1, (10, 11))
+    fig, ax = figure(4, 1, (10, 11), sharex=True)
     for k in range(3):
         ax[0, 0].plot(t, 1e3 * lin[:, k], color=_XYZ[k], lw=1.0, label="xyz"[k])
         ax[1, 0].plot(t, ang[:, k], color=_XYZ[k], lw=1.0, label="xyz"[k])

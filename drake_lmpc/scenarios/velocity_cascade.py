@@ -92,11 +92,11 @@ class VelocityCascadeScenario:
 def target_poses(s: VelocityCascadeScenario) -> list[np.ndarray]:
     """The targets as 4×4 poses (rotations applied to the home TCP orientation)."""
     from drake_lmpc import lie
+    from drake_lmpc.experiments.poses import pose
     from drake_lmpc.robot import HOME_Q, PandaKinematics
-    from drake_lmpc.scenarios.moving_target import _pose
 
     R_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()[:3, :3]
-    return [_pose(p, lie.so3_exp(phi) @ R_home) for p, phi in s.targets]
+    return [pose(p, lie.so3_exp(phi) @ R_home) for p, phi in s.targets]
 
 
 def cascade_config(s: VelocityCascadeScenario):

@@ -61,15 +61,9 @@ import numpy as np
 
 from drake_lmpc import lie
 from drake_lmpc.config import require_positive
-from drake_lmpc.scenarios.moving_target import (
-    VIOLATION_TOL,
-    _excess,
-    _figure,
-    _horizon_arrays,
-    _pose,
-    _smootherstep,
-    text_progress,
-)
+from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.metrics import VIOLATION_TOL, horizon_arrays, limit_excess
+from drake_lmpc.experiments.poses import pose, smootherstep
 
 __all__ = [
     "CASCADES",
@@ -78,7 +72,6 @@ __all__ = [
     "VelocityModulationScenario",
     "human_distance",
     "run_velocity_modulation",
-    "text_progress",
 ]
 
 CASCADES = ("ch4", "ch3")
@@ -179,12 +172,12 @@ class VelocityModulationScenario:
             return self.d_far
         u -= self.far_s
         if u < self.walk_s:
-            return self.d_far - span * _smootherstep(u / self.walk_s)
+            return self.d_far - span * smootherstep(u / self.walk_s)
         u -= self.walk_s
         if u < self.near_s:
             return self.d_near
         u -= self.near_s
-        return self.d_near + span * _smootherstep(u / self.walk_s)
+        return self.d_near + span * smootherstep(u / self.walk_s)
 
 
 def human_distance(scenario: VelocityModulationScenario, t) -> np.ndarray:
@@ -201,7 +194,7 @@ class TargetCycle:
         self._rigid = RigidTransform
         self.scenario = scenario
         R_home = lie.as_pose(X_home, "X_home")[:3, :3]
-        self.poses = [_pose(p, lie.so3_exp(phi) @ R_home) for p, phi in scenario.poses]
+        self.poses = [pose(p, lie.so3_exp(phi) @ R_home) for p, phi in scenario.poses]
 
     def index(self, t: float) -> int:
         return int(t // self.scenario.target_period_s)
@@ -311,11 +304,11 @@ def velocity_metrics(log, s: VelocityModulationScenario, modulation, mpc_config)
     for a, b in _episodes(inside):
         entries.append([float(t[a]), float(t[b - 1])])
         after[a:b] = t[a:b] >= t[a] + s.braking_s
-    hz = _horizon_arrays(log)
+    hz = horizon_arrays(log)
     violation = {
-        "velocity": _excess(hz["twists"][:, 1:], c.v_max),
-        "acceleration": _excess(hz["acc"][:, :-1], c.a_max),
-        "jerk": _excess(hz["jerks"][:, :-1], c.j_max),
+        "velocity": limit_excess(hz["twists"][:, 1:], c.v_max),
+        "acceleration": limit_excess(hz["acc"][:, :-1], c.a_max),
+        "jerk": limit_excess(hz["jerks"][:, :-1], c.j_max),
     }
     fails = log.mpc_status[:, STATUS_FIELDS.index("total_failures")]
     return {
@@ -418,8 +411,9 @@ def run_velocity_modulation(
     ``duration`` (s) shortens the run (default: the whole scenario, two approaches);
     ``seed`` is recorded only (the scenario is deterministic); ``cascade``: ``"ch4"``
     (acceleration MPC + TSID at 1 kHz, default) or ``"ch3"`` (velocity MPC at 50 Hz + IK);
-    ``progress`` is called with the simulated time (see :func:`text_progress`);
-    ``meshcat`` (a ``pydrake.geometry.Meshcat``) draws the run.
+    ``progress`` is called with the simulated time (e.g.
+    ``experiments.progress.text_progress``); ``meshcat`` (a ``pydrake.geometry.Meshcat``)
+    draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
@@ -509,7 +503,7 @@ def _plot(path: Path, log, arrays: dict, s: VelocityModulationScenario, cascade:
         [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
     )
     b = arrays["bound_now"]
-    fig, ax = _figure(3, 2, (13, 10))
+    fig, ax = figure(3, 2, (13, 10), sharex=True)
     for k in range(3):
         ax[0, 0].plot(t, lin[:, k], color=_XYZ[k], lw=1.0, label=f"e {'xyz'[k]}")
         ax[0, 1].plot(t, ang[:, k], color=_XYZ[k], lw=1.0, label=f"φ {'xyz'[k]}")

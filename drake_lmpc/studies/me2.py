@@ -64,12 +64,13 @@ from pydrake.math import RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
 
+from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.poses import RelativePose
 from drake_lmpc.lie import (
     me2,
     right_jacobian_inv,
     se3_exp,
     se3_log,
-    so3_exp,
     so3_left_jacobian,
     so3_log,
 )
@@ -82,10 +83,8 @@ __all__ = [
     "LIMIT_PRESETS",
     "THESIS_TABLE_2_1",
     "TRAJECTORIES",
-    "CartesianLimits",
+    "ProfileLimits",
     "GeodesicTrajectory",
-    "TrajectorySpec",
-    "end_pose",
     "geodesic_trajectory",
     "absolute_log",
     "home_pose",
@@ -127,7 +126,7 @@ THESIS_TABLE_2_1: dict[str, dict] = {
 
 
 @dataclass(frozen=True)
-class CartesianLimits:
+class ProfileLimits:
     """Bounds on the end effector twist and its derivative (magnitudes)."""
 
     lin_vel: float  # m/s
@@ -140,7 +139,7 @@ class CartesianLimits:
         for name in ("lin_vel", "lin_acc", "ang_vel", "ang_acc"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"CartesianLimits.{name} must be finite and > 0, got {v!r}")
+                raise ValueError(f"ProfileLimits.{name} must be finite and > 0, got {v!r}")
 
     def as_dict(self) -> dict:
         return {
@@ -152,15 +151,15 @@ class CartesianLimits:
         }
 
 
-COLLABORATIVE_LIMITS = CartesianLimits(0.2, 2.0, 0.8, 5.0, "thesis Table 4.2")
-FRANKA_CARTESIAN_LIMITS = CartesianLimits(
+COLLABORATIVE_LIMITS = ProfileLimits(0.2, 2.0, 0.8, 5.0, "thesis Table 4.2")
+FRANKA_CARTESIAN_LIMITS = ProfileLimits(
     FRANKA_LIMITS.lin_vel_max,
     FRANKA_LIMITS.lin_acc_max,
     FRANKA_LIMITS.ang_vel_max,
     FRANKA_LIMITS.ang_acc_max,
     "thesis Table 5.3 (Franka Emika)",
 )
-LIMIT_PRESETS: dict[str, CartesianLimits] = {
+LIMIT_PRESETS: dict[str, ProfileLimits] = {
     "collaborative": COLLABORATIVE_LIMITS,
     "franka": FRANKA_CARTESIAN_LIMITS,
 }
@@ -169,47 +168,17 @@ LIMIT_PRESETS: dict[str, CartesianLimits] = {
 # --------------------------------------------------------------------------- end poses
 
 
-@dataclass(frozen=True)
-class TrajectorySpec:
-    """An end pose given relative to the start pose X_0 (§2.5.4).
-
-    ``p_f = p_0 + displacement · direction`` (world frame) and
-    ``R_f = R_0 exp(rotation · axis)`` (axis in the X_0 frame), so that
-    ``‖p_f − p_0‖ = displacement`` and ``‖ang(log(X_0⁻¹ X_f))‖ = rotation`` (< π).
-    """
-
-    name: str
-    displacement_m: float
-    rotation_rad: float
-    direction: tuple[float, float, float]
-    axis: tuple[float, float, float]
-
-
 # Typical Panda motions from HOME_Q: traj-1 sweeps to the robot's left and down to a
 # table-height grasp while turning the hand; traj-2 reaches forward-right and tilts it.
-TRAJECTORIES: tuple[TrajectorySpec, ...] = (
-    TrajectorySpec("traj-1", 0.71, 0.94, (0.15, 0.75, -0.45), (0.3, -0.2, 0.93)),
-    TrajectorySpec("traj-2", 0.32, 0.90, (0.6, -0.45, -0.65), (0.6, 0.5, 0.62)),
+TRAJECTORIES: tuple[RelativePose, ...] = (
+    RelativePose("traj-1", 0.71, 0.94, (0.15, 0.75, -0.45), (0.3, -0.2, 0.93)),
+    RelativePose("traj-2", 0.32, 0.90, (0.6, -0.45, -0.65), (0.6, 0.5, 0.62)),
 )
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v)
 
 
 def home_pose() -> np.ndarray:
     """X_0: the hand TCP pose at ``HOME_Q`` in the world (robot base) frame, 4×4."""
     return PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
-
-
-def end_pose(X0, spec: TrajectorySpec) -> np.ndarray:
-    """X_f for ``spec`` from the start pose ``X0`` (see :class:`TrajectorySpec`)."""
-    X0 = np.asarray(X0, dtype=float)
-    Xf = np.eye(4)
-    Xf[:3, :3] = X0[:3, :3] @ so3_exp(spec.rotation_rad * _unit(spec.axis))
-    Xf[:3, 3] = X0[:3, 3] + spec.displacement_m * _unit(spec.direction)
-    return Xf
 
 
 def reachable_configuration(
@@ -263,7 +232,7 @@ def reachable_configuration(
 # --------------------------------------------------------------------------- ground truth
 
 
-def profile_bounds(delta, limits: CartesianLimits) -> tuple[float, float, str]:
+def profile_bounds(delta, limits: ProfileLimits) -> tuple[float, float, str]:
     """Bounds (ṡ_max, s̈_max) on the normalised path parameter, and which limit binds.
 
     On ``X_0 exp(s δ)`` the body twist is ``ṡ δ`` and its derivative ``s̈ δ``, so each
@@ -327,7 +296,7 @@ class GeodesicTrajectory:
     sdot_max: float
     sddot_max: float
     binding: str
-    limits: CartesianLimits
+    limits: ProfileLimits
     t: np.ndarray  # (N+1,)
     s: np.ndarray  # (N+1,)
     poses: np.ndarray  # (N+1, 4, 4)
@@ -339,7 +308,7 @@ class GeodesicTrajectory:
 
 
 def geodesic_trajectory(
-    X0, Xf, *, dt: float = 1e-3, limits: CartesianLimits = COLLABORATIVE_LIMITS, name: str = ""
+    X0, Xf, *, dt: float = 1e-3, limits: ProfileLimits = COLLABORATIVE_LIMITS, name: str = ""
 ) -> GeodesicTrajectory:
     """Sample the time-optimal geodesic from ``X0`` to ``Xf`` (§2.5.4)."""
     X0 = np.asarray(X0, dtype=float)
@@ -546,7 +515,7 @@ def run_me2_study(
     horizon_steps: int = 300,
     dt: float = 1e-3,
     sweep: Sequence[int] = DEFAULT_SWEEP,
-    limits: CartesianLimits = COLLABORATIVE_LIMITS,
+    limits: ProfileLimits = COLLABORATIVE_LIMITS,
     timing_repeats: int = 10,
 ) -> dict:
     """Run the Table 2.1 / Figs 2.10–2.11 study and write its files to ``out_dir``.
@@ -571,7 +540,7 @@ def run_me2_study(
     X0 = kin.ee_pose(HOME_Q).GetAsMatrix4()
     trajs, entries, series = [], [], []
     for spec in TRAJECTORIES:
-        Xf = end_pose(X0, spec)
+        Xf = spec.from_pose(X0)
         q_end = reachable_configuration(Xf, kinematics=kin)
         if q_end is None:
             raise RuntimeError(f"{spec.name}: end pose is not reachable within the joint limits")
@@ -720,17 +689,8 @@ def _table_markdown(m: dict) -> str:
     return "\n".join(lines)
 
 
-def _figure(nrows, ncols, size):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)  # Agg, without touching pyplot's global backend
-    return fig, fig.subplots(nrows, ncols, squeeze=False)
-
-
 def _plot_errors(path: Path, series, H: int) -> None:
-    fig, axes = _figure(2, len(series), (6 * len(series), 6))
+    fig, axes = figure(2, len(series), (6 * len(series), 6))
     for col, (traj, lin, ang, lin_d, ang_d) in enumerate(series):
         t = traj.t[1:]
         resets = traj.t[:-1][::H][1:]
@@ -756,7 +716,7 @@ def _plot_errors(path: Path, series, H: int) -> None:
 
 
 def _plot_sweep(path: Path, rows: list) -> None:
-    fig, axes = _figure(1, 2, (11, 4.2))
+    fig, axes = figure(1, 2, (11, 4.2))
     names = sorted({r["trajectory"] for r in rows})
     for traj, method in ((n, m) for n in names for m in ("me2", "dlog")):
         sel = sorted(

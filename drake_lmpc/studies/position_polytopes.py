@@ -361,12 +361,11 @@ def _box_edges(b: float):
 
 
 def _plot_scenario(path: Path, sc: Scenario, hz: PositionHorizon, m: dict) -> None:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-    fig = Figure(figsize=(13, 10), layout="constrained")
-    FigureCanvasAgg(fig)  # Agg, without touching pyplot's global backend
+    from drake_lmpc.experiments.figures import canvas
+
+    fig = canvas((13, 10))
     ax_p = fig.add_subplot(2, 2, 1, projection="3d")
     ax_v = fig.add_subplot(2, 2, 2, projection="3d")
     ax_vt = fig.add_subplot(2, 2, 3)

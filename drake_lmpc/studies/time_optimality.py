@@ -64,6 +64,10 @@ import numpy as np
 import ruckig
 
 from drake_lmpc import lie
+from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.metrics import limit_excess, settle_time
+from drake_lmpc.experiments.poses import RelativePose
+from drake_lmpc.experiments.records import mpc_record
 from drake_lmpc.mpc import AccelerationMPC, MpcConfig, SolverSettings, VelocityMPC
 from drake_lmpc.mpc.config import TABLE_4_2_A_MAX, TABLE_4_2_J_MAX, TABLE_4_2_V_MAX
 
@@ -72,20 +76,15 @@ __all__ = [
     "LIMITS",
     "POSE_TARGETS",
     "ClosedLoopRun",
-    "PoseTarget",
     "acceleration_mpc_configs",
-    "config_dict",
-    "limit_excess",
     "pose_errors",
     "ruckig_reference",
     "run_fig_3_7",
     "run_pose_targets",
     "run_time_optimality",
     "sample_reference",
-    "settle_time",
     "simulate_acceleration_mpc",
     "simulate_velocity_mpc",
-    "target_pose",
     "velocity_mpc_config",
 ]
 
@@ -105,39 +104,12 @@ LIN_TOL = 1e-3  # m
 ANG_TOL = 1e-2  # rad
 
 
-@dataclass(frozen=True)
-class PoseTarget:
-    """``X_t`` relative to the start pose X0 = I: ``p_t = displacement · direction``,
-    ``R_t = exp(rotation · axis)``, so ``‖p_t‖ = displacement`` and the rotation angle is
-    ``rotation``."""
-
-    name: str
-    displacement_m: float
-    rotation_rad: float
-    direction: tuple[float, float, float]
-    axis: tuple[float, float, float]
-
-
-POSE_TARGETS: tuple[PoseTarget, ...] = (
+POSE_TARGETS: tuple[RelativePose, ...] = (
     # the DESIGN.md prototype's target: a translation in the plane of the rotation
-    PoseTarget("target-1", 0.3, 0.6, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
-    PoseTarget("target-2", 0.4, 0.8, (1.0, -1.0, 0.5), (0.3, 1.0, -0.2)),
-    PoseTarget("target-3", 0.5, 1.0, (-0.4, 0.7, -0.6), (1.0, 0.5, 0.8)),
+    RelativePose("target-1", 0.3, 0.6, (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
+    RelativePose("target-2", 0.4, 0.8, (1.0, -1.0, 0.5), (0.3, 1.0, -0.2)),
+    RelativePose("target-3", 0.5, 1.0, (-0.4, 0.7, -0.6), (1.0, 0.5, 0.8)),
 )
-
-
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return v / np.linalg.norm(v)
-
-
-def target_pose(spec: PoseTarget) -> np.ndarray:
-    """``X_t`` of ``spec`` (4×4) from X0 = I. The MPC lifts at the current pose (4.47), so
-    its behaviour does not depend on where the world frame is."""
-    X = np.eye(4)
-    X[:3, :3] = lie.so3_exp(spec.rotation_rad * _unit(spec.axis))
-    X[:3, 3] = spec.displacement_m * _unit(spec.direction)
-    return X
 
 
 # --------------------------------------------------------------------------- configs
@@ -161,25 +133,6 @@ def acceleration_mpc_configs(solver: SolverSettings = DAQP) -> dict[str, MpcConf
     """The acceleration MPC's library default (h = 5, T = 0.15 s) and the thesis's literal
     preset (:meth:`MpcConfig.thesis`), both with Table 4.2's boxes."""
     return {"default": MpcConfig(solver=solver), "thesis": MpcConfig.thesis(solver=solver)}
-
-
-def config_dict(config: MpcConfig) -> dict:
-    def vec(x):
-        return None if x is None else [float(v) for v in x]
-
-    return {
-        "horizon_steps": config.horizon_steps,
-        "step_duration_s": config.step_duration,
-        "first_step_fraction": config.first_step_fraction,
-        "horizon_duration_s": config.horizon_duration,
-        "acceleration_interpolation": config.acceleration_interpolation,
-        "v_max": vec(config.v_max),
-        "a_max": vec(config.a_max),
-        "j_max": vec(config.j_max),
-        "weights": config.weights.as_dict(),
-        "solver": config.solver.solver,
-        "fallback": config.solver.fallback,
-    }
 
 
 # --------------------------------------------------------------------------- ruckig
@@ -245,14 +198,6 @@ class ClosedLoopRun:
     fallback_solves: int
     solve_times: np.ndarray  # QP time per solve (s)
     call_times: np.ndarray  # wall time of each MPC.solve call (s)
-
-
-def limit_excess(values, bound) -> float:
-    """``max |y_i| / y_max,i − 1`` over rows and components (−1 for no rows; ≤ 0: none)."""
-    values = np.asarray(values, dtype=float).reshape(-1, len(bound))
-    if values.shape[0] == 0:
-        return -1.0
-    return float(np.max(np.abs(values) / np.asarray(bound, dtype=float)) - 1.0)
 
 
 def _update(planned: dict, name: str, values, bound) -> None:
@@ -415,24 +360,8 @@ def pose_errors(poses, X_target) -> tuple[np.ndarray, np.ndarray]:
     return lin, ang
 
 
-def settle_time(t, lin, ang=None, lin_tol: float = LIN_TOL, ang_tol: float = ANG_TOL):
-    """``(reach, settle)``: the first time within tolerance (``None``: never), and the first
-    time after which it stays within tolerance to the end of ``t`` (``None`` if it is
-    outside at the end)."""
-    t = np.asarray(t, dtype=float)
-    out = np.asarray(lin) > lin_tol
-    if ang is not None:
-        out |= np.asarray(ang) > ang_tol
-    inside = np.flatnonzero(~out)
-    reach = float(t[inside[0]]) if inside.size else None
-    if out[-1]:
-        return reach, None
-    bad = np.flatnonzero(out)
-    return reach, float(t[0]) if bad.size == 0 else float(t[bad[-1] + 1])
-
-
 def _run_metrics(run: ClosedLoopRun, lin, ang, cfg: MpcConfig, ref_settle, ref_duration, kind):
-    reach, settle = settle_time(run.t, lin, ang)
+    reach, settle = settle_time(run.t, lin, ang, LIN_TOL, ANG_TOL)
     executed = {
         "velocity": limit_excess(run.twists, cfg.v_max),
         "acceleration": limit_excess(run.accelerations, cfg.a_max),
@@ -446,7 +375,7 @@ def _run_metrics(run: ClosedLoopRun, lin, ang, cfg: MpcConfig, ref_settle, ref_d
     )
     return {
         "mpc": kind,
-        "config": config_dict(cfg),
+        "config": mpc_record(cfg),
         "time_to_reach_s": reach,
         "settle_time_s": settle,
         "settled": settle is not None,
@@ -496,7 +425,7 @@ def run_fig_3_7(
     duration = duration_factor * T_ref
     t = DT * np.arange(math.ceil(duration / DT - 1e-9) + 1)
     p_ref, v_ref, a_ref = sample_reference(traj, t)
-    _, ref_settle = settle_time(t, np.abs(p_ref[:, 0] - distance))
+    _, ref_settle = settle_time(t, np.abs(p_ref[:, 0] - distance), None, LIN_TOL, ANG_TOL)
 
     X0 = np.eye(4)
     Xt = np.eye(4)
@@ -539,7 +468,7 @@ def run_fig_3_7(
 def run_pose_targets(
     out_dir,
     *,
-    targets: Sequence[PoseTarget] = POSE_TARGETS,
+    targets: Sequence[RelativePose] = POSE_TARGETS,
     duration_factor: float = 3.0,
     replan_period: float = 0.01,
     write: bool = True,
@@ -547,11 +476,11 @@ def run_pose_targets(
     """Part B: 6-DoF pose targets under Table 4.2, default and thesis configurations;
     writes ``pose_targets.png`` and returns the metrics."""
     if not targets:
-        raise ValueError("targets must hold at least one PoseTarget")
+        raise ValueError("targets must hold at least one RelativePose")
     configs = acceleration_mpc_configs()
     entries, series = [], []
     for spec in targets:
-        Xt = target_pose(spec)
+        Xt = spec.from_pose()  # X0 = I: the MPC lifts at the current pose (4.47)
         xi = lie.se3_log(Xt)
         traj = ruckig_reference(xi, LIMITS["v_max"], LIMITS["a_max"], LIMITS["j_max"])
         T_ref = float(traj.duration)
@@ -560,7 +489,7 @@ def run_pose_targets(
         xi_ref, xid_ref, _ = sample_reference(traj, t)
         ref_poses = np.array([lie._se3_exp(x) for x in xi_ref])
         r_lin, r_ang = pose_errors(ref_poses, Xt)
-        _, ref_settle = settle_time(t, r_lin, r_ang)
+        _, ref_settle = settle_time(t, r_lin, r_ang, LIN_TOL, ANG_TOL)
         runs = {}
         for name, cfg in configs.items():
             run = simulate_acceleration_mpc(
@@ -623,7 +552,7 @@ def run_time_optimality(
     out_dir,
     *,
     distance: float = 0.3,
-    targets: Sequence[PoseTarget] = POSE_TARGETS,
+    targets: Sequence[RelativePose] = POSE_TARGETS,
     duration_factor: float = 3.0,
 ) -> dict:
     """Run parts A and B and write ``metrics.json``, ``fig_3_7.png``, ``pose_targets.png``.
@@ -651,15 +580,6 @@ def run_time_optimality(
 # --------------------------------------------------------------------------- figures
 
 
-def _figure(nrows, ncols, size):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)  # Agg, without touching pyplot's global backend
-    return fig, fig.subplots(nrows, ncols, squeeze=False)
-
-
 _LABELS = {
     "velocity_mpc": "velocity MPC (h=15, T=5 ms)",
     "acceleration_mpc_default": "acceleration MPC, default (h=5, T=0.15 s)",
@@ -674,7 +594,7 @@ _COMPONENTS = ("v_x", "v_y", "v_z", "ω_x", "ω_y", "ω_z")
 
 
 def _plot_fig_3_7(path: Path, t, ref, series: dict, distance: float) -> None:
-    fig, axes = _figure(4, 1, (9, 11))
+    fig, axes = figure(4, 1, (9, 11))
     p_ref, v_ref, a_ref = ref
     ax = axes[:, 0]
     ax[0].plot(t, p_ref[:, 0], "k--", lw=1.5, label=_LABELS["ruckig"])
@@ -705,7 +625,7 @@ def _plot_fig_3_7(path: Path, t, ref, series: dict, distance: float) -> None:
 
 def _plot_pose_targets(path: Path, entries, series) -> None:
     n = len(entries)
-    fig, axes = _figure(3, n, (5.5 * n, 10))
+    fig, axes = figure(3, n, (5.5 * n, 10))
     names = [e["name"] for e in entries]
     colours = {"default": "C0", "thesis": "C1", "ruckig": "k"}
     for target, kind, t, lin, ang, twist in series:

@@ -1,0 +1,70 @@
+"""Metrics shared by the scenarios and studies: limit excess, settle time, statistics,
+the horizons' arrays and the MPC's failure count."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["VIOLATION_TOL", "horizon_arrays", "limit_excess", "mpc_failures", "settle_time",
+           "stats"]  # fmt: skip
+
+VIOLATION_TOL = 1e-6  # a planned value over its bound by less than this is round-off
+
+
+def stats(x: np.ndarray, scale: float = 1.0) -> dict:
+    """``{"max", "mean"}`` of ``scale · x`` (None for no samples)."""
+    if x.size == 0:
+        return {"max": None, "mean": None}
+    return {"max": float(scale * x.max()), "mean": float(scale * x.mean())}
+
+
+def limit_excess(values, bound) -> float:
+    """``max |y_i| / y_max,i − 1`` over every row of ``values`` (last axis: the components
+    of ``bound``): ≤ 0 when every value is within its bound; −1 for no rows or no bound."""
+    if bound is None:
+        return -1.0
+    b = np.asarray(bound, dtype=float)
+    v = np.asarray(values, dtype=float)
+    if b.ndim == 1:
+        v = v.reshape(-1, b.size)
+    if v.size == 0:
+        return -1.0
+    return float(np.max(np.abs(v) / b) - 1.0)
+
+
+def settle_time(t, lin, ang=None, lin_tol: float = 1e-3, ang_tol: float = 1e-2):
+    """``(reach, settle)`` of an error signal: the first time within ``lin_tol`` (m) and
+    ``ang_tol`` (rad), None if never, and the time after which it stays within them to
+    the end of ``t``, None if it is outside at the end."""
+    t = np.asarray(t, dtype=float)
+    out = np.asarray(lin) > lin_tol
+    if ang is not None:
+        out = out | (np.asarray(ang) > ang_tol)
+    inside = np.flatnonzero(~out)
+    reach = float(t[inside[0]]) if inside.size else None
+    if out[-1]:
+        return reach, None
+    bad = np.flatnonzero(out)
+    return reach, float(t[0]) if bad.size == 0 else float(t[bad[-1] + 1])
+
+
+def horizon_arrays(log) -> dict:
+    """The solved horizons of a run as arrays: their times and (n, h, 6) twists,
+    accelerations and jerks."""
+    ok = [(t, hz) for t, hz in log.horizons if hz.ok]
+    if not ok:
+        empty = np.zeros((0, 1, 6))
+        return {"t": np.zeros(0), "twists": empty, "acc": empty, "jerks": empty}
+    return {
+        "t": np.array([t for t, _ in ok]),
+        "twists": np.array([hz.twists for _, hz in ok]),
+        "acc": np.array([hz.accelerations for _, hz in ok]),
+        "jerks": np.array([hz.jerks for _, hz in ok]),
+    }
+
+
+def mpc_failures(log) -> int:
+    """The MPC's failed solves over a run (its status's running count)."""
+    from drake_lmpc.mpc import STATUS_FIELDS
+
+    return int(log.mpc_status[-1, STATUS_FIELDS.index("total_failures")])
