@@ -365,9 +365,11 @@ def _so3_log_v(R) -> np.ndarray:
     return out
 
 
-def so3_log(R) -> np.ndarray:
-    """``log(R)^∨`` with ‖φ‖ ∈ [0, π]; exact as θ → 0 and as θ → π."""
-    return _so3_log(as_rotation(R))
+def so3_log(R, checked: bool = True) -> np.ndarray:
+    """``log(R)^∨`` with ‖φ‖ ∈ [0, π]; exact as θ → 0 and as θ → π. ``checked=False``
+    skips :func:`as_rotation`'s check and clean-up, for products of rotations that were
+    checked where they entered (a run's recorded poses)."""
+    return _so3_log(as_rotation(R) if checked else np.asarray(R, dtype=float))
 
 
 def so3_left_jacobian(phi) -> np.ndarray:

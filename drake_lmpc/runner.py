@@ -280,9 +280,9 @@ def _moving_target_diagram(s, options):
 
 def _velocity_modulation_diagram(s, options):
     from drake_lmpc.mpc import MpcConfig
-    from drake_lmpc.scenarios.velocity_modulation import _build, _modulation
+    from drake_lmpc.scenarios.velocity_modulation import build_for, human_modulation
 
-    return _build(options.get("cascade") or "ch4", _modulation(s, MpcConfig().v_max))[1]
+    return build_for(options.get("cascade") or "ch4", human_modulation(s, MpcConfig().v_max))[1]
 
 
 def _joint_bounds_config(s, options):
@@ -300,6 +300,19 @@ def _joint_bounds_config(s, options):
 
 
 def _capacity_config(s, options):
+    from drake_lmpc.diagram import CascadeConfig
+    from drake_lmpc.presets import chapter5_mpc
+    from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
+
+    sources = (TwistCapacity(), AccelerationCapacity())
+    if s.nonkernel_limit:  # as the run builds it (joint_velocity_modulation.run_variant)
+        sources += (NonKernelTwistLimit(),)
+    return CascadeConfig(mpc=chapter5_mpc(), workspace_sources=sources)
+
+
+def _polytopes_config(s, options):
+    """No diagram runs (one horizon is solved): the ch. 5 cascade whose analyzer would
+    supply such polytopes, for ``drake-lmpc graph``."""
     from drake_lmpc.diagram import CascadeConfig
     from drake_lmpc.presets import chapter5_mpc
     from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
@@ -412,7 +425,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "§5.3.5, Figs 5.5-5.7",
             "drake_lmpc.scenarios.position_mpc_polytopes:PositionPolytopesScenario",
             _run_polytopes,
-            _ch4(_capacity_config),
+            _ch4(_polytopes_config),
             lambda s, d: 0.0,
             entry="drake_lmpc.scenarios.position_mpc_polytopes:run_position_mpc_polytopes",
         ),

@@ -29,7 +29,7 @@ from . import lie
 from .mpc import STATUS_FIELDS
 from .robot import FRANKA_LIMITS, NQ, FrankaLimits
 
-__all__ = ["RunLog", "RunSummary", "note_simulated", "prepare_run", "simulate",
+__all__ = ["RunLog", "RunSummary", "note_simulated", "pose_distance", "prepare_run", "simulate",
            "simulated_diagrams"]  # fmt: skip
 
 # the diagrams simulated inside a ``simulated_diagrams()`` block (None: nobody asks)
@@ -89,11 +89,11 @@ class RunLog:
 
     def tracking_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Linear (m) and angular (rad) distance of the end effector to the MPC's plan."""
-        return _pose_distance(self.X, self.X_des)
+        return pose_distance(self.X, self.X_des)
 
     def target_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Linear (m) and angular (rad) distance of the end effector to the target."""
-        return _pose_distance(self.X, self.X_target)
+        return pose_distance(self.X, self.X_target)
 
 
 def prepare_run(out_dir, duration: float | None, full_s: float) -> tuple[Path, float]:
@@ -110,7 +110,7 @@ def prepare_run(out_dir, duration: float | None, full_s: float) -> tuple[Path, f
     return out, total
 
 
-def _pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def pose_distance(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Row by row, the linear (m) and angular (rad) distance between the poses of ``A`` and
     ``B``; NaN in a row where either is not a pose (a refused target was recorded)."""
     lin = np.linalg.norm(A[:, :3, 3] - B[:, :3, 3], axis=1)

@@ -363,3 +363,15 @@ def test_batched_exp_matches_one_by_one(xis):
     batch = lie.se3_exp_batch(xis)
     for xi, X in zip(xis, batch, strict=True):
         np.testing.assert_allclose(X, lie.se3_exp(xi), atol=1e-12)
+
+
+def test_so3_log_unchecked_is_the_checked_log_without_the_check():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        phi = rng.normal(size=3)
+        phi *= min(1.0, 3.0 / np.linalg.norm(phi))
+        R = lie.so3_exp(phi)
+        np.testing.assert_array_equal(lie.so3_log(R, checked=False), lie.so3_log(R))
+    with pytest.raises(ValueError):
+        lie.so3_log(2.0 * np.eye(3))  # checked: not a rotation
+    assert np.isfinite(lie.so3_log(2.0 * np.eye(3), checked=False)).all()  # the caller's word

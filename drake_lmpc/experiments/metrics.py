@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from drake_lmpc import lie
+
 __all__ = ["VIOLATION_TOL", "horizon_arrays", "limit_excess", "mpc_failures", "settle_time",
-           "stats"]  # fmt: skip
+           "stats", "target_error_components"]  # fmt: skip
 
 VIOLATION_TOL = 1e-6  # a planned value over its bound by less than this is round-off
 
@@ -68,3 +70,13 @@ def mpc_failures(log) -> int:
     from drake_lmpc.mpc import STATUS_FIELDS
 
     return int(log.mpc_status[-1, STATUS_FIELDS.index("total_failures")])
+
+
+def target_error_components(log) -> tuple[np.ndarray, np.ndarray]:
+    """``p_t − p`` (world, m) and ``log(Rᵀ R_t)`` (body, rad) at each recorded step."""
+    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
+    ang = np.array(
+        [lie.so3_log(X[:3, :3].T @ Xt[:3, :3], checked=False)
+         for X, Xt in zip(log.X, log.X_target, strict=True)]  # fmt: skip
+    )
+    return lin, ang

@@ -42,10 +42,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_lmpc import lie
 from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.figures import figure
-from drake_lmpc.experiments.metrics import mpc_failures
+from drake_lmpc.experiments.metrics import mpc_failures, target_error_components
 from drake_lmpc.experiments.poses import pose
 from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.runs import prepare_run
@@ -421,10 +420,7 @@ def _plot_back_and_forth(path: Path, log, s, R_q, el, ea, L) -> None:
         fontsize=10,
         loc="left",
     )
-    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
-    ang = np.array(
-        [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
-    )
+    lin, ang = target_error_components(log)
     for k, c in enumerate(("tab:red", "tab:green", "tab:blue")):
         ax[2, 0].plot(t, 1e3 * lin[:, k], color=c, lw=1.0, label="xyz"[k])
         ax[3, 0].plot(t, ang[:, k], color=c, lw=1.0, label="xyz"[k])

@@ -74,6 +74,7 @@ from drake_lmpc.experiments.metrics import (
     limit_excess,
     settle_time,
     stats,
+    target_error_components,
 )
 from drake_lmpc.experiments.poses import pose, smootherstep
 from drake_lmpc.experiments.records import mpc_record, vector
@@ -325,7 +326,7 @@ class BrickTrajectory:
     def _slow_pose(self, sigma: float) -> np.ndarray:
         X0 = self.X_slow_start
         p = X0[:3, 3] + sigma * self._slow_d + math.sin(math.pi * sigma) * self._slow_b
-        return pose(p, lie._so3_exp(sigma * self._slow_psi) @ X0[:3, :3])
+        return pose(p, lie.so3_exp(sigma * self._slow_psi) @ X0[:3, :3])
 
     def pose(self, t: float) -> np.ndarray:
         s = self.scenario
@@ -339,7 +340,7 @@ class BrickTrajectory:
             return self._slow_pose(smootherstep((t - p2.start_s - a) / (b - a)))
         dp, phi = self._op.offset(t - p3.start_s)
         X0 = self.X_slow_end
-        return pose(X0[:3, 3] + dp, lie._so3_exp(phi) @ X0[:3, :3])
+        return pose(X0[:3, 3] + dp, lie.so3_exp(phi) @ X0[:3, :3])
 
     def __call__(self, t: float):
         return self._rigid(self.pose(t))
@@ -479,7 +480,8 @@ class OperatorGrip:
             self._grab = X.copy()
         R, Rg = X[:3, :3], self._grab[:3, :3]
         f = -s.grip_stiffness * (X[:3, 3] - self._grab[:3, 3]) - s.grip_damping * (R @ v[:3])
-        tau = -s.grip_rot_stiffness * (Rg @ lie._so3_log(Rg.T @ R)) - s.grip_rot_damping * (
+        R_err = lie.so3_log(Rg.T @ R, checked=False)
+        tau = -s.grip_rot_stiffness * (Rg @ R_err) - s.grip_rot_damping * (
             R @ v[3:]
         )
         f = e * _saturate(f, s.grip_max_force)
@@ -744,15 +746,6 @@ def run_moving_target(
 _XYZ = ("tab:red", "tab:green", "tab:blue")  # x, y, z as in Fig 4.5
 
 
-def _target_error_components(log) -> tuple[np.ndarray, np.ndarray]:
-    """``p_t − p`` (world, m) and ``log(Rᵀ R_t)`` (body, rad) at each step."""
-    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
-    ang = np.array(
-        [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
-    )
-    return lin, ang
-
-
 def _plot(path: Path, log, phases, window, c, only: Phase | None, seed: int) -> None:
     t = log.t
     m = np.ones(t.shape, dtype=bool) if only is None else (t >= only.start_s) & (t < only.end_s)
@@ -765,7 +758,7 @@ def _plot(path: Path, log, phases, window, c, only: Phase | None, seed: int) -> 
         if only is None
         else (hz["t"] >= only.start_s) & (hz["t"] < only.end_s)
     )
-    lin_e, ang_e = _target_error_components(log)
+    lin_e, ang_e = target_error_components(log)
     tl, ta = log.tracking_error()
     el, ea = log.target_error()
     jerk_steps = np.diff(log.a_des, axis=0) / np.diff(t)[:, None]

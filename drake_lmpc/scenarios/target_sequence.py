@@ -20,8 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_lmpc import lie
-
 __all__ = ["Request", "plot_requests", "request_metrics"]
 
 
@@ -38,13 +36,13 @@ class Request:
         """Position (m) and orientation (rad) errors of ``log``'s samples ``m`` to this
         request's pose. The logged target input lags a request by one input period, so
         the request's own pose is used when it is known."""
-        from drake_lmpc.runs import _pose_distance
+        from drake_lmpc.runs import pose_distance
 
         if self.pose is None:
             el, ea = log.target_error()
             return el[m], ea[m]
         X = np.asarray(self.pose, dtype=float)
-        return _pose_distance(log.X[m], np.broadcast_to(X, (int(m.sum()), 4, 4)))
+        return pose_distance(log.X[m], np.broadcast_to(X, (int(m.sum()), 4, 4)))
 
 
 def request_metrics(log, requests, v_max, reach_tol_m: float, reach_tol_rad: float) -> list:
@@ -100,12 +98,10 @@ def plot_requests(path: Path, log, requests, v_max, title: str) -> None:
     """Target error (a: position, b: orientation) and body twist (c: linear, d: angular,
     the MPC's box shaded, planned twist dotted), request times dashed."""
     from drake_lmpc.experiments.figures import figure
+    from drake_lmpc.experiments.metrics import target_error_components
 
     t = log.t
-    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
-    ang = np.array(
-        [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
-    )
+    lin, ang = target_error_components(log)
     el, ea = log.target_error()
     v_max = np.asarray(v_max, dtype=float)
     fig, ax = figure(4, 1, (10, 11), sharex=True)

@@ -62,7 +62,12 @@ import numpy as np
 from drake_lmpc import lie
 from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.figures import figure
-from drake_lmpc.experiments.metrics import VIOLATION_TOL, horizon_arrays, limit_excess
+from drake_lmpc.experiments.metrics import (
+    VIOLATION_TOL,
+    horizon_arrays,
+    limit_excess,
+    target_error_components,
+)
 from drake_lmpc.experiments.poses import pose, smootherstep
 
 __all__ = [
@@ -70,6 +75,8 @@ __all__ = [
     "ApproachingHuman",
     "TargetCycle",
     "VelocityModulationScenario",
+    "build_for",
+    "human_modulation",
     "human_distance",
     "run_velocity_modulation",
 ]
@@ -222,7 +229,8 @@ class ApproachingHuman:
         return p + self._s.distance(t) * self._u
 
 
-def _modulation(s: VelocityModulationScenario, v_max):
+def human_modulation(s: VelocityModulationScenario, v_max):
+    """The scenario's (3.52) source: d_m, d_M, V_m and V_M (the thesis's or the MPC's box)."""
     from drake_lmpc.workspace.human import HumanVelocityModulation
 
     if s.v_max_source == "thesis":
@@ -233,7 +241,8 @@ def _modulation(s: VelocityModulationScenario, v_max):
     return HumanVelocityModulation(d_m=s.d_m, d_M=s.d_M, V_m=s.V_m, V_M=V_M)
 
 
-def _build(cascade: str, modulation, meshcat=None):
+def build_for(cascade: str, modulation, meshcat=None):
+    """``(config, diagram)`` of the ``"ch4"`` or ``"ch3"`` cascade with ``modulation``."""
     from drake_lmpc.diagram import (
         CascadeConfig,
         VelocityCascadeConfig,
@@ -434,8 +443,8 @@ def run_velocity_modulation(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
-    modulation = _modulation(s, MpcConfig().v_max)
-    cfg, diagram = _build(cascade, modulation, meshcat)
+    modulation = human_modulation(s, MpcConfig().v_max)
+    cfg, diagram = build_for(cascade, modulation, meshcat)
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     targets = TargetCycle(X_home, s)
     sim = Simulator(diagram)
@@ -498,10 +507,7 @@ _XYZ = ("tab:red", "tab:green", "tab:blue")
 
 def _plot(path: Path, log, arrays: dict, s: VelocityModulationScenario, cascade: str) -> None:
     t = log.t
-    lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
-    ang = np.array(
-        [lie._so3_log(X[:3, :3].T @ Xt[:3, :3]) for X, Xt in zip(log.X, log.X_target, strict=True)]
-    )
+    lin, ang = target_error_components(log)
     b = arrays["bound_now"]
     fig, ax = figure(3, 2, (13, 10), sharex=True)
     for k in range(3):

@@ -249,7 +249,7 @@ def simulate_velocity_mpc(
             else:
                 failures += 1
         v_applied = np.zeros(6) if hz is None else np.asarray(hz.sample(i * dt - t_plan)[1])
-        X = X @ lie._se3_exp(dt * v_applied)
+        X = X @ lie.se3_exp(dt * v_applied)
         poses.append(X.copy())
         twists.append(v_applied.copy())
     twists = np.array(twists)
@@ -315,7 +315,7 @@ def simulate_acceleration_mpc(
             else:
                 failures += 1
         a = np.zeros(6) if hz is None else np.asarray(hz.sample(i * dt - t_plan)[2])
-        X = X @ lie._se3_exp(dt * v + 0.5 * dt * dt * a)
+        X = X @ lie.se3_exp(dt * v + 0.5 * dt * dt * a)
         v = v + dt * a
         poses.append(X.copy())
         twists.append(v.copy())
@@ -487,7 +487,7 @@ def run_pose_targets(
         duration = duration_factor * T_ref
         t = DT * np.arange(math.ceil(duration / DT - 1e-9) + 1)
         xi_ref, xid_ref, _ = sample_reference(traj, t)
-        ref_poses = np.array([lie._se3_exp(x) for x in xi_ref])
+        ref_poses = np.array([lie.se3_exp(x) for x in xi_ref])
         r_lin, r_ang = pose_errors(ref_poses, Xt)
         _, ref_settle = settle_time(t, r_lin, r_ang, LIN_TOL, ANG_TOL)
         runs = {}
