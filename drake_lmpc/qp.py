@@ -142,7 +142,9 @@ class DrakeQp:
                 self._options.SetOption(sid, "time_limit", settings.time_limit)
         self._n = n
 
-    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+    def solve(self, H, f, G, lo, hi, guess=None, *, hessian_revision=None, rows_revision=None):
+        """Solve; the revisions (see :class:`DaqpQp`) are not needed: the program takes the
+        matrices every solve."""
         from pydrake.solvers import SolutionResult
 
         t0 = time.perf_counter()
@@ -180,9 +182,13 @@ class DaqpQp:
     needs a few iterations instead of one per active constraint. A failed warm solve is
     retried cold; ``guess=None`` (e.g. after ``reset()``) solves cold.
 
-    A read-only H (the MPC's constant condensed cost) is solved in its Cholesky
-    coordinates: with H = L Lᵀ and u = L⁻ᵀ w the problem is min ½‖w‖² + (L⁻¹f)ᵀw s.t.
-    lo <= (G L⁻ᵀ) w <= hi, DAQP's own least-distance form. DAQP transforms new rows with
+    The caller says what stays the same between solves: ``hessian_revision`` and
+    ``rows_revision`` are numbers that change exactly when H (resp. G) changes (None: not
+    known, compared by value). A matrix given with a revision must not be changed in place
+    while that revision lasts. An H with a revision (the MPC's constant condensed cost) is
+    solved in its Cholesky coordinates, factored once per revision: with H = L Lᵀ and
+    u = L⁻ᵀ w the problem is min ½‖w‖² + (L⁻¹f)ᵀw s.t. lo <= (G L⁻ᵀ) w <= hi, DAQP's own
+    least-distance form. DAQP transforms new rows with
     its H factor by plain loops; G L⁻ᵀ is one BLAS product, so changing rows every tick
     (the analyzer's sets) cost about a third less per solve. The returned u = L⁻ᵀ w.
 
@@ -219,16 +225,17 @@ class DaqpQp:
         self._persistent = hasattr(daqp, "Model")
         self._model = None
         self._H = self._G = None
+        self._H_rev = self._G_rev = None  # the revisions of the H and G the workspace holds
         self._Ri = None  # L⁻ᵀ while the workspace is in H's Cholesky coordinates
         self._W = None  # the rows active at the last solve (+1 upper, −1 lower bound)
 
     # ---- one workspace (daqp.Model)
-    def _setup(self, H, f, G, hi, lo):
+    def _setup(self, H, f, G, hi, lo, H_rev, G_rev):
         import daqp
 
-        if H.flags.writeable:
+        if H_rev is None:
             self._Ri = None
-        elif self._Ri is None or H is not self._H:  # the same constant H keeps its factor
+        elif self._Ri is None or H_rev != self._H_rev:  # one factor per revision of H
             self._Ri = _cholesky_coordinates(H)
         if self._Ri is not None:  # DAQP gets I, L⁻¹f and G L⁻ᵀ
             Hs, f, Gs = np.eye(H.shape[0]), self._Ri.T @ f, G @ self._Ri
@@ -238,34 +245,42 @@ class DaqpQp:
         sense = np.zeros(G.shape[0], dtype=np.intc)
         flag = self._model.setup(Hs, f, Gs, hi, lo, sense)
         flag = flag[0] if isinstance(flag, tuple) else flag
-        self._H = H if not H.flags.writeable else H.copy()
-        self._G = G if not G.flags.writeable else G.copy()
+        self._hold(H, H_rev, G, G_rev)
         return flag >= 0
 
-    def _solve_model(self, H, f, G, hi, lo, warm: bool):
+    def _hold(self, H, H_rev, G, G_rev) -> None:
+        """Keep what the workspace now holds: a matrix with a revision as it is (the caller
+        keeps it unchanged), one without as a copy to compare the next one with."""
+        if H is not None:
+            self._H, self._H_rev = (H if H_rev is not None else H.copy()), H_rev
+        if G is not None:
+            self._G, self._G_rev = (G if G_rev is not None else G.copy()), G_rev
+
+    def _solve_model(self, H, f, G, hi, lo, warm: bool, H_rev, G_rev):
         """``(x, exitflag, working set)`` from the workspace (the set None on failure)."""
         same_shape = self._model is not None and self._G.shape == G.shape
-        # in Cholesky coordinates, a new H needs new coordinates: a fresh setup
-        if self._Ri is not None and same_shape and H is not self._H:
+        # in Cholesky coordinates, another H needs new coordinates: a fresh setup
+        if self._Ri is not None and same_shape and (H_rev is None or H_rev != self._H_rev):
             same_shape = False
         if not (warm and same_shape):
-            if not self._setup(H, f, G, hi, lo):
+            if not self._setup(H, f, G, hi, lo, H_rev, G_rev):
                 self._model = None
                 return None, -5, None
         else:
             mats = {}
+            rows_new = _changed(G, G_rev, self._G, self._G_rev)
             if self._Ri is not None:
                 f = self._Ri.T @ f
-                if _changed(G, self._G):
+                if rows_new:
                     mats["A"] = G @ self._Ri
-                    self._G = G if not G.flags.writeable else G.copy()
             else:
-                if _changed(H, self._H):
+                if _changed(H, H_rev, self._H, self._H_rev):
                     mats["H"] = _writable(H)
-                    self._H = H if not H.flags.writeable else H.copy()
-                if _changed(G, self._G):
+                    self._hold(H, H_rev, None, None)
+                if rows_new:
                     mats["A"] = _writable(G)
-                    self._G = G if not G.flags.writeable else G.copy()
+            if rows_new:
+                self._hold(None, None, G, G_rev)
             flag = self._model.update(f=f, bupper=hi, blower=lo, **mats)
             if flag is not None and flag < 0:
                 self._model = None
@@ -289,8 +304,10 @@ class DaqpQp:
                 self._dual_start = False  # an older daqp: solve cold from now on
         return daqp.solve(*args, sense)
 
-    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+    def solve(self, H, f, G, lo, hi, guess=None, *, hessian_revision=None, rows_revision=None):
+        """Solve (see the class doc for the revisions); returns a :class:`QpResult`."""
         t0 = time.perf_counter()
+        H_rev, G_rev = hessian_revision, rows_revision
         m = G.shape[0]
         H, G, f = _float64(H), _float64(G), _float64(f)
         lo, hi = _clamped(_float64(lo), _float64(hi))  # DAQP takes ±1e20 for "none"
@@ -300,13 +317,14 @@ class DaqpQp:
             if warm and W is not None and W.shape[0] == m:
                 # the last working set is most often still the optimal one: checked by its
                 # KKT conditions in one compiled call, it needs no solver call at all
-                Ri = self._Ri if self._Ri is not None and H is self._H else _NO_FACTOR
+                same_h = H_rev is not None and H_rev == self._H_rev
+                Ri = self._Ri if self._Ri is not None and same_h else _NO_FACTOR
                 ok, x = _verified_optimum(H, Ri, f, G, lo, hi, W, _VERIFY_TOL)
                 if ok:
                     return QpResult(x, True, "ok", time.perf_counter() - t0)
-            x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, warm)
+            x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, warm, H_rev, G_rev)
             if exitflag < 0 and warm:  # never worse than a cold start
-                x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, False)
+                x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, False, H_rev, G_rev)
         else:
             args = (_writable(H), f, _writable(G), hi, lo)
             lam = self._lam if guess is not None and self._lam is not None else None
@@ -459,9 +477,8 @@ def _clamped(lo, hi):
 
 
 def _float64(a) -> np.ndarray:
-    """``a`` as a C-contiguous float64 array: ``a`` itself when it is one already (a new
-    view, as ``np.ascontiguousarray`` can return, would hide that a read-only matrix is
-    the one the workspace holds)."""
+    """``a`` as a C-contiguous float64 array: ``a`` itself when it is one already (no
+    copy of a matrix the workspace may hold by revision)."""
     if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous:
         return a
     return np.ascontiguousarray(a, dtype=np.float64)
@@ -481,14 +498,13 @@ def _writable(a: np.ndarray) -> np.ndarray:
     return a if a.flags.writeable else a.copy()
 
 
-def _changed(new: np.ndarray, old: np.ndarray) -> bool:
-    """Whether a matrix sent to the solver differs from the one it holds. A read-only
-    array is the caller's promise not to change it: the very same one is unchanged, and
-    another one of the same shape (the MPC's stacked rows are only rebuilt when their
-    blocks change) is taken as new without comparing its values."""
-    if not new.flags.writeable and new.shape == old.shape:
-        return new is not old
-    return not equal(new, old)  # compiled: no temporary, stops at the first difference
+def _changed(new: np.ndarray, rev, old: np.ndarray, old_rev) -> bool:
+    """Whether a matrix sent to the solver differs from the one it holds: by revision when
+    both have one (the caller's word), else by value (compiled: no temporary, stops at the
+    first difference)."""
+    if rev is not None and old_rev is not None and new.shape == old.shape:
+        return rev != old_rev
+    return not equal(new, old)
 
 
 def _pattern_csc(M: np.ndarray, mask: np.ndarray):
@@ -550,7 +566,9 @@ class OsqpPersistentQp:
         self._shape = G.shape
         self._H, self._G = H.copy(), G.copy()
 
-    def solve(self, H, f, G, lo, hi, guess=None) -> QpResult:
+    def solve(self, H, f, G, lo, hi, guess=None, *, hessian_revision=None, rows_revision=None):
+        """Solve; new matrix values are found by comparing them with the held ones (the
+        revisions of :class:`DaqpQp` are not used)."""
         t0 = time.perf_counter()
         lo = np.clip(lo, -_INF, _INF)
         hi = np.clip(hi, -_INF, _INF)

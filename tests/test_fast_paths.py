@@ -213,41 +213,37 @@ def test_spd_solve_matches_the_general_solve_and_falls_back():
     np.testing.assert_allclose(N @ N, N, atol=1e-6)
 
 
-def _frozen(a, read_only: bool):
-    a = np.array(a)
-    a.setflags(write=not read_only)
-    return a
-
-
-@pytest.mark.parametrize("read_only", [False, True])
-def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(read_only):
+@pytest.mark.parametrize("revised", [False, True])
+def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(revised):
     """One DAQP workspace across changing f, bounds, H and G (and a shape change) gives
-    the solutions of an independent solver on each problem. Read-only matrices are the
-    caller's constant ones: H is then solved in its Cholesky coordinates and a new H or
-    G object is taken as new."""
+    the solutions of an independent solver on each problem, whether the caller says when
+    H and G change (revisions: H is then solved in its Cholesky coordinates) or not (the
+    matrices are compared by value)."""
     rng = np.random.default_rng(7)
     n = 8
     daqp_qp = DaqpQp(n, SolverSettings("daqp"))
     reference = DrakeQp(n, SolverSettings("clarabel"))
     A = rng.normal(size=(n, n))
-    H = _frozen(A @ A.T + np.eye(n), read_only)
-    G = _frozen(rng.normal(size=(12, n)), read_only)
+    H = A @ A.T + np.eye(n)
+    G = rng.normal(size=(12, n))
+    h_rev = g_rev = 0
     guess = None
     for k in range(12):
         f = 3.0 * rng.normal(size=n)
         hi = 0.5 + rng.random(G.shape[0])
         lo = np.where(rng.random(G.shape[0]) < 0.3, -np.inf, -hi)
         if k == 4:  # new matrix values, same shapes
-            H = _frozen(H + np.diag(rng.random(n)), read_only)
-            G = _frozen(G + 0.1 * rng.normal(size=G.shape), read_only)
+            H, h_rev = H + np.diag(rng.random(n)), h_rev + 1
+            G, g_rev = G + 0.1 * rng.normal(size=G.shape), g_rev + 1
         if k == 6:  # new rows only
-            G = _frozen(G + 0.1 * rng.normal(size=G.shape), read_only)
+            G, g_rev = G + 0.1 * rng.normal(size=G.shape), g_rev + 1
         if k == 8:  # more constraints
-            G = _frozen(np.vstack((G, rng.normal(size=(3, n)))), read_only)
+            G, g_rev = np.vstack((G, rng.normal(size=(3, n)))), g_rev + 1
             hi = np.concatenate((hi, np.ones(3)))
             lo = np.concatenate((lo, -np.ones(3)))
-        r = daqp_qp.solve(H, f, G, lo, hi, guess)
-        assert (daqp_qp._Ri is not None) == read_only
+        revisions = {"hessian_revision": h_rev, "rows_revision": g_rev} if revised else {}
+        r = daqp_qp.solve(H, f, G, lo, hi, guess, **revisions)
+        assert (daqp_qp._Ri is not None) == revised
         ref = reference.solve(H, f, G, lo, hi)
         assert r.success and ref.success, (k, r.status, ref.status)
         np.testing.assert_allclose(r.x, ref.x, atol=1e-5)
@@ -258,6 +254,22 @@ def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(read_only):
     r = daqp_qp.solve(H, f, G, lo, hi, guess)
     assert r.success
     np.testing.assert_allclose(r.x, reference.solve(H, f, G, lo, hi).x, atol=1e-5)
+
+
+def test_a_read_only_matrix_means_nothing_to_daqp():
+    """Only the revisions say that a matrix is constant: a read-only H without one is
+    compared by value and solved as it is, not in Cholesky coordinates."""
+    rng = np.random.default_rng(8)
+    H, f, G, lo, hi = _random_qp(rng, 6, 10)
+    H.setflags(write=False)
+    G.setflags(write=False)
+    qp = DaqpQp(6, SolverSettings("daqp"))
+    r = qp.solve(H, f, G, lo, hi)
+    assert r.success and qp._Ri is None
+    constant = DaqpQp(6, SolverSettings("daqp"))  # the coordinates are chosen at set-up
+    r2 = constant.solve(H, f, G, lo, hi, hessian_revision=1, rows_revision=1)
+    assert r2.success and constant._Ri is not None
+    np.testing.assert_allclose(r2.x, r.x, atol=1e-8)
 
 
 def _random_qp(rng, n, m):
@@ -319,7 +331,6 @@ def test_daqp_skips_the_solver_while_its_working_set_stays_optimal():
     rng = np.random.default_rng(32)
     n, m = 8, 20
     H, f, G, lo, hi = _random_qp(rng, n, m)
-    H.setflags(write=False)  # the MPC's case: a constant cost, in its Cholesky coordinates
     qp = DaqpQp(n, SolverSettings("daqp"))
     ran = []  # the solves that called DAQP (its workspace)
     solve_model = qp._solve_model
@@ -333,9 +344,9 @@ def test_daqp_skips_the_solver_while_its_working_set_stays_optimal():
     for k in range(40):
         f = f + 0.02 * rng.normal(size=n)
         G_k = G + 0.002 * k * np.ones_like(G)
-        G_k.setflags(write=False)
         ran.append(False)
-        r = qp.solve(H, f, G_k, lo, hi, guess)
+        # the MPC's case: a constant cost (in its Cholesky coordinates), new rows each tick
+        r = qp.solve(H, f, G_k, lo, hi, guess, hessian_revision=1, rows_revision=k)
         ref = DaqpQp(n, SolverSettings("daqp")).solve(H.copy(), f, G_k.copy(), lo, hi)
         assert r.success and ref.success
         np.testing.assert_allclose(r.x, ref.x, atol=1e-6)
@@ -343,12 +354,14 @@ def test_daqp_skips_the_solver_while_its_working_set_stays_optimal():
     assert ran[0] and sum(ran) < len(ran)  # the first solve ran DAQP, some did not
 
 
-def test_daqp_reports_a_read_only_cost_that_is_not_convex():
-    """A read-only H without a Cholesky factor has no Cholesky coordinates: DAQP sees H
-    itself and the solve fails as non-convex instead of returning a point."""
-    H = _frozen(np.diag([1.0, -1.0]), True)
-    G = _frozen(np.eye(2), True)
-    r = DaqpQp(2, SolverSettings("daqp")).solve(H, np.zeros(2), G, -np.ones(2), np.ones(2))
+def test_daqp_reports_a_constant_cost_that_is_not_convex():
+    """A constant H (given a revision) without a Cholesky factor has no Cholesky
+    coordinates: DAQP sees H itself and the solve fails as non-convex instead of
+    returning a point."""
+    H, G = np.diag([1.0, -1.0]), np.eye(2)
+    r = DaqpQp(2, SolverSettings("daqp")).solve(
+        H, np.zeros(2), G, -np.ones(2), np.ones(2), hessian_revision=1, rows_revision=1
+    )
     assert not r.success and r.status == "nonconvex"
 
 

@@ -196,13 +196,15 @@ class CondensedMpc:
         if getattr(self._backend, "uses_guess_values", True):
             guess = self._warm_start(elapsed)
         settings = self.config.solver
-        out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale)
+        revisions = {"hessian_revision": qp.hessian_revision, "rows_revision": qp.rows_revision}
+        out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale, revisions)
         if out.status != "ok" and self._fallback is not None:
             if getattr(self._fallback, "uses_guess_values", True):
                 guess = self._warm_start(elapsed)
             second = self._checked(
-                self._fallback, settings.fallback_settings, H, f, G, lo, hi, guess, scale
-            )
+                self._fallback, settings.fallback_settings, H, f, G, lo, hi, guess, scale,
+                revisions,
+            )  # fmt: skip
             second.solve_time += out.solve_time
             if second.status == "ok" or out.U is None:
                 out = second
@@ -210,7 +212,9 @@ class CondensedMpc:
             self._U_prev = out.U.copy()
         return out
 
-    def _checked(self, backend, settings, H, f, G, lo, hi, guess, scale) -> SolveOutcome:
+    def _checked(
+        self, backend, settings, H, f, G, lo, hi, guess, scale, revisions
+    ) -> SolveOutcome:
         """Solve (tightened by the solver's margin) and verify against the true
         constraints: a solution outside them is a failure. The excess is measured in the
         constraint's own units, relative to max(1, |bound|)."""
@@ -219,7 +223,7 @@ class CondensedMpc:
         lo_true, hi_true = lo, hi
         if margin:
             lo, hi = _tightened(lo, hi, margin)
-        result = backend.solve(H, f, G, lo, hi, guess)
+        result = backend.solve(H, f, G, lo, hi, guess, **revisions)
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x

@@ -101,11 +101,13 @@ class CondensedQp:
         self._rate_dt = durations[:-1]
         self.channels = dict(channels)
         self._AB_key = None
-        self._AB_objs = (None, None)
         self.A_hat = self.B_hat = None
         self._H_key = None
-        self._H_args = (None, None)
         self._H = None
+        # revisions for the solver (qp.DaqpQp): each changes exactly when the H that
+        # cost()/integral_cost() return, or the G that stack() returns, is a new matrix
+        self.hessian_revision = 0
+        self.rows_revision = 0
         self._map_cache: dict = {}
         self._box_block = None  # (boxes, key, G, lo, hi, K, scale) of box_rows
         self._no_input = np.zeros(nu)
@@ -116,10 +118,7 @@ class CondensedQp:
     # ---------------------------------------------------------------- dynamics and cost
     def set_dynamics(self, A, B) -> None:
         """One ``(A, B)`` for every step, or sequences of ``h`` matrices each."""
-        if A is self._AB_objs[0] and B is self._AB_objs[1]:
-            return  # the same (immutable) matrices as last time, e.g. the ch. 4 lift
         key = (np.asarray(A).tobytes(), np.asarray(B).tobytes())
-        self._AB_objs = (A, B)
         if key != self._AB_key:
             self.A_hat, self.B_hat = prediction_matrices(A, B, self.h)
             self._AB_key = key
@@ -127,14 +126,14 @@ class CondensedQp:
 
     def cost(self, x0, X_target, P_diag, R_diag) -> tuple[np.ndarray, np.ndarray]:
         """``H, f`` of ½UᵀHU + fᵀU for the weighted target distance (4.39)."""
-        key = (id(P_diag), id(R_diag))  # the caller passes the same arrays while unchanged
-        if key != self._H_key or self._H_args[0] is not P_diag or self._H_args[1] is not R_diag:
-            self._H_args = (P_diag, R_diag)
+        key = ("knots", self._AB_key, P_diag.tobytes(), R_diag.tobytes())
+        if key != self._H_key:
             AtP = self.A_hat.T * P_diag
             self._AtP = AtP
             self._H = 2.0 * (AtP @ self.A_hat + np.diag(R_diag))
-            self._H.setflags(write=False)  # shared with the solver (read-only: unchanged)
+            self._H.setflags(write=False)  # held by the solver for this revision
             self._H_key = key
+            self.hessian_revision += 1
         f = 2.0 * self._AtP @ (self.B_hat @ x0 - X_target)
         return self._H, f
 
@@ -151,21 +150,7 @@ class CondensedQp:
         diagonals (nx,); the terminal term is the knot formulation's P_T.
         """
         h, nx, nu = self.h, self.nx, self.nu
-        args = self._H_args
-        # the very arrays of the last call, dynamics unchanged (set_dynamics clears the key):
-        # no need to compare their values
-        known = (
-            self._H_key is not None
-            and self._H_key[0] == "integral"
-            and len(args) == 3
-            and args[0] is stage
-            and args[1] is terminal
-            and args[2] is R_diag
-        )
-        key = self._H_key
-        if not known:
-            key = ("integral", self._AB_key, stage.tobytes(), terminal.tobytes(), R_diag.tobytes())
-            self._H_args = (stage, terminal, R_diag)
+        key = ("integral", self._AB_key, stage.tobytes(), terminal.tobytes(), R_diag.tobytes())
         if key != self._H_key:
             nodes, weights = quadrature
             q = len(nodes)
@@ -198,8 +183,9 @@ class CondensedQp:
             # Σ_k F_k x_t,k as one product with the stacked targets
             F_t = np.ascontiguousarray(F_t.transpose(1, 0, 2).reshape(h * nu, h * nx))
             self._integral = (F_x, F_t)
-            self._H.setflags(write=False)  # shared with the solver (read-only: unchanged)
+            self._H.setflags(write=False)  # held by the solver for this revision
             self._H_key = key
+            self.hessian_revision += 1
         F_x, F_t = self._integral
         targets = np.asarray(X_target, dtype=float).reshape(h * nx)
         return self._H, _linear_term(F_x, F_t, np.asarray(x0, dtype=float), targets)
@@ -422,9 +408,10 @@ class CondensedQp:
         same = refs is not None and len(refs) == len(Gs)
         if not (same and all(a is b for a, b in zip(refs, Gs, strict=True))):
             G = np.concatenate(Gs)  # every block is (rows, h·nu): no vstack wrapper needed
-            G.setflags(write=False)  # a solver may tell it from the last one by identity
+            G.setflags(write=False)  # held by the solver for this revision
             self._stack = (G, np.concatenate(scales))
             self._stack_refs = Gs
+            self.rows_revision += 1
         return self._stack[0], np.concatenate(los), np.concatenate(his), self._stack[1]
 
 
