@@ -12,16 +12,18 @@ from drake_lmpc.mpc import STATUS_FIELDS, MpcConfig
 from drake_lmpc.runs import RunLog
 from drake_lmpc.scenarios.moving_target import (
     PHASE_NAMES,
-    BrickTrajectory,
     MovingTargetScenario,
-    OperatorGrip,
-    OperatorPush,
     Phase,
-    hold_envelope,
     hold_window_for,
     phase_metrics,
     phases_for,
     run_moving_target,
+)
+from drake_lmpc.scenarios.moving_target_signals import (
+    BrickTrajectory,
+    OperatorGrip,
+    OperatorPush,
+    hold_envelope,
 )
 
 SCENARIO = MovingTargetScenario()

@@ -3,7 +3,9 @@ that writing a figure never touches pyplot's global backend (headless runs, test
 
 from __future__ import annotations
 
-__all__ = ["canvas", "figure"]
+__all__ = ["XYZ_COLORS", "canvas", "figure"]
+
+XYZ_COLORS = ("tab:red", "tab:green", "tab:blue")  # x, y, z, as in the thesis's figures
 
 
 def canvas(size: tuple[float, float]):

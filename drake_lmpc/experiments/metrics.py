@@ -76,7 +76,9 @@ def target_error_components(log) -> tuple[np.ndarray, np.ndarray]:
     """``p_t − p`` (world, m) and ``log(Rᵀ R_t)`` (body, rad) at each recorded step."""
     lin = log.X_target[:, :3, 3] - log.X[:, :3, 3]
     ang = np.array(
-        [lie.so3_log(X[:3, :3].T @ Xt[:3, :3], checked=False)
-         for X, Xt in zip(log.X, log.X_target, strict=True)]  # fmt: skip
+        [
+            lie.so3_log(X[:3, :3].T @ Xt[:3, :3], checked=False)
+            for X, Xt in zip(log.X, log.X_target, strict=True)
+        ]  # fmt: skip
     )
     return lin, ang

@@ -91,13 +91,12 @@ def summary(reqs: list) -> dict:
     }
 
 
-_XYZ = ("tab:red", "tab:green", "tab:blue")
 
 
 def plot_requests(path: Path, log, requests, v_max, title: str) -> None:
     """Target error (a: position, b: orientation) and body twist (c: linear, d: angular,
     the MPC's box shaded, planned twist dotted), request times dashed."""
-    from drake_lmpc.experiments.figures import figure
+    from drake_lmpc.experiments.figures import XYZ_COLORS, figure
     from drake_lmpc.experiments.metrics import target_error_components
 
     t = log.t
@@ -106,11 +105,11 @@ def plot_requests(path: Path, log, requests, v_max, title: str) -> None:
     v_max = np.asarray(v_max, dtype=float)
     fig, ax = figure(4, 1, (10, 11), sharex=True)
     for k in range(3):
-        ax[0, 0].plot(t, 1e3 * lin[:, k], color=_XYZ[k], lw=1.0, label="xyz"[k])
-        ax[1, 0].plot(t, ang[:, k], color=_XYZ[k], lw=1.0, label="xyz"[k])
+        ax[0, 0].plot(t, 1e3 * lin[:, k], color=XYZ_COLORS[k], lw=1.0, label="xyz"[k])
+        ax[1, 0].plot(t, ang[:, k], color=XYZ_COLORS[k], lw=1.0, label="xyz"[k])
         for row, off in ((2, 0), (3, 3)):
-            ax[row, 0].plot(t, log.v[:, off + k], color=_XYZ[k], lw=1.0, label="xyz"[k])
-            ax[row, 0].plot(t, log.v_des[:, off + k], color=_XYZ[k], lw=0.8, ls=":")
+            ax[row, 0].plot(t, log.v[:, off + k], color=XYZ_COLORS[k], lw=1.0, label="xyz"[k])
+            ax[row, 0].plot(t, log.v_des[:, off + k], color=XYZ_COLORS[k], lw=0.8, ls=":")
     ax[0, 0].plot(t, 1e3 * el, color="k", lw=0.8, label="norm")
     ax[1, 0].plot(t, ea, color="k", lw=0.8, label="norm")
     for row, off in ((2, 0), (3, 3)):

@@ -61,7 +61,7 @@ import numpy as np
 
 from drake_lmpc import lie
 from drake_lmpc.config import require_positive
-from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.figures import XYZ_COLORS, figure
 from drake_lmpc.experiments.metrics import (
     VIOLATION_TOL,
     horizon_arrays,
@@ -502,7 +502,6 @@ def run_velocity_modulation(
 
 # --------------------------------------------------------------------------- figure
 
-_XYZ = ("tab:red", "tab:green", "tab:blue")
 
 
 def _plot(path: Path, log, arrays: dict, s: VelocityModulationScenario, cascade: str) -> None:
@@ -511,16 +510,16 @@ def _plot(path: Path, log, arrays: dict, s: VelocityModulationScenario, cascade:
     b = arrays["bound_now"]
     fig, ax = figure(3, 2, (13, 10), sharex=True)
     for k in range(3):
-        ax[0, 0].plot(t, lin[:, k], color=_XYZ[k], lw=1.0, label=f"e {'xyz'[k]}")
-        ax[0, 1].plot(t, ang[:, k], color=_XYZ[k], lw=1.0, label=f"φ {'xyz'[k]}")
+        ax[0, 0].plot(t, lin[:, k], color=XYZ_COLORS[k], lw=1.0, label=f"e {'xyz'[k]}")
+        ax[0, 1].plot(t, ang[:, k], color=XYZ_COLORS[k], lw=1.0, label=f"φ {'xyz'[k]}")
     for col, sl in ((0, slice(0, 3)), (1, slice(3, 6))):
         bb = b[:, sl].max(axis=1)
         ax[1, col].fill_between(t, -bb, bb, color="tab:red", alpha=0.18, lw=0, label="bound")
         for k in range(3):
             j = sl.start + k
             name = ("v", "ω")[col]
-            ax[1, col].plot(t, log.v[:, j], color=_XYZ[k], lw=1.0, label=f"{name} {'xyz'[k]}")
-            ax[1, col].plot(t, log.v_des[:, j], color=_XYZ[k], lw=0.8, ls=":")
+            ax[1, col].plot(t, log.v[:, j], color=XYZ_COLORS[k], lw=1.0, label=f"{name} {'xyz'[k]}")
+            ax[1, col].plot(t, log.v_des[:, j], color=XYZ_COLORS[k], lw=0.8, ls=":")
         ax[2, col].plot(t, arrays["d"], color="k", lw=1.0)
         for dv, lab in ((s.d_m, "d_m"), (s.d_M, "d_M")):
             ax[2, col].axhline(dv, color="tab:red", lw=0.8, ls="--")
