@@ -206,7 +206,13 @@ def _add_study(commands) -> None:
             "horizon_sweep.png."
         ),
     )
-    me2.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    me2.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/study/me2"),
+        metavar="DIR",
+        help="output directory (default: results/study/me2)",
+    )
     me2.add_argument(
         "--horizon-ms",
         type=_positive_int,
@@ -233,7 +239,13 @@ def _add_study(commands) -> None:
             "fig_3_7.png and pose_targets.png."
         ),
     )
-    topt.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    topt.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/study/time-optimality"),
+        metavar="DIR",
+        help="output directory (default: results/study/time-optimality)",
+    )
     topt.add_argument(
         "--distance",
         type=_positive_float,
@@ -267,7 +279,13 @@ def _add_study(commands) -> None:
             "and fig_5_5.png, fig_5_6.png, fig_5_7.png."
         ),
     )
-    poly.add_argument("--out", required=True, type=Path, metavar="DIR", help="output directory")
+    poly.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/study/position-mpc-polytopes"),
+        metavar="DIR",
+        help="output directory (default: results/study/position-mpc-polytopes)",
+    )
     poly.add_argument(
         "--seed",
         type=int,

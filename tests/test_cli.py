@@ -4,6 +4,7 @@ YAML scenario configurations, through the CLI entry point ``main``."""
 import dataclasses
 import json
 import math
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -403,8 +404,10 @@ def test_each_experiment_script_names_its_thesis_figure(name):
     assert f"python diagrams/{name}.py" in doc  # how to run it
 
 
-@pytest.mark.parametrize("name", ["back_and_forth", "velocity_cascade"])
-def test_new_experiment_scripts_run_their_help(name):
+@pytest.mark.parametrize("name", DIAGRAM_SCRIPTS)
+def test_each_experiment_script_is_its_cli_command(name):
+    """``python diagrams/NAME.py`` is ``drake-lmpc run|study …`` (the one registry): its
+    help is the command's, with the command's options."""
     proc = subprocess.run(
         [sys.executable, str(ROOT / "diagrams" / f"{name}.py"), "--help"],
         capture_output=True,
@@ -412,7 +415,19 @@ def test_new_experiment_scripts_run_their_help(name):
         timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
+    assert re.search(r"usage: drake-lmpc (run|study) [a-z0-9-]+ ", proc.stdout), proc.stdout
     assert "--out" in proc.stdout
+
+
+def test_an_experiment_script_runs_like_the_command(tmp_path):
+    out = tmp_path / "script"
+    script = ROOT / "diagrams" / "joint_bounds.py"
+    argv = [sys.executable, str(script), "--duration", "0.3", "--out", str(out)]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["run"]["scenario"] == "joint-bounds"
+    assert metrics["duration_s"] == pytest.approx(0.3)
 
 
 @pytest.mark.parametrize("bad", [0, -1.0, math.inf, math.nan, "2", True, None])
