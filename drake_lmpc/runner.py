@@ -286,28 +286,15 @@ def _velocity_modulation_diagram(s, options):
 
 
 def _joint_bounds_config(s, options):
-    from drake_lmpc.diagram import CascadeConfig
-    from drake_lmpc.presets import chapter4_tsid
-    from drake_lmpc.scenarios.joint_bounds import mid_range_q
-    from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
+    from drake_lmpc.scenarios.joint_bounds import cascade_config
 
-    q0 = mid_range_q()
-    return CascadeConfig(
-        q0=q0,
-        tsid=dataclasses.replace(chapter4_tsid(), q_reg=q0),
-        workspace_sources=(ReachableSet(), TwistCapacity(), AccelerationCapacity()),
-    )
+    return cascade_config(s)
 
 
 def _capacity_config(s, options):
-    from drake_lmpc.diagram import CascadeConfig
-    from drake_lmpc.presets import chapter5_mpc
-    from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
+    from drake_lmpc.scenarios.joint_velocity_modulation import cascade_config
 
-    sources = (TwistCapacity(), AccelerationCapacity())
-    if s.nonkernel_limit:  # as the run builds it (joint_velocity_modulation.run_variant)
-        sources += (NonKernelTwistLimit(),)
-    return CascadeConfig(mpc=chapter5_mpc(), workspace_sources=sources)
+    return cascade_config(s)
 
 
 def _polytopes_config(s, options):

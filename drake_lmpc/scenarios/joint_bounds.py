@@ -50,6 +50,7 @@ from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.runs import prepare_run
 
 __all__ = [
+    "cascade_config",
     "AIMS",
     "JointBoundsScenario",
     "factor_driver",
@@ -243,25 +244,33 @@ def _motionless_metrics(log, X_t) -> dict:
 # --------------------------------------------------------------------------- part (b)
 
 
-def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, meshcat=None):
+def cascade_config(s: JointBoundsScenario):
+    """Part (b)'s cascade: from the mid-range posture (also its posture target), with the
+    reachable set and the twist and acceleration capacities."""
     from dataclasses import replace
 
+    from drake_lmpc.diagram import CascadeConfig
+    from drake_lmpc.presets import chapter4_tsid
+    from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
+
+    q0 = mid_range_q()
+    sources = (ReachableSet(), TwistCapacity(), AccelerationCapacity())
+    return CascadeConfig(q0=q0, tsid=replace(chapter4_tsid(), q_reg=q0), workspace_sources=sources)
+
+
+def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, meshcat=None):
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
 
-    from drake_lmpc.diagram import CascadeConfig, build_cascade
-    from drake_lmpc.presets import chapter4_tsid
+    from drake_lmpc.diagram import build_cascade
     from drake_lmpc.robot import PandaKinematics
     from drake_lmpc.runs import simulate
-    from drake_lmpc.workspace import AccelerationCapacity, ReachableSet, TwistCapacity
 
     kin = PandaKinematics()
     poses = {k: kin.ee_pose(np.array(q)).GetAsMatrix4() for k, q in (("A", s.q_A), ("B", s.q_B))}
     seq = [*s.stage1_targets, *s.stage2_targets]
     rigid = {k: RigidTransform(X) for k, X in poses.items()}
-    q0 = mid_range_q()
-    sources = (ReachableSet(), TwistCapacity(), AccelerationCapacity())
-    cfg = CascadeConfig(q0=q0, tsid=replace(chapter4_tsid(), q_reg=q0), workspace_sources=sources)
+    cfg = cascade_config(s)
     diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 

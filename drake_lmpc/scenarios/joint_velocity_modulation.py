@@ -53,6 +53,7 @@ from drake_lmpc.scenarios.back_and_forth import poses
 from drake_lmpc.scenarios.joint_bounds import factor_driver
 
 __all__ = [
+    "cascade_config",
     "AIM_MARGIN",
     "VARIANTS",
     "JointVelocityModulationScenario",
@@ -136,6 +137,18 @@ def _moving_target(s: JointVelocityModulationScenario, X_home: np.ndarray):
     return pose
 
 
+def cascade_config(s: JointVelocityModulationScenario, mpc=None):
+    """Every variant's cascade: Table 5.3's MPC (or ``mpc``) with the twist and
+    acceleration capacities, and the non-kernel twist limit if the scenario has it."""
+    from drake_lmpc.diagram import CascadeConfig
+    from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
+
+    sources = (TwistCapacity(), AccelerationCapacity())
+    if s.nonkernel_limit:
+        sources += (NonKernelTwistLimit(),)
+    return CascadeConfig(mpc=mpc if mpc is not None else chapter5_mpc(), workspace_sources=sources)
+
+
 def run_variant(
     s: JointVelocityModulationScenario,
     variant: str,
@@ -148,18 +161,11 @@ def run_variant(
     from pydrake.math import RigidTransform
     from pydrake.systems.analysis import Simulator
 
-    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.diagram import build_cascade
     from drake_lmpc.runs import simulate
-    from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
 
     A, B = (RigidTransform(X) for X in poses(s, variant))
-    sources = (TwistCapacity(), AccelerationCapacity())
-    if s.nonkernel_limit:
-        sources += (NonKernelTwistLimit(),)
-    cfg = CascadeConfig(
-        mpc=mpc if mpc is not None else chapter5_mpc(),
-        workspace_sources=sources,
-    )
+    cfg = cascade_config(s, mpc)
     diagram = build_cascade(cfg, meshcat=meshcat)
     sim = Simulator(diagram)
 
