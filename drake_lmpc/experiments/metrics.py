@@ -8,7 +8,7 @@ import numpy as np
 from drake_lmpc import lie
 
 __all__ = ["VIOLATION_TOL", "horizon_arrays", "limit_excess", "mpc_failures", "settle_time",
-           "stats", "target_error_components"]  # fmt: skip
+           "judge", "stats", "target_error_components"]  # fmt: skip
 
 VIOLATION_TOL = 1e-6  # a planned value over its bound by less than this is round-off
 
@@ -82,3 +82,16 @@ def target_error_components(log) -> tuple[np.ndarray, np.ndarray]:
         ]  # fmt: skip
     )
     return lin, ang
+
+
+def judge(values: dict, aims: dict, slack: dict | None = None) -> dict:
+    """Each value against its aim (an upper bound, loosened by ``slack[name]``, e.g. the
+    MPC's acceptance tolerance): ``{name: {"value", "aim", "met"}, "all_met"}``; a value
+    that was not measured (None) counts as met."""
+    slack = slack or {}
+    out = {}
+    for k, v in values.items():
+        met = True if v is None else bool(v <= aims[k] + slack.get(k, 0.0))
+        out[k] = {"value": v, "aim": aims[k], "met": met}
+    out["all_met"] = all(e["met"] for e in out.values())
+    return out

@@ -73,6 +73,7 @@ from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.metrics import (
     VIOLATION_TOL,
     horizon_arrays,
+    judge,
     limit_excess,
     settle_time,
     stats,
@@ -404,13 +405,7 @@ def _aims(phases: list[dict], outside: dict) -> dict:
         values["static_final_target_error_mm"] = static["final_target_error_mm"]
         values["static_final_target_error_rad"] = static["final_target_error_rad"]
     # a planned excess within the MPC's acceptance tolerance is no violation
-    slack = {"planned_limit_violation": VIOLATION_TOL}
-    out = {
-        k: {"value": v, "aim": AIMS[k], "met": bool(v <= AIMS[k] + slack.get(k, 0.0))}
-        for k, v in values.items()
-    }
-    out["all_met"] = all(e["met"] for e in out.values())
-    return out
+    return judge(values, AIMS, {"planned_limit_violation": VIOLATION_TOL})
 
 
 # --------------------------------------------------------------------------- the run

@@ -65,6 +65,7 @@ from drake_lmpc.experiments.figures import XYZ_COLORS, figure
 from drake_lmpc.experiments.metrics import (
     VIOLATION_TOL,
     horizon_arrays,
+    judge,
     limit_excess,
     target_error_components,
 )
@@ -393,12 +394,7 @@ def _aims(vm: dict) -> dict:
         "planned_acceleration_violation": VIOLATION_TOL,
         "planned_jerk_violation": VIOLATION_TOL,
     }
-    out = {}
-    for k, v in values.items():
-        met = True if v is None else bool(v <= AIMS[k] + slack.get(k, 0.0))
-        out[k] = {"value": v, "aim": AIMS[k], "met": met}
-    out["all_met"] = all(e["met"] for e in out.values())
-    return out
+    return judge(values, AIMS, slack)
 
 
 # --------------------------------------------------------------------------- the run
