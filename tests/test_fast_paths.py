@@ -880,3 +880,60 @@ def test_box_rows_are_the_rows_of_each_box_stacked():
             assert np.isinf(got[1]).sum() == 0 and np.isposinf(got[2]).sum() == qp.h
     G, lo, hi, scale = qp.box_rows(ConstraintSet(), np.zeros(qp.nx))
     assert G.shape == (0, qp.h * qp.nu) and lo.shape == hi.shape == scale.shape == (0,)
+
+
+def test_compiled_3_52_bound_matches_its_numpy_twin():
+    from drake_lmpc.workspace.human import modulated_velocity_bound, velocity_bound_3_52
+
+    rng = np.random.default_rng(41)
+    d = np.concatenate((rng.uniform(-0.5, 2.5, 400), [0.2, 1.0, np.nan, np.inf]))
+    V_m = rng.uniform(0.0, 0.05, (d.size, 6))
+    V_M = rng.uniform(0.1, 1.5, (d.size, 6))
+    got = modulated_velocity_bound(d[:, None], 0.2, 1.0, V_m, V_M)
+    want = velocity_bound_3_52(d[:, None], 0.2, 1.0, V_m, V_M)
+    np.testing.assert_array_equal(got, want)  # the same arithmetic, NaN where d is NaN
+    assert np.isnan(got[-2]).all() and (got[-1] == V_M[-1]).all()
+
+
+@pytest.mark.parametrize("box", [0, 1, 2])
+@pytest.mark.parametrize("steps", [0, 4])
+def test_compiled_binding_mask_matches_its_numpy_twin(box, steps):
+    from drake_lmpc.mpc.condensed import _binding_mask, binding_mask
+
+    rng = np.random.default_rng(43 + 3 * box + steps)
+    for _ in range(20):
+        m, n = int(rng.integers(3, 30)), int(rng.integers(2, 8))
+        C = rng.normal(size=(m, n)) * (rng.random((m, n)) < 0.7)  # some zero coefficients
+        d = rng.uniform(-0.5, 3.0, m)
+        d[rng.random(m) < 0.1] = np.inf  # rows without a finite bound
+        u = rng.uniform(0.1, 1.0, n)
+        lo = -u if box == 1 else -rng.uniform(0.1, 1.0, n)
+        if box == 2:
+            u[0], lo[-1] = np.inf, -np.inf  # an open side, met by zero coefficients too
+        W = rng.uniform(0.0, 1.0, (steps, n))
+        keep, count = _binding_mask(C, d, u, lo, box, W)
+        keep_np, count_np = binding_mask(C, d, u, lo, box, W)
+        np.testing.assert_array_equal(keep, keep_np)
+        assert count == count_np
+
+
+def test_compiled_linear_algebra_matches_numpy():
+    from drake_lmpc.linalg import cholesky, gram, lower_inverse, spd_inverse
+    from drake_lmpc.workspace.polytopes import _determinant
+
+    rng = np.random.default_rng(47)
+    for n in (1, 3, 7, 12):
+        A = rng.normal(size=(n, n + 2))
+        S = A @ A.T + 0.1 * np.eye(n)
+        np.testing.assert_allclose(gram(A), A @ A.T, rtol=1e-12, atol=1e-12)
+        ok, L = cholesky(S)
+        assert ok
+        np.testing.assert_allclose(L, np.linalg.cholesky(S), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(lower_inverse(L), np.linalg.inv(L), rtol=1e-9, atol=1e-10)
+        ok, Si = spd_inverse(S)
+        assert ok
+        np.testing.assert_allclose(Si, np.linalg.inv(S), rtol=1e-8, atol=1e-10)
+        M = rng.normal(size=(n, n))
+        assert _determinant(M.copy()) == pytest.approx(np.linalg.det(M), rel=1e-9, abs=1e-12)
+    not_pd = np.diag([1.0, -1.0, 2.0])
+    assert not cholesky(not_pd)[0] and not spd_inverse(not_pd)[0]

@@ -505,6 +505,28 @@ def reach_arguments(bounds, W):
     return u, lo, box, _NO_ENCLOSURE if W is None else W
 
 
+def binding_mask(C, d, u, lo, box: int, W):
+    """The pruning rule of :func:`_binding` in numpy products: row i of ``C y <= d`` can
+    bind only where its support over the box, ``Σ_j |C_ij| u_j`` (``box`` 1, symmetric) or
+    ``Σ_j max(C_ij u_j, C_ij l_j)`` (2; a zero coefficient counts 0), and over step k's
+    enclosure, ``Σ_j W_kj |C_ij|``, exceed ``d_i`` (less 1e-12 relative); ``box`` 0: no
+    box. The readable twin of the compiled :func:`_binding_mask` (the tests compare them)."""
+    C, d = np.asarray(C, dtype=float), np.asarray(d, dtype=float)
+    with np.errstate(invalid="ignore"):  # inf − inf: a row without a finite bound
+        slack = d - 1e-12 * np.maximum(1.0, np.abs(d))
+        if box == 0:
+            by_box = np.ones(C.shape[0], dtype=bool)
+        elif box == 1:
+            by_box = np.abs(C) @ u > slack
+        else:
+            support = np.where(C != 0.0, np.maximum(C * u, C * lo), 0.0)
+            by_box = support.sum(axis=1) > slack
+        keep = by_box[None, :]
+        if W.shape[0]:
+            keep = keep & (W @ np.abs(C).T > slack[None, :])
+    return keep, int(keep.sum())
+
+
 @njit(cache=True)
 def _binding_mask(C, d, u, lo, box, W):
     """The mask of :func:`_binding`, (n_steps or 1, rows), and how many it marks.

@@ -35,7 +35,8 @@ from ..checks import check_fields
 from ..mpc.constraints import ConstraintSet, Polyhedron
 from .base import Measurement
 
-__all__ = ["HumanVelocityModulation", "modulated_velocity_bound", "nearest_human_distance"]
+__all__ = ["HumanVelocityModulation", "modulated_velocity_bound", "nearest_human_distance",
+           "velocity_bound_3_52"]  # fmt: skip
 
 
 def modulated_velocity_bound(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
@@ -45,6 +46,17 @@ def modulated_velocity_bound(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
     d, V_m, V_M = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (d, V_m, V_M)))
     out = _bounds(d.ravel(), V_m.ravel(), V_M.ravel(), float(d_m), float(d_M))
     return out.reshape(d.shape)
+
+
+def velocity_bound_3_52(d, d_m: float, d_M: float, V_m, V_M) -> np.ndarray:
+    """(3.52) in numpy products: V_m within d_m, V_M beyond d_M, the ramp
+    ``(d − d_m)/(d_M − d_m) · V_M`` floored at V_m between; a NaN distance gives NaN. The
+    readable twin of the compiled :func:`_bound` that :func:`modulated_velocity_bound`
+    calls (the tests compare the two)."""
+    d, V_m, V_M = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (d, V_m, V_M)))
+    ramp = np.maximum(V_m, (d - d_m) / (d_M - d_m) * V_M)
+    out = np.where(d <= d_m, V_m, np.where(d >= d_M, V_M, ramp))
+    return np.where(np.isnan(d), np.nan, out)
 
 
 @njit(cache=True)
