@@ -443,7 +443,7 @@ def _add_run(commands) -> None:
             name,
             help=f"{spec.summary} ({spec.figure})",
             description=f"{spec.summary} ({spec.figure}). Configure it with --config FILE: a "
-            f"YAML mapping of {spec.dataclass.rpartition(':')[2]} fields.",
+            f"YAML mapping of {spec.dataclass} fields.",
         )
         sub.add_argument(
             "--out",

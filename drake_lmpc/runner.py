@@ -1,9 +1,10 @@
 """One place for what every ``drake-lmpc run`` does around a scenario.
 
-:data:`SCENARIOS` names each runnable scenario, its one-line summary, the thesis figure
-it reproduces, its scenario dataclass (what a YAML configuration file fills in, see
-:mod:`drake_lmpc.config`), the function that runs it and the function that builds its
-diagram. :func:`run_scenario` then does the per-run plumbing:
+:data:`SCENARIOS` is the registry, one line a scenario: its name, one-line summary and
+thesis figure, and the module that provides it (its dataclass, what a YAML configuration
+file fills in, see :mod:`drake_lmpc.config`, and the functions of
+:mod:`drake_lmpc.experiments.protocol`). Adding a scenario is one module and one line
+here. :func:`run_scenario` then does the per-run plumbing:
 
 1. the output directory: checked before the run and filled only when the run is complete
    (:func:`drake_lmpc.results.staged_output`);
@@ -36,7 +37,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .results import staged_output
@@ -58,189 +59,48 @@ PROGRESS_MIN_S = 2.0  # wall seconds after which a run's progress bar starts dra
 GRAPH_FORMATS = ("dot", "svg", "png")
 
 
-def _resolve(ref: str):
-    module, _, name = ref.partition(":")
-    return getattr(importlib.import_module(module), name)
+def _lazy(module: str, name: str) -> Callable:
+    """``module.name``, imported when first called (``drake-lmpc list`` imports no scenario)."""
+
+    def call(*args, **kwargs):
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+    return call
 
 
 @dataclass(frozen=True)
 class ScenarioSpec:
-    """A runnable scenario: ``run(out, scenario, duration, progress, meshcat, realtime,
-    options) -> metrics`` and ``diagram(scenario, options) -> Diagram``; ``dataclass`` is
-    ``"module:Class"``, resolved on use; ``simulated(scenario, duration)`` the simulated
-    seconds a run takes (for the progress bar); ``variable_length``: tuple fields of the
-    dataclass whose length a configuration file may change."""
+    """One registry line: the scenario's name, summary and thesis figure, its ``module``
+    (which provides :mod:`drake_lmpc.experiments.protocol`), its dataclass's name, the tuple
+    fields a configuration file may resize (``variable_length``) and its own CLI
+    ``options``. ``run``, ``diagram`` and ``simulated`` default to the module's
+    ``run_experiment``, ``experiment_diagram`` and ``simulated_seconds``."""
 
     name: str
     summary: str
     figure: str
+    module: str
     dataclass: str
-    run: Callable
-    diagram: Callable
-    simulated: Callable
     variable_length: tuple = ()
-    options: tuple = field(default=())  # names of scenario-specific CLI options
-    entry: str = ""  # "module:function" that runs the scenario itself, for scripts
+    options: tuple = ()  # names of scenario-specific CLI options
+    entry: str = ""  # the module's own function that runs the scenario, for scripts
+    run: Callable | None = None
+    diagram: Callable | None = None
+    simulated: Callable | None = None
+
+    def __post_init__(self):
+        for attr, name in (("run", "run_experiment"), ("diagram", "experiment_diagram"),
+                           ("simulated", "simulated_seconds")):  # fmt: skip
+            if getattr(self, attr) is None:
+                object.__setattr__(self, attr, _lazy(self.module, name))
 
     @property
     def entry_point(self) -> tuple[str, str]:
-        module, _, function = self.entry.partition(":")
-        return module, function
+        return self.module, self.entry
 
     @property
     def scenario_class(self):
-        return _resolve(self.dataclass)
-
-
-# --------------------------------------------------------------------------- run functions
-
-
-def _cut(full: float, duration: float | None) -> float:
-    return full if duration is None else min(float(duration), full)
-
-
-def _run_moving_target(out, s, duration, progress, meshcat, realtime, options):
-    from drake_lmpc.scenarios.moving_target import run_moving_target
-
-    if options.get("hold"):
-        s = dataclasses.replace(s, hold_model=options["hold"])
-    if duration is not None and duration >= s.duration_s:
-        duration = None
-    return run_moving_target(
-        out,
-        duration=duration,
-        seed=options.get("seed", 0),
-        progress=progress,
-        scenario=s,
-        meshcat=meshcat,
-        station=station_options(options),
-    )
-
-
-def station_options(options: dict):
-    """The run's :class:`~drake_lmpc.diagram.StationOptions` from the CLI's ``station``,
-    ``lcm_url`` and ``driver_sim`` options."""
-    from drake_lmpc.diagram import StationOptions
-
-    kind = options.get("station") or "sim"
-    if kind == "sim":
-        return StationOptions()
-    return StationOptions(
-        kind="lcm", lcm_url=options.get("lcm_url"), driver_sim=bool(options.get("driver_sim"))
-    )
-
-
-def _run_velocity_modulation(out, s, duration, progress, meshcat, realtime, options):
-    from drake_lmpc.scenarios.velocity_modulation import run_velocity_modulation
-
-    return run_velocity_modulation(
-        out,
-        duration=duration,
-        cascade=options.get("cascade") or "ch4",
-        progress=progress,
-        scenario=s,
-        meshcat=meshcat,
-    )
-
-
-def _run_plain(ref: str):
-    def run(out, s, duration, progress, meshcat, realtime, options):
-        return _resolve(ref)(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat)
-
-    return run
-
-
-def _run_interactive(out, s, duration, progress, meshcat, realtime, options):
-    from drake_lmpc.scenarios.interactive import run_session
-
-    return run_session(out, s, duration=duration, meshcat=meshcat, realtime=realtime)
-
-
-def _run_polytopes(out, s, duration, progress, meshcat, realtime, options):
-    from drake_lmpc.scenarios.position_mpc_polytopes import run_position_mpc_polytopes
-
-    if duration is not None:
-        print(
-            "position-mpc-polytopes plans one 4 s horizon; --duration does not apply",
-            file=sys.stderr,
-        )
-    return run_position_mpc_polytopes(out, scenario=s, meshcat=meshcat)
-
-
-# --------------------------------------------------------------------------- diagrams
-
-
-def _ch4(config_fn):
-    def build(s, options):
-        from drake_lmpc.diagram import build_cascade
-
-        return build_cascade(config_fn(s, options))
-
-    return build
-
-
-def _moving_target_diagram(s, options):
-    from drake_lmpc.diagram import CascadeConfig, build_cascade, build_lcm_cascade
-
-    if station_options(options).kind == "lcm":  # drawn on an in-process bus
-        from pydrake.lcm import DrakeLcm
-
-        return build_lcm_cascade(CascadeConfig(), DrakeLcm("memq://"))
-    return build_cascade(CascadeConfig())
-
-
-def _velocity_modulation_diagram(s, options):
-    from drake_lmpc.mpc import MpcConfig
-    from drake_lmpc.scenarios.velocity_modulation import build_for, human_modulation
-
-    return build_for(options.get("cascade") or "ch4", human_modulation(s, MpcConfig().v_max))[1]
-
-
-def _joint_bounds_config(s, options):
-    from drake_lmpc.scenarios.joint_bounds import cascade_config
-
-    return cascade_config(s)
-
-
-def _capacity_config(s, options):
-    from drake_lmpc.scenarios.joint_velocity_modulation import cascade_config
-
-    return cascade_config(s)
-
-
-def _polytopes_config(s, options):
-    """No diagram runs (one horizon is solved): the ch. 5 cascade whose analyzer would
-    supply such polytopes, for ``drake-lmpc graph``."""
-    from drake_lmpc.diagram import CascadeConfig
-    from drake_lmpc.presets import chapter5_mpc
-    from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
-
-    return CascadeConfig(
-        mpc=chapter5_mpc(), workspace_sources=(TwistCapacity(), AccelerationCapacity())
-    )
-
-
-def _back_and_forth_config(s, options):
-    from drake_lmpc.scenarios.back_and_forth import cascade_config
-
-    return cascade_config(s)
-
-
-def _velocity_cascade_diagram(s, options):
-    from drake_lmpc.diagram import build_velocity_cascade
-    from drake_lmpc.scenarios.velocity_cascade import cascade_config
-
-    return build_velocity_cascade(cascade_config(s))
-
-
-def _interactive_diagram(s, options):
-    from drake_lmpc import viz
-    from drake_lmpc.scenarios.interactive import build_session
-
-    return build_session(s, viz.make_meshcat())
-
-
-# --------------------------------------------------------------------------- the registry
+        return getattr(importlib.import_module(self.module), self.dataclass)
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {
@@ -250,93 +110,75 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "moving-target",
             "reach a static, a slowly moving and an operator-held brick (ch. 4 cascade)",
             "§4.4, Fig 4.5",
-            "drake_lmpc.scenarios.moving_target:MovingTargetScenario",
-            _run_moving_target,
-            _moving_target_diagram,
-            lambda s, d: _cut(s.duration_s, d),
+            "drake_lmpc.scenarios.moving_target",
+            "MovingTargetScenario",
             options=("seed", "hold", "station", "lcm_url", "driver_sim"),
-            entry="drake_lmpc.scenarios.moving_target:run_moving_target",
+            entry="run_moving_target",
         ),
         ScenarioSpec(
             "velocity-modulation",
             "four target poses while a human walks up and away; the twist bound follows (3.52)",
             "§3.4, Fig 3.9",
-            "drake_lmpc.scenarios.velocity_modulation:VelocityModulationScenario",
-            _run_velocity_modulation,
-            _velocity_modulation_diagram,
-            lambda s, d: _cut(s.duration_s, d),
-            variable_length=("poses", "V_m", "thesis_V_M"),
-            options=("cascade",),
-            entry="drake_lmpc.scenarios.velocity_modulation:run_velocity_modulation",
+            "drake_lmpc.scenarios.velocity_modulation",
+            "VelocityModulationScenario",
+            ("poses", "V_m", "thesis_V_M"),
+            ("cascade",),
+            "run_velocity_modulation",
         ),
         ScenarioSpec(
             "joint-bounds",
             "motionless planning near the joint limits, back and forth with R_q = 0.6 then 1",
             "§5.4.6, Figs 5.11-5.12",
-            "drake_lmpc.scenarios.joint_bounds:JointBoundsScenario",
-            _run_plain("drake_lmpc.scenarios.joint_bounds:run_joint_bounds"),
-            _ch4(_joint_bounds_config),
-            lambda s, d: _cut(s.duration_s, d),
-            variable_length=("stage1_targets", "stage2_targets"),
-            entry="drake_lmpc.scenarios.joint_bounds:run_joint_bounds",
+            "drake_lmpc.scenarios.joint_bounds",
+            "JointBoundsScenario",
+            ("stage1_targets", "stage2_targets"),
+            entry="run_joint_bounds",
         ),
         ScenarioSpec(
             "joint-velocity-modulation",
             "back and forth with and without re-orientation, and a moving target, while R_qd "
             "steps 1, 0.5, 0.25, 1",
             "§5.4.7, Figs 5.13-5.16",
-            "drake_lmpc.scenarios.joint_velocity_modulation:JointVelocityModulationScenario",
-            _run_plain(
-                "drake_lmpc.scenarios.joint_velocity_modulation:run_joint_velocity_modulation"
-            ),
-            _ch4(_capacity_config),
-            lambda s, d: _cut(s.duration_s, d) * len(s.variants),
-            variable_length=("factors", "variants"),
-            entry="drake_lmpc.scenarios.joint_velocity_modulation:run_joint_velocity_modulation",
+            "drake_lmpc.scenarios.joint_velocity_modulation",
+            "JointVelocityModulationScenario",
+            ("factors", "variants"),
+            entry="run_joint_velocity_modulation",
         ),
         ScenarioSpec(
             "back-and-forth",
             "the ch. 4 cascade back and forth between two poses, with and without "
             "re-orientation: reach times, final errors, peak twist vs bounds",
             "§5.4.7, Fig 5.13",
-            "drake_lmpc.scenarios.back_and_forth:BackAndForthScenario",
-            _run_plain("drake_lmpc.scenarios.back_and_forth:run_back_and_forth"),
-            _ch4(_back_and_forth_config),
-            lambda s, d: _cut(s.duration_s, d) * len(s.variants),
-            variable_length=("variants",),
-            entry="drake_lmpc.scenarios.back_and_forth:run_back_and_forth",
+            "drake_lmpc.scenarios.back_and_forth",
+            "BackAndForthScenario",
+            ("variants",),
+            entry="run_back_and_forth",
         ),
         ScenarioSpec(
             "velocity-cascade",
             "the ch. 3 cascade (velocity MPC at 50 Hz + DiffIK at 1 kHz) reaching a "
             "sequence of targets",
             "§3.4, Figs 3.5-3.6",
-            "drake_lmpc.scenarios.velocity_cascade:VelocityCascadeScenario",
-            _run_plain("drake_lmpc.scenarios.velocity_cascade:run_velocity_cascade"),
-            _velocity_cascade_diagram,
-            lambda s, d: _cut(s.duration_s, d),
-            variable_length=("targets",),
-            entry="drake_lmpc.scenarios.velocity_cascade:run_velocity_cascade",
+            "drake_lmpc.scenarios.velocity_cascade",
+            "VelocityCascadeScenario",
+            ("targets",),
+            entry="run_velocity_cascade",
         ),
         ScenarioSpec(
             "position-mpc-polytopes",
             "one position-MPC horizon under zonotope and polyhedral constraints",
             "§5.3.5, Figs 5.5-5.7",
-            "drake_lmpc.scenarios.position_mpc_polytopes:PositionPolytopesScenario",
-            _run_polytopes,
-            _ch4(_polytopes_config),
-            lambda s, d: 0.0,
-            entry="drake_lmpc.scenarios.position_mpc_polytopes:run_position_mpc_polytopes",
+            "drake_lmpc.scenarios.position_mpc_polytopes",
+            "PositionPolytopesScenario",
+            entry="run_position_mpc_polytopes",
         ),
         ScenarioSpec(
             "interactive",
             "live Meshcat session: sliders for the target, R_q, R_qd, a velocity scale and a human",
             "ch. 4-5 cascade (Figs 5.3-5.4 drawn live)",
-            "drake_lmpc.scenarios.interactive:InteractiveScenario",
-            _run_interactive,
-            _interactive_diagram,
-            lambda s, d: 0.0,  # paced by run_interactive itself
-            entry="drake_lmpc.scenarios.interactive:run_session",
+            "drake_lmpc.scenarios.interactive",
+            "InteractiveScenario",
+            entry="run_session",
         ),
     )
 }

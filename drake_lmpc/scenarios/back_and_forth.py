@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from drake_lmpc.config import require_positive
+from drake_lmpc.experiments.protocol import span
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -204,3 +205,24 @@ def run_back_and_forth(
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_back_and_forth` (no options of its own)."""
+    return run_back_and_forth(
+        out, duration=duration, progress=progress, scenario=s, meshcat=meshcat
+    )
+
+
+def experiment_diagram(s, options):
+    """Every variant's cascade (each variant runs one)."""
+    from drake_lmpc.diagram import build_cascade
+
+    return build_cascade(cascade_config(s))
+
+
+def simulated_seconds(s, duration) -> float:
+    return span(s.duration_s, duration) * len(s.variants)

@@ -120,3 +120,21 @@ def _plot(path: Path, h) -> None:
         a.grid(alpha=0.3)
     fig.suptitle("Interactive session: the sliders' target and factors, and the robot")
     fig.savefig(path, dpi=90)
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_session` (paced by the session itself)."""
+    return run_session(out, s, duration=duration, meshcat=meshcat, realtime=realtime)
+
+
+def experiment_diagram(s, options):
+    from drake_lmpc import viz
+
+    return build_session(s, viz.make_meshcat())
+
+
+def simulated_seconds(s, duration) -> float:
+    return 0.0  # the session paces itself and draws no progress bar

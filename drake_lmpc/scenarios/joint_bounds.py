@@ -46,6 +46,7 @@ from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.figures import figure
 from drake_lmpc.experiments.metrics import mpc_failures, target_error_components
 from drake_lmpc.experiments.poses import pose
+from drake_lmpc.experiments.protocol import span
 from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.runs import prepare_run
 
@@ -450,3 +451,22 @@ def _plot_back_and_forth(path: Path, log, s, R_q, el, ea, L) -> None:
         f"targets every {s.hold_s:g} s: {'→'.join((*s.stage1_targets, *s.stage2_targets))}"
     )
     fig.savefig(path, dpi=90)
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_joint_bounds` (no options of its own)."""
+    return run_joint_bounds(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat)
+
+
+def experiment_diagram(s, options):
+    """Part (b)'s cascade (part (a) runs two more, with and without the reachable set)."""
+    from drake_lmpc.diagram import build_cascade
+
+    return build_cascade(cascade_config(s))
+
+
+def simulated_seconds(s, duration) -> float:
+    return span(s.duration_s, duration)

@@ -78,6 +78,7 @@ from drake_lmpc.experiments.metrics import (
     settle_time,
     stats,
 )
+from drake_lmpc.experiments.protocol import span
 from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.scenarios.moving_target_figures import plot_fig_4_5
 from drake_lmpc.scenarios.moving_target_signals import BrickTrajectory, OperatorGrip, OperatorPush
@@ -510,3 +511,52 @@ def run_moving_target(
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+def station_options(options: dict):
+    """The run's :class:`~drake_lmpc.diagram.StationOptions` from the CLI's ``station``,
+    ``lcm_url`` and ``driver_sim`` options."""
+    from drake_lmpc.diagram import StationOptions
+
+    kind = options.get("station") or "sim"
+    if kind == "sim":
+        return StationOptions()
+    return StationOptions(
+        kind="lcm", lcm_url=options.get("lcm_url"), driver_sim=bool(options.get("driver_sim"))
+    )
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_moving_target` from the CLI's options (``hold``, ``seed``, the station's)."""
+    if options.get("hold"):
+        s = replace(s, hold_model=options["hold"])
+    if duration is not None and duration >= s.duration_s:
+        duration = None
+    return run_moving_target(
+        out,
+        duration=duration,
+        seed=options.get("seed", 0),
+        progress=progress,
+        scenario=s,
+        meshcat=meshcat,
+        station=station_options(options),
+    )
+
+
+def experiment_diagram(s, options):
+    """The cascade a run builds, on the simulated station or, with ``station: lcm``, on the
+    LCM station (drawn on an in-process bus)."""
+    from drake_lmpc.diagram import CascadeConfig, build_cascade, build_lcm_cascade
+
+    if station_options(options).kind == "lcm":
+        from pydrake.lcm import DrakeLcm
+
+        return build_lcm_cascade(CascadeConfig(), DrakeLcm("memq://"))
+    return build_cascade(CascadeConfig())
+
+
+def simulated_seconds(s, duration) -> float:
+    return span(s.duration_s, duration)

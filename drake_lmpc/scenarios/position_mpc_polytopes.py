@@ -71,3 +71,33 @@ def run_position_mpc_polytopes(out_dir, *, scenario=None, meshcat=None) -> dict:
     if meshcat is not None:
         draw_horizons(meshcat, s.seed)
     return metrics
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_position_mpc_polytopes`: one horizon, so ``duration`` does not apply."""
+    import sys
+
+    if duration is not None:
+        print(
+            "position-mpc-polytopes plans one 4 s horizon; --duration does not apply",
+            file=sys.stderr,
+        )
+    return run_position_mpc_polytopes(out, scenario=s, meshcat=meshcat)
+
+
+def experiment_diagram(s, options):
+    """No diagram runs (one horizon is solved): the ch. 5 cascade whose analyzer would
+    supply such polytopes."""
+    from drake_lmpc.diagram import CascadeConfig, build_cascade
+    from drake_lmpc.presets import chapter5_mpc
+    from drake_lmpc.workspace import AccelerationCapacity, TwistCapacity
+
+    sources = (TwistCapacity(), AccelerationCapacity())
+    return build_cascade(CascadeConfig(mpc=chapter5_mpc(), workspace_sources=sources))
+
+
+def simulated_seconds(s, duration) -> float:
+    return 0.0

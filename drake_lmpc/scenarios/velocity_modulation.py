@@ -70,6 +70,7 @@ from drake_lmpc.experiments.metrics import (
     target_error_components,
 )
 from drake_lmpc.experiments.poses import pose, smootherstep
+from drake_lmpc.experiments.protocol import span
 
 __all__ = [
     "CASCADES",
@@ -543,3 +544,28 @@ def _plot(path: Path, log, arrays: dict, s: VelocityModulationScenario, cascade:
         f"{s.target_period_s:g} s, modulated twist bound (3.52) shaded red"
     )
     fig.savefig(path, dpi=90)
+
+
+# --------------------------------------------------------------------------- the protocol
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_velocity_modulation` with the CLI's ``cascade`` option."""
+    return run_velocity_modulation(
+        out,
+        duration=duration,
+        cascade=options.get("cascade") or "ch4",
+        progress=progress,
+        scenario=s,
+        meshcat=meshcat,
+    )
+
+
+def experiment_diagram(s, options):
+    from drake_lmpc.mpc import MpcConfig
+
+    return build_for(options.get("cascade") or "ch4", human_modulation(s, MpcConfig().v_max))[1]
+
+
+def simulated_seconds(s, duration) -> float:
+    return span(s.duration_s, duration)

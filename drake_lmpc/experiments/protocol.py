@@ -1,0 +1,26 @@
+"""What a scenario module provides, so that one registry line (``runner.SCENARIOS``)
+serves ``drake-lmpc list``, ``run`` and ``graph`` and the ``diagrams/`` scripts:
+
+- a scenario dataclass (what a YAML configuration file fills in);
+- ``run_experiment(out, s, duration, progress, meshcat, realtime, options) -> metrics``:
+  simulate ``s`` into the folder ``out`` (``metrics.json`` and the figures) and return the
+  metrics; ``duration`` (s, or None for all of it) shortens the run, ``progress`` takes
+  the simulated time, ``meshcat`` is drawn into, ``options`` holds the scenario's own CLI
+  options (``seed``, ``hold``, ``cascade``, ``station``, ...);
+- ``experiment_diagram(s, options) -> Diagram``: the diagram ``drake-lmpc graph`` draws,
+  built from the same configuration functions the run uses;
+- ``simulated_seconds(s, duration) -> float``: how many seconds a run simulates (the
+  progress bar's total, and whether ``--duration`` shortened it).
+
+A run's ``diagram.svg`` is not drawn from ``experiment_diagram`` but from the diagrams
+the run itself simulated (:func:`drake_lmpc.runs.simulated_diagrams`).
+"""
+
+from __future__ import annotations
+
+__all__ = ["span"]
+
+
+def span(full: float, duration: float | None) -> float:
+    """The simulated seconds of a run of at most ``duration`` (None: ``full``)."""
+    return full if duration is None else min(float(duration), full)
