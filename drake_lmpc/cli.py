@@ -206,13 +206,7 @@ def _add_study(commands) -> None:
             "horizon_sweep.png."
         ),
     )
-    me2.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/study/me2"),
-        metavar="DIR",
-        help="output directory (default: results/study/me2)",
-    )
+    _out_option(me2, "me2")
     me2.add_argument(
         "--horizon-ms",
         type=_positive_int,
@@ -239,13 +233,7 @@ def _add_study(commands) -> None:
             "fig_3_7.png and pose_targets.png."
         ),
     )
-    topt.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/study/time-optimality"),
-        metavar="DIR",
-        help="output directory (default: results/study/time-optimality)",
-    )
+    _out_option(topt, "time-optimality")
     topt.add_argument(
         "--distance",
         type=_positive_float,
@@ -279,13 +267,7 @@ def _add_study(commands) -> None:
             "and fig_5_5.png, fig_5_6.png, fig_5_7.png."
         ),
     )
-    poly.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/study/position-mpc-polytopes"),
-        metavar="DIR",
-        help="output directory (default: results/study/position-mpc-polytopes)",
-    )
+    _out_option(poly, "position-mpc-polytopes")
     poly.add_argument(
         "--seed",
         type=int,
@@ -294,6 +276,14 @@ def _add_study(commands) -> None:
         help="seed of the random velocity polytope of Fig 5.7 (default: 3)",
     )
     poly.set_defaults(handler=_run_study_position_polytopes)
+
+
+def _out_option(parser: argparse.ArgumentParser, study: str) -> None:
+    default = Path("results/study") / study
+    parser.add_argument(
+        "--out", type=Path, default=default, metavar="DIR",
+        help=f"output directory (default: {default})",
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- run

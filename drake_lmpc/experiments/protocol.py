@@ -18,9 +18,31 @@ the run itself simulated (:func:`drake_lmpc.runs.simulated_diagrams`).
 
 from __future__ import annotations
 
-__all__ = ["span"]
+__all__ = ["cascade_diagram", "plain_run", "span"]
 
 
 def span(full: float, duration: float | None) -> float:
     """The simulated seconds of a run of at most ``duration`` (None: ``full``)."""
     return full if duration is None else min(float(duration), full)
+
+
+def plain_run(run):
+    """``run_experiment`` for a scenario whose ``run(out, *, duration, progress, scenario,
+    meshcat)`` takes no CLI options of its own."""
+
+    def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+        return run(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat)
+
+    return run_experiment
+
+
+def cascade_diagram(config, velocity: bool = False):
+    """``experiment_diagram`` for a scenario whose runs build ``build_cascade(config(s))``
+    (``velocity``: ``build_velocity_cascade``, the ch. 3 cascade)."""
+
+    def experiment_diagram(s, options):
+        from drake_lmpc.diagram import build_cascade, build_velocity_cascade
+
+        return (build_velocity_cascade if velocity else build_cascade)(config(s))
+
+    return experiment_diagram

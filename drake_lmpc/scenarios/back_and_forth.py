@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from drake_lmpc.config import require_positive
-from drake_lmpc.experiments.protocol import span
+from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -209,19 +209,8 @@ def run_back_and_forth(
 
 # --------------------------------------------------------------------------- the protocol
 
-
-def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-    """:func:`run_back_and_forth` (no options of its own)."""
-    return run_back_and_forth(
-        out, duration=duration, progress=progress, scenario=s, meshcat=meshcat
-    )
-
-
-def experiment_diagram(s, options):
-    """Every variant's cascade (each variant runs one)."""
-    from drake_lmpc.diagram import build_cascade
-
-    return build_cascade(cascade_config(s))
+run_experiment = plain_run(run_back_and_forth)
+experiment_diagram = cascade_diagram(cascade_config)
 
 
 def simulated_seconds(s, duration) -> float:

@@ -46,7 +46,7 @@ from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.figures import figure
 from drake_lmpc.experiments.metrics import mpc_failures, target_error_components
 from drake_lmpc.experiments.poses import pose
-from drake_lmpc.experiments.protocol import span
+from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.runs import prepare_run
 
@@ -455,17 +455,8 @@ def _plot_back_and_forth(path: Path, log, s, R_q, el, ea, L) -> None:
 
 # --------------------------------------------------------------------------- the protocol
 
-
-def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-    """:func:`run_joint_bounds` (no options of its own)."""
-    return run_joint_bounds(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat)
-
-
-def experiment_diagram(s, options):
-    """Part (b)'s cascade (part (a) runs two more, with and without the reachable set)."""
-    from drake_lmpc.diagram import build_cascade
-
-    return build_cascade(cascade_config(s))
+run_experiment = plain_run(run_joint_bounds)
+experiment_diagram = cascade_diagram(cascade_config)  # part (b); part (a) runs two more
 
 
 def simulated_seconds(s, duration) -> float:

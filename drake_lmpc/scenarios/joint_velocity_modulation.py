@@ -47,7 +47,7 @@ import numpy as np
 
 from drake_lmpc.experiments.figures import figure
 from drake_lmpc.experiments.metrics import mpc_failures
-from drake_lmpc.experiments.protocol import span
+from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.presets import chapter5_mpc
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.back_and_forth import poses
@@ -337,19 +337,8 @@ def _plot(path: Path, log, s: JointVelocityModulationScenario, variant: str) -> 
 
 # --------------------------------------------------------------------------- the protocol
 
-
-def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-    """:func:`run_joint_velocity_modulation` (no options of its own)."""
-    return run_joint_velocity_modulation(
-        out, duration=duration, progress=progress, scenario=s, meshcat=meshcat
-    )
-
-
-def experiment_diagram(s, options):
-    """Every variant's cascade (each variant runs one)."""
-    from drake_lmpc.diagram import build_cascade
-
-    return build_cascade(cascade_config(s))
+run_experiment = plain_run(run_joint_velocity_modulation)
+experiment_diagram = cascade_diagram(cascade_config)
 
 
 def simulated_seconds(s, duration) -> float:

@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from drake_lmpc.config import require_positive
-from drake_lmpc.experiments.protocol import span
+from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -182,19 +182,8 @@ def run_velocity_cascade(
 
 # --------------------------------------------------------------------------- the protocol
 
-
-def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-    """:func:`run_velocity_cascade` (no options of its own)."""
-    return run_velocity_cascade(
-        out, duration=duration, progress=progress, scenario=s, meshcat=meshcat
-    )
-
-
-def experiment_diagram(s, options):
-    """The ch. 3 cascade the run builds."""
-    from drake_lmpc.diagram import build_velocity_cascade
-
-    return build_velocity_cascade(cascade_config(s))
+run_experiment = plain_run(run_velocity_cascade)
+experiment_diagram = cascade_diagram(cascade_config, velocity=True)
 
 
 def simulated_seconds(s, duration) -> float:
