@@ -937,3 +937,37 @@ def test_compiled_linear_algebra_matches_numpy():
         assert _determinant(M.copy()) == pytest.approx(np.linalg.det(M), rel=1e-9, abs=1e-12)
     not_pd = np.diag([1.0, -1.0, 2.0])
     assert not cholesky(not_pd)[0] and not spd_inverse(not_pd)[0]
+
+
+def test_compiled_mpc_row_kernels_match_their_numpy_twins():
+    """``_tightened``, ``_violation``, ``_moved_bounds`` and ``_linear_term`` against
+    ``tightened``, ``constraint_violation``, ``moved_bounds`` and ``linear_term``."""
+    from drake_lmpc.mpc.base import _tightened, _violation, constraint_violation, tightened
+    from drake_lmpc.mpc.condensed import _linear_term, _moved_bounds, linear_term, moved_bounds
+
+    rng = np.random.default_rng(53)
+    for _ in range(30):
+        m, n = int(rng.integers(1, 40)), int(rng.integers(2, 10))
+        hi = rng.uniform(-0.2, 1.0, m)
+        lo = hi - rng.uniform(0.0, 1.0, m)  # some pairs closer than the margin
+        lo[rng.random(m) < 0.2] = -np.inf
+        hi[rng.random(m) < 0.2] = np.inf
+        margin = 0.05
+        for a, b in zip(_tightened(lo, hi, margin), tightened(lo, hi, margin), strict=True):
+            np.testing.assert_array_equal(a, b)
+        G, U = rng.normal(size=(m, n)), rng.normal(size=n)
+        scale = rng.uniform(0.5, 3.0, m)
+        scale[rng.random(m) < 0.1] = 0.0
+        assert _violation(G, U, lo, hi, scale) == pytest.approx(
+            constraint_violation(G, U, lo, hi, scale), rel=1e-12, abs=1e-12
+        )
+        x0, u = rng.normal(size=n), rng.normal(size=3)
+        K = rng.normal(size=(m, n + 3))
+        np.testing.assert_allclose(
+            _moved_bounds(K, x0, u, lo, hi), moved_bounds(K, x0, u, lo, hi), rtol=1e-12
+        )
+        F_x, F_t, t = rng.normal(size=(m, n)), rng.normal(size=(m, 2 * n)), rng.normal(size=2 * n)
+        np.testing.assert_allclose(
+            _linear_term(F_x, F_t, x0, t), linear_term(F_x, F_t, x0, t), rtol=1e-10, atol=1e-12
+        )
+    assert constraint_violation(np.zeros((0, 2)), np.zeros(2), [], [], []) == -np.inf

@@ -499,3 +499,27 @@ def test_a_human_at_the_end_effector_makes_the_mpc_decelerate(dyn, home_pose):
     assert (h.twists[1:, 0] <= allowed[1:] + tol).all()
     assert h.twists[-1, 0] <= 0.01 + tol
     assert np.all(np.diff(h.twists[:, 0]) <= tol)
+
+
+def test_compiled_5_66_rows_match_their_numpy_twins():
+    from drake_lmpc.workspace.safety_box import _box_rows, box_rows_5_66
+    from drake_lmpc.workspace.walls import _wall_row, wall_row_5_66
+
+    rng = np.random.default_rng(59)
+    for _ in range(20):
+        X = lie.se3_exp(rng.normal(size=6))
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        c = float(rng.normal())
+        C, d, finite = _wall_row(X, n, c)
+        C_np, d_np = wall_row_5_66(X, n, c)
+        assert finite
+        np.testing.assert_allclose(C, C_np, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(d, d_np, rtol=1e-12, atol=1e-15)
+        lower = rng.uniform(-1.0, 0.0, 3)
+        upper = lower + rng.uniform(0.1, 1.0, 3)
+        C, d, finite = _box_rows(X, lower, upper)
+        C_np, d_np = box_rows_5_66(X, lower, upper)
+        assert finite
+        np.testing.assert_array_equal(C, C_np)
+        np.testing.assert_allclose(d, d_np, rtol=1e-12, atol=1e-15)

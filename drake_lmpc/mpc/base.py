@@ -235,6 +235,32 @@ class CondensedMpc:
         return SolveOutcome(U, "ok", result.solve_time, violation, name)
 
 
+def tightened(lo, hi, margin):
+    """``lo + margin``, ``hi − margin``, a pair closer than twice the margin pinned to its
+    middle: the numpy twin of the compiled :func:`_tightened` (the solver's margin, for
+    first-order solvers that stop within ~eps of their constraints)."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    lo_t, hi_t = lo + margin, hi - margin
+    crossed = lo_t > hi_t
+    with np.errstate(invalid="ignore"):  # −inf + inf where a row is open: never crossed
+        mid = 0.5 * (lo + hi)
+    return np.where(crossed, mid, lo_t), np.where(crossed, mid, hi_t)
+
+
+def constraint_violation(G, U, lo, hi, scale) -> float:
+    """The largest excess of ``lo <= G U <= hi`` in each constraint's own units (``scale``:
+    the norms of the unit rows), relative to max(1, |bound|); −inf for no rows or infinite
+    bounds. The numpy twin of the compiled :func:`_violation`."""
+    lo, hi, scale = (np.asarray(a, dtype=float) for a in (lo, hi, scale))
+    gu = np.asarray(G, dtype=float) @ np.asarray(U, dtype=float)
+    with np.errstate(invalid="ignore"):  # 0 · inf of a zero-norm row: not an excess
+        above = (gu - hi) * scale / np.maximum(1.0, np.minimum(np.abs(hi * scale), 1e300))
+        below = (lo - gu) * scale / np.maximum(1.0, np.minimum(np.abs(lo * scale), 1e300))
+    both = np.concatenate((above, below))
+    both = both[~np.isnan(both)]
+    return float(both.max()) if both.size else -np.inf
+
+
 @njit(cache=True)
 def _tightened(lo, hi, margin):
     """``lo + margin``, ``hi − margin``; a pair closer than twice the margin (an

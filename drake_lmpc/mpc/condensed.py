@@ -561,6 +561,19 @@ def _binding_mask(C, d, u, lo, box, W):
     return keep, count
 
 
+def moved_bounds(K, x0, u, lo, hi) -> np.ndarray:
+    """``[lo − K z; hi − K z]`` with ``z = [x0; u]``: the numpy twin of the compiled
+    :func:`_moved_bounds` (a box's bounds moved by its rows' affine part)."""
+    off = np.asarray(K, dtype=float) @ np.concatenate((x0, u))
+    return np.stack((lo - off, hi - off))
+
+
+def linear_term(F_x, F_t, x0, targets) -> np.ndarray:
+    """``f = F_x x0 − F_t x_t`` of the integral cost: the numpy twin of the compiled
+    :func:`_linear_term`."""
+    return F_x @ x0 - F_t @ targets
+
+
 @njit(cache=True)
 def _moved_bounds(K, x0, u, lo, hi):
     """``[lo − K z; hi − K z]`` (2, m) with ``z = [x0; u]``: :meth:`CondensedQp.box_rows`'s

@@ -50,6 +50,16 @@ class SafetyBox:
         return ConstraintSet._of_valid(pose=Polyhedron._of_valid(C, d, 3))
 
 
+def box_rows_5_66(X, lower, upper) -> tuple[np.ndarray, np.ndarray]:
+    """(5.66) for the box ``p_m <= p <= p_M`` in numpy products: ``C = [R0, 0; −R0, 0]``
+    (6, 6) and ``d = [p_M − p0; p0 − p_m]`` in the frame lifted at ``X`` = (R0, p0). The
+    readable twin of the compiled :func:`_box_rows`."""
+    X = np.asarray(X, dtype=float)
+    R0, p0 = X[:3, :3], X[:3, 3]
+    C = np.block([[R0, np.zeros((3, 3))], [-R0, np.zeros((3, 3))]])
+    return C, np.concatenate((np.asarray(upper) - p0, p0 - np.asarray(lower)))
+
+
 @njit(cache=True)
 def _box_rows(X, lower, upper):
     """(5.66): ``C = [R0, 0; −R0, 0]`` and ``d = [p_M − p0; p0 − p_m]``, and whether they

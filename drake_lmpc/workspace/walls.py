@@ -64,6 +64,15 @@ class VirtualWall:
         return ConstraintSet._of_valid(pose=Polyhedron._of_valid(C, d))
 
 
+def wall_row_5_66(X, n, c) -> tuple[np.ndarray, np.ndarray]:
+    """(5.66) for the wall ``n·p <= c`` in numpy products: the pose row ``[R0ᵀn, 0]`` (1, 6)
+    and its bound ``c − n·p0`` (1,), in the frame lifted at ``X`` = (R0, p0). The readable
+    twin of the compiled :func:`_wall_row`."""
+    X, n = np.asarray(X, dtype=float), np.asarray(n, dtype=float)
+    C = np.concatenate((X[:3, :3].T @ n, np.zeros(3)))[None, :]
+    return C, np.array([c - n @ X[:3, 3]])
+
+
 @njit(cache=True)
 def _wall_row(X, n, c):
     """:meth:`VirtualWall.row` as a (1, 6) row and a (1,) bound, and whether both are
