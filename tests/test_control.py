@@ -238,3 +238,20 @@ def test_tsid_joint_bounds_follow_R_q_and_R_qd(dyn):
     # with both factors at 1 the bounds are the full limits of (4.18)-(4.19)
     full_lo, full_hi = tsid.joint_acceleration_bounds(s)
     assert np.all(full_hi >= hi - 1e-9) and np.all(full_lo <= lo + 1e-9)
+
+
+def test_compiled_d16_matches_its_numpy_twin():
+    from drake_lmpc.control.tsid import _desired_acceleration, desired_acceleration_d16
+
+    rng = np.random.default_rng(67)
+    for _ in range(30):
+        X = lie.se3_exp(rng.normal(size=6))
+        X_ref = X @ lie.se3_exp(0.5 * rng.normal(size=6))
+        v, v_ref, a_ref = rng.normal(size=6), rng.normal(size=6), rng.normal(size=6)
+        kp, kd = rng.uniform(50, 200, 6), rng.uniform(5, 30, 6)
+        np.testing.assert_allclose(
+            _desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd),
+            desired_acceleration_d16(X, v, X_ref, v_ref, a_ref, kp, kd),
+            rtol=1e-9,
+            atol=1e-9,
+        )

@@ -971,3 +971,25 @@ def test_compiled_mpc_row_kernels_match_their_numpy_twins():
             _linear_term(F_x, F_t, x0, t), linear_term(F_x, F_t, x0, t), rtol=1e-10, atol=1e-12
         )
     assert constraint_violation(np.zeros((0, 2)), np.zeros(2), [], [], []) == -np.inf
+
+
+def test_compiled_mapped_rows_match_their_numpy_twin():
+    from drake_lmpc.mpc.condensed import _mapped_rows, mapped_rows
+
+    rng = np.random.default_rng(61)
+    for trial in range(20):
+        p, extra, dim, width = int(rng.integers(0, 5)), int(rng.integers(0, 5)), 6, 30
+        A = rng.normal(size=(p, dim))
+        C = np.vstack((A, -A, rng.normal(size=(extra, dim))))
+        if C.shape[0] == 0:
+            continue
+        d = rng.uniform(0.1, 1.0, C.shape[0])
+        d[rng.random(C.shape[0]) < 0.2] = np.inf  # open sides, rows without a bound
+        n_steps = int(rng.integers(1, 6))
+        M, c = rng.normal(size=(n_steps, dim, width)), rng.normal(size=(n_steps, dim))
+        if trial % 3 == 0:
+            M[0, :, :] = 0.0  # rows mapped to zero keep a unit scale
+        keep = rng.random((1 if trial % 2 else n_steps, C.shape[0])) < 0.7
+        got, want = _mapped_rows(C, d, p, M, c, keep), mapped_rows(C, d, p, M, c, keep)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)

@@ -375,3 +375,32 @@ def test_so3_log_unchecked_is_the_checked_log_without_the_check():
     with pytest.raises(ValueError):
         lie.so3_log(2.0 * np.eye(3))  # checked: not a rotation
     assert np.isfinite(lie.so3_log(2.0 * np.eye(3), checked=False)).all()  # the caller's word
+
+
+def test_se3_log_translation_is_the_inverse_left_jacobian_of_the_position():
+    """ρ of log(X) = J_l(φ)⁻¹ p (2.49's V inverted), against a linear solve."""
+    rng = np.random.default_rng(71)
+    for _ in range(30):
+        xi = rng.normal(size=6)
+        xi[3:] *= min(1.0, 3.0 / np.linalg.norm(xi[3:]))
+        X = lie.se3_exp(xi)
+        log = lie.se3_log(X)
+        phi = lie.so3_log(X[:3, :3])
+        np.testing.assert_allclose(log[3:], phi, atol=1e-12)
+        rho = np.linalg.solve(lie.so3_left_jacobian(phi), X[:3, 3])
+        np.testing.assert_allclose(log[:3], rho, rtol=1e-9, atol=1e-12)
+
+
+def test_a_cleaned_rotation_is_the_polar_factor():
+    """checked_pose replaces a rotation off by round-off (6 decimals, float32) with its
+    polar factor U Vᵀ (the nearest rotation), against numpy's SVD."""
+    rng = np.random.default_rng(73)
+    for decimals in (6, 7):
+        for _ in range(20):
+            X = np.round(lie.se3_exp(rng.normal(size=6)), decimals)
+            X[3] = [0.0, 0.0, 0.0, 1.0]
+            U, _, Vt = np.linalg.svd(X[:3, :3])
+            cleaned = lie.checked_pose(X)
+            assert cleaned is not None
+            np.testing.assert_allclose(cleaned[:3, :3], U @ Vt, atol=1e-12)
+            np.testing.assert_array_equal(cleaned[:3, 3], X[:3, 3])

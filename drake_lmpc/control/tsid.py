@@ -141,6 +141,14 @@ def desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
     )
 
 
+def desired_acceleration_d16(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
+    """(D.16) in numpy products, ``E = X⁻¹X_ref``: ``K_p log(E) + K_d(Ad_E v_ref − v) +
+    Ad_E v̇_ref``. The readable twin of the compiled :func:`_desired_acceleration`."""
+    E = lie.se3_inverse(X) @ np.asarray(X_ref, dtype=float)
+    Ad = lie.Ad(E)
+    return kp * lie.se3_log(E) + kd * (Ad @ v_ref - v) + Ad @ a_ref
+
+
 @njit(cache=True)
 def _desired_acceleration(X, v, X_ref, v_ref, a_ref, kp, kd) -> np.ndarray:
     """(D.16) on validated 4×4 poses, in one compiled call."""

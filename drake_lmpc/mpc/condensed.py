@@ -426,6 +426,31 @@ def _two_sided(P: Polyhedron):
     return A, low, up, np.isfinite(up) | np.isfinite(low)
 
 
+def mapped_rows(C, d, pairs: int, M, c, keep) -> np.ndarray:
+    """``[G | lo | hi | scale]`` of a polyhedron ``C y <= d`` with ``pairs`` two-sided rows
+    at the steps of ``y_k = M_k U + c_k``, in numpy products: the rows of
+    :func:`_two_sided` that ``keep`` (1 or n_steps, rows) marks and that have a finite
+    bound, each mapped through ``M_k``, its bounds moved by ``c_k``, made unit-norm
+    (``scale`` the norm). The readable twin of the compiled :func:`_mapped_rows`."""
+    A = np.concatenate((C[:pairs], C[2 * pairs :]))
+    up = np.concatenate((d[:pairs], d[2 * pairs :]))
+    low = np.concatenate((-d[pairs : 2 * pairs], np.full(C.shape[0] - 2 * pairs, -np.inf)))
+    live = np.isfinite(up) | np.isfinite(low)
+    marked = np.concatenate(
+        (keep[:, :pairs] | keep[:, pairs : 2 * pairs], keep[:, 2 * pairs :]), axis=1
+    )
+    n_steps, width = M.shape[0], M.shape[2]
+    marked = np.broadcast_to(marked, (n_steps, marked.shape[1]))
+    out = []
+    for k in range(n_steps):
+        for r in np.flatnonzero(marked[k] & live):
+            g, off = A[r] @ M[k], A[r] @ c[k]
+            norm = float(np.linalg.norm(g)) or 1.0
+            out.append(np.concatenate((g / norm, [(low[r] - off) / norm, (up[r] - off) / norm,
+                                                  norm])))  # fmt: skip
+    return np.array(out) if out else np.zeros((0, width + 3))
+
+
 @njit(cache=True)
 def _mapped_rows(C, d, pairs, M, c, keep):
     """``[G | lo | hi | scale]`` (:func:`_split`) of :meth:`CondensedQp.rows` for one
