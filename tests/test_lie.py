@@ -404,3 +404,17 @@ def test_a_cleaned_rotation_is_the_polar_factor():
             assert cleaned is not None
             np.testing.assert_allclose(cleaned[:3, :3], U @ Vt, atol=1e-12)
             np.testing.assert_array_equal(cleaned[:3, 3], X[:3, 3])
+
+
+def test_so3_log_matches_scipy_rotation_vectors():
+    """The compiled Shepperd log against scipy's rotation vector, angles up to π."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(83)
+    for _ in range(200):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        phi = axis * rng.uniform(0.0, np.pi - 1e-6)
+        R = Rotation.from_rotvec(phi).as_matrix()
+        np.testing.assert_allclose(lie.so3_log(R), Rotation.from_matrix(R).as_rotvec(),
+                                   atol=1e-9)  # fmt: skip

@@ -580,3 +580,34 @@ def test_family_rows_of_a_symmetric_box_equal_those_of_its_bounds(kin):
                 C2, d2 = family.hrep(mid - half, mid + half, b)
                 rows = np.column_stack([C1, d1])
                 assert same_rows(rows, np.column_stack([C2, d2]), 1e-12)
+
+
+def _canonical_rows(F):
+    """Rows up to order and sign (the first nonzero entry made positive), sorted."""
+    s = np.sign(F[np.arange(len(F)), np.argmax(np.abs(F) > 1e-12, axis=1)])
+    G = F * s[:, None]
+    return G[np.lexsort(np.round(G, 9).T[::-1])]
+
+
+def test_the_compiled_family_matches_its_numpy_path():
+    """ZonotopeFamily's compiled full-rank path (``_full_rank_family``) and its numpy path
+    (``method="cofactor"``) give the same facet rows and the same box offsets."""
+    from drake_lmpc.workspace.polytopes import ZonotopeFamily
+
+    rng = np.random.default_rng(79)
+    for m, n in ((6, 7), (3, 7), (6, 6)):
+        for _ in range(5):
+            A = rng.normal(size=(m, n))
+            fast, plain = ZonotopeFamily(A), ZonotopeFamily(A, method="cofactor")
+            assert fast._N.shape[0] == plain._N.shape[0] == 0  # full rank: no equality rows
+            np.testing.assert_allclose(
+                _canonical_rows(fast._F), _canonical_rows(plain._F), atol=1e-9
+            )
+            lo, hi = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
+            x = rng.uniform(lo, hi, (200, n))  # points of the zonotope hold every row
+            rows = []
+            for fam in (fast, plain):
+                C, d = fam.hrep(lo, hi)
+                assert (C @ (A @ x.T) <= d[:, None] + 1e-9).all()
+                rows.append(_canonical_rows(np.column_stack((C, d))))
+            np.testing.assert_allclose(rows[0], rows[1], atol=1e-7)
