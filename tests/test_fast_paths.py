@@ -993,3 +993,41 @@ def test_compiled_mapped_rows_match_their_numpy_twin():
         got, want = _mapped_rows(C, d, p, M, c, keep), mapped_rows(C, d, p, M, c, keep)
         assert got.shape == want.shape
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_compiled_formula_kernels_match_numpy():
+    """The one-formula kernels against the formula in numpy: the SO(3) coefficients
+    (series below their switch, closed forms above), the MPC's pose and jerk enclosures
+    and the analyzer's (3.52) box at the nearest human."""
+    from drake_lmpc.lie import _c_theta, _so3_coeffs, _so3_jr_inv_coeff
+    from drake_lmpc.mpc.acceleration import _jerk_enclosure, _pose_enclosure
+    from drake_lmpc.workspace.human import _modulated_box, velocity_bound_3_52
+
+    thetas = np.concatenate((np.geomspace(1e-7, 1e-2, 30), np.linspace(0.02, np.pi - 1e-3, 60)))
+    for theta in thetas:
+        series = theta < 1e-3  # cancellation in the closed forms: compare with the series
+        a, b = _so3_coeffs(theta)
+        assert a == pytest.approx(np.sin(theta) / theta, rel=1e-12)
+        b_ref = 0.5 - theta**2 / 24 if series else (1 - np.cos(theta)) / theta**2
+        assert b == pytest.approx(b_ref, rel=1e-8)
+        c_ref = 1 / 6 - theta**2 / 120 if series else (theta - np.sin(theta)) / theta**3
+        assert _c_theta(theta) == pytest.approx(c_ref, rel=1e-8)
+        j_ref = (1 / 12 + theta**2 / 720 if series
+                 else 1 / theta**2 - (1 + np.cos(theta)) / (2 * theta * np.sin(theta)))  # fmt: skip
+        assert _so3_jr_inv_coeff(theta) == pytest.approx(j_ref, rel=1e-7)
+    rng = np.random.default_rng(89)
+    reach, x0 = rng.uniform(0, 1, (5, 6)), rng.normal(size=12)
+    np.testing.assert_allclose(_pose_enclosure(reach, 0.025, x0), reach + 0.025 * np.abs(x0[6:]))
+    stacked, abar, u_prev = rng.uniform(0, 1, (5, 6)), rng.uniform(0, 2, 6), rng.normal(size=6)
+    W = _jerk_enclosure(stacked, abar, u_prev, 0.05)
+    np.testing.assert_allclose(W[0], (abar + np.abs(u_prev)) / 0.05)
+    np.testing.assert_array_equal(W[1:], stacked[1:])
+    V_m, V_M = rng.uniform(0, 0.05, 6), rng.uniform(0.1, 1, 6)
+    for humans in (rng.normal(size=(3, 3)), np.full((1, 3), np.inf), np.zeros((0, 3))):
+        X = np.eye(4)
+        X[:3, 3] = rng.normal(size=3)
+        d, box = _modulated_box(X, humans, 0.2, 1.0, V_m, V_M)
+        d_ref = np.min(np.linalg.norm(humans - X[:3, 3], axis=1)) if len(humans) else np.inf
+        assert d == d_ref
+        b = velocity_bound_3_52(d, 0.2, 1.0, V_m, V_M)
+        np.testing.assert_array_equal(box, np.concatenate((b, b)))
