@@ -1031,3 +1031,16 @@ def test_compiled_formula_kernels_match_numpy():
         assert d == d_ref
         b = velocity_bound_3_52(d, 0.2, 1.0, V_m, V_M)
         np.testing.assert_array_equal(box, np.concatenate((b, b)))
+
+
+def test_compiled_knots_match_their_numpy_twin():
+    from drake_lmpc.mpc.acceleration import _knots, knots
+
+    rng = np.random.default_rng(101)
+    for h, nx, nu in ((5, 12, 6), (1, 12, 6), (8, 4, 2)):
+        A_hat, B_hat = rng.normal(size=(h * nx, h * nu)), rng.normal(size=(h * nx, nx))
+        x0, U, tau = rng.normal(size=nx), rng.normal(size=h * nu), rng.uniform(0.01, 0.2, h)
+        np.testing.assert_allclose(
+            _knots(A_hat, B_hat, x0, U, tau), knots(A_hat, B_hat, x0, U, tau), rtol=1e-12,
+            atol=1e-12,
+        )  # fmt: skip

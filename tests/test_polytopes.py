@@ -611,3 +611,22 @@ def test_the_compiled_family_matches_its_numpy_path():
                 assert (C @ (A @ x.T) <= d[:, None] + 1e-9).all()
                 rows.append(_canonical_rows(np.column_stack((C, d))))
             np.testing.assert_allclose(rows[0], rows[1], atol=1e-7)
+
+
+def test_compiled_nullity_one_matches_its_numpy_twin():
+    from drake_lmpc.linalg import cholesky, gram, lower_inverse
+    from drake_lmpc.workspace.polytopes import _nullity_one, nullity_one
+
+    rng = np.random.default_rng(97)
+    for m in (2, 3, 5, 6):
+        for _ in range(10):
+            G = rng.normal(size=(m, m + 1))
+            ok, L = cholesky(gram(G))
+            assert ok
+            z, Y, norm = _nullity_one(G, lower_inverse(L))
+            z_np, Y_np, norm_np = nullity_one(G)
+            np.testing.assert_allclose(z, z_np, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(Y, Y_np, rtol=1e-9, atol=1e-12)
+            assert norm == pytest.approx(norm_np, rel=1e-10)
+            np.testing.assert_allclose(G @ z, 0.0, atol=1e-10)  # z spans ker G
+            assert norm**2 == pytest.approx(np.linalg.det(G @ G.T), rel=1e-9)  # Cauchy–Binet

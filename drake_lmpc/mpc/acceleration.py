@@ -294,6 +294,19 @@ def _knot_views(packed: np.ndarray, nx: int):
     return packed[:, :nx], packed[:, nx : nx + nu], packed[:-1, nx + nu :]
 
 
+def knots(A_hat, B_hat, x0, U, tau) -> np.ndarray:
+    """The plan at the knots in numpy products: the states ``[x0; Â U + B̂ x0]``, the
+    accelerations ``u_0 .. u_{h−1}`` with the last one held, and the jerks
+    ``(u_{k+1} − u_k)/τ_k`` (zero in the last row). The readable twin of the compiled
+    :func:`_knots`."""
+    h, nx = tau.shape[0], x0.shape[0]
+    nu = U.shape[0] // h
+    states = np.vstack((x0, (A_hat @ U + B_hat @ x0).reshape(h, nx)))
+    acc = np.vstack((U.reshape(h, nu), U[-nu:]))
+    jerks = np.vstack((np.diff(acc, axis=0) / tau[:, None], np.zeros(nu)))
+    return np.hstack((states, acc, jerks))
+
+
 @njit(cache=True)
 def _knots(A_hat, B_hat, x0, U, tau):
     """The plan at the knots in one compiled call, as one (h + 1, nx + 2 nu) array (one

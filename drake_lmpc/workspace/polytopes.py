@@ -495,6 +495,18 @@ def _determinant(A):
     return det
 
 
+def nullity_one(G) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(z, Y, ‖D‖)`` of :func:`_nullity_one` in numpy: ``D_c`` the minors of G without
+    column c, ``z_c = (−1)^c D_c / ‖D‖`` (Cramer: it spans ker G) and
+    ``Y = (G Gᵀ)⁻¹ G``. The readable twin of the compiled kernel."""
+    G = np.asarray(G, dtype=float)
+    k = G.shape[1]
+    D = np.array([np.linalg.det(np.delete(G, c, axis=1)) for c in range(k)])
+    norm = float(np.linalg.norm(D))
+    z = D * (-1.0) ** np.arange(k) / norm
+    return z, np.linalg.solve(G @ G.T, G), norm
+
+
 @njit(cache=True)
 def _nullity_one(G, Linv):
     """``(z, Y, ‖D‖)`` for G (m × (m + 1)) of rank m, ``Linv`` = L⁻¹ of G Gᵀ = L Lᵀ.
