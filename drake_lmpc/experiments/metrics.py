@@ -8,7 +8,8 @@ import numpy as np
 from drake_lmpc import lie
 
 __all__ = ["VIOLATION_TOL", "horizon_arrays", "limit_excess", "mpc_failures", "settle_time",
-           "judge", "stats", "target_error_components"]  # fmt: skip
+           "joint_limit_margin", "judge", "plan_lead", "stats",
+           "target_error_components"]  # fmt: skip
 
 VIOLATION_TOL = 1e-6  # a planned value over its bound by less than this is round-off
 
@@ -95,3 +96,21 @@ def judge(values: dict, aims: dict, slack: dict | None = None) -> dict:
         out[k] = {"value": v, "aim": aims[k], "met": met}
     out["all_met"] = all(e["met"] for e in out.values())
     return out
+
+
+def joint_limit_margin(q) -> np.ndarray:
+    """Each joint's distance to its nearer (full) limit of Table 5.4, rad; (T, 7)."""
+    from drake_lmpc.robot import FRANKA_LIMITS as L
+
+    q = np.asarray(q, dtype=float)
+    return np.minimum(q - L.q_min, L.q_max - q)
+
+
+def plan_lead(log) -> tuple[np.ndarray, np.ndarray]:
+    """Per solved horizon: its time and the distance (m) from its first to its last knot."""
+    ok = [(t, hz) for t, hz in log.horizons if hz.ok]
+    if not ok:
+        return np.zeros(0), np.zeros(0)
+    t = np.array([a for a, _ in ok])
+    d = np.array([np.linalg.norm(hz.poses[-1][:3, 3] - hz.poses[0][:3, 3]) for _, hz in ok])
+    return t, d

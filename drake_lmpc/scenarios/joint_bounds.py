@@ -38,17 +38,16 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
 from drake_lmpc.config import require_positive
-from drake_lmpc.experiments.figures import figure
-from drake_lmpc.experiments.metrics import mpc_failures, target_error_components
+from drake_lmpc.experiments.metrics import joint_limit_margin, mpc_failures, plan_lead
 from drake_lmpc.experiments.poses import pose
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.runs import prepare_run
+from drake_lmpc.scenarios.joint_bounds_figures import plot_fig_5_11, plot_fig_5_12
 
 __all__ = [
     "cascade_config",
@@ -156,24 +155,6 @@ def shrunk_range_excursion(q, R_q: float) -> np.ndarray:
     return np.maximum(np.maximum(lo - q, q - hi), 0.0)
 
 
-def _bound_margin(q) -> np.ndarray:
-    """Distance of each joint to its nearer (full) bound, rad; (T, 7)."""
-    from drake_lmpc.robot import FRANKA_LIMITS as L
-
-    q = np.asarray(q, dtype=float)
-    return np.minimum(q - L.q_min, L.q_max - q)
-
-
-def _plan_lead(log) -> tuple[np.ndarray, np.ndarray]:
-    """Per horizon: its solve time and the distance (m) from its first to its last knot."""
-    ok = [(t, hz) for t, hz in log.horizons if hz.ok]
-    if not ok:
-        return np.zeros(0), np.zeros(0)
-    t = np.array([a for a, _ in ok])
-    d = np.array([np.linalg.norm(hz.poses[-1][:3, 3] - hz.poses[0][:3, 3]) for _, hz in ok])
-    return t, d
-
-
 def _config(mpc_cfg, tsid_cfg, sources) -> dict:
     mpc = mpc_record(mpc_cfg)
     keys = ("horizon_steps", "step_duration_s", "v_max", "a_max", "j_max", "solver")
@@ -220,11 +201,11 @@ def _motionless(s: JointBoundsScenario, duration: float, with_reachable: bool):
 def _motionless_metrics(log, X_t) -> dict:
     from drake_lmpc.robot import FRANKA_LIMITS as L
 
-    margin = _bound_margin(log.q)
+    margin = joint_limit_margin(log.q)
     j = int(np.argmin(margin.min(axis=0)))
     tl, _ = log.tracking_error()
     el, _ = log.target_error()
-    _, lead = _plan_lead(log)
+    _, lead = plan_lead(log)
     n_end = max(1, len(log.t) // 10)  # the last tenth of the run
     return {
         "closest_joint": j + 1,
@@ -361,8 +342,8 @@ def run_joint_bounds(
         k: {"value": v, "aim": AIMS[k], "met": None if v is None else bool(v <= AIMS[k])}
         for k, v in values.items()
     }
-    _plot_motionless(out / "fig_5_11_motionless.png", runs_a, FRANKA_LIMITS)
-    _plot_back_and_forth(out / "fig_5_12_joint_bounds.png", log, s, R_q, el, ea, FRANKA_LIMITS)
+    plot_fig_5_11(out / "fig_5_11_motionless.png", runs_a, FRANKA_LIMITS)
+    plot_fig_5_12(out / "fig_5_12_joint_bounds.png", log, s, R_q, el, ea, FRANKA_LIMITS)
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
@@ -372,85 +353,6 @@ def _shrunk(R_q):
     from drake_lmpc.workspace.reachable import shrunk_joint_bounds
 
     return shrunk_joint_bounds(R_q)
-
-
-# --------------------------------------------------------------------------- figures
-
-
-def _plot_motionless(path: Path, runs, L) -> None:
-    fig, ax = figure(3, 1, (9, 9), sharex=True)
-    colors = {"without_reachable_set": "tab:red", "with_reachable_set": "tab:blue"}
-    for key, (log, m) in runs.items():
-        c = colors[key]
-        label = key.replace("_", " ")
-        j = m["closest_joint"] - 1
-        ax[0, 0].plot(log.t, log.q[:, 3], color=c, label=f"{label}: q4")
-        ax[1, 0].plot(log.t, _bound_margin(log.q)[:, j], color=c, label=f"{label}: joint {j + 1}")
-        t_h, lead = _plan_lead(log)
-        ax[2, 0].plot(t_h, 1e3 * lead, color=c, label=label)
-    ax[0, 0].axhline(L.q_min[3], color="k", ls="--", lw=0.8, label="q4 lower bound")
-    ax[0, 0].set_ylabel("q4 [rad]")
-    ax[1, 0].set_ylabel("margin to bound [rad]")
-    ax[1, 0].set_yscale("log")
-    ax[2, 0].set_ylabel("plan length [mm]")
-    ax[2, 0].set_xlabel("time [s]")
-    ax[0, 0].set_title("(a) elbow (joint 4) near its lower bound", fontsize=10, loc="left")
-    ax[1, 0].set_title("(b) closest joint's distance to its bound", fontsize=10, loc="left")
-    ax[2, 0].set_title(
-        "(c) planned horizon: first to last knot (Fig 5.11's horizon)", fontsize=10, loc="left"
-    )
-    for a in ax[:, 0]:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=7)
-    fig.suptitle("Motionless planning near the joint bounds (§5.4.6, Fig 5.11)")
-    fig.savefig(path, dpi=90)
-
-
-def _plot_back_and_forth(path: Path, log, s, R_q, el, ea, L) -> None:
-    from drake_lmpc.workspace.reachable import normalized_joint_bound_distance
-
-    t = log.t
-    qn = normalized_joint_bound_distance(log.q)
-    rq = np.array([R_q(x) for x in t])
-    fig, ax = figure(4, 1, (10, 11), sharex=True)
-    for j in range(7):
-        ax[0, 0].plot(t, qn[:, j], lw=1.0, label=f"q̂{j + 1}")
-    ax[0, 0].plot(t, rq, color="k", lw=1.5, label="R_q")
-    ax[0, 0].fill_between(t, 0, rq, color="0.85", alpha=0.5, lw=0)
-    ax[0, 0].set_ylabel("normalised (5.85)")
-    ax[0, 0].set_title("(a) normalised joint bound distance, R_q shaded", fontsize=10, loc="left")
-    for j in range(7):
-        ax[1, 0].plot(t, log.q[:, j], lw=1.0, label=f"q{j + 1}")
-    for j in (3, 5):
-        lo, hi = (np.array([_shrunk(r)[k][j] for r in rq]) for k in (0, 1))
-        ax[1, 0].plot(t, lo if j == 3 else hi, ls="--", lw=0.8, color=f"C{j}")
-    ax[1, 0].set_ylabel("q [rad]")
-    ax[1, 0].set_title(
-        "(b) joint configuration; dashed: shrunk bounds of joints 4 and 6 (5.90)",
-        fontsize=10,
-        loc="left",
-    )
-    lin, ang = target_error_components(log)
-    for k, c in enumerate(("tab:red", "tab:green", "tab:blue")):
-        ax[2, 0].plot(t, 1e3 * lin[:, k], color=c, lw=1.0, label="xyz"[k])
-        ax[3, 0].plot(t, ang[:, k], color=c, lw=1.0, label="xyz"[k])
-    ax[2, 0].plot(t, 1e3 * el, color="k", lw=0.8, label="norm")
-    ax[3, 0].plot(t, ea, color="k", lw=0.8, label="norm")
-    ax[2, 0].set_ylabel("position error [mm]")
-    ax[3, 0].set_ylabel("orientation error [rad]")
-    ax[2, 0].set_title("(c) target position error (5.83)", fontsize=10, loc="left")
-    ax[3, 0].set_title("(d) target orientation error (5.84)", fontsize=10, loc="left")
-    ax[3, 0].set_xlabel("time [s]")
-    for a in ax[:, 0]:
-        a.grid(alpha=0.3)
-        if s.switch_s < t[-1]:
-            a.axvline(s.switch_s, color="k", ls="--", lw=1.0)
-        a.legend(fontsize=7, ncol=4, loc="upper right")
-    fig.suptitle(
-        f"Back and forth, R_q = {s.R_q_low:g} then 1 (§5.4.6, Fig 5.12); "
-        f"targets every {s.hold_s:g} s: {'→'.join((*s.stage1_targets, *s.stage2_targets))}"
-    )
-    fig.savefig(path, dpi=90)
 
 
 # --------------------------------------------------------------------------- the protocol

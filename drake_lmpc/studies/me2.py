@@ -136,19 +136,18 @@ class ProfileLimits:
     source: str = ""
 
     def __post_init__(self) -> None:
-        for name in ("lin_vel", "lin_acc", "ang_vel", "ang_acc"):
+        for name in _PROFILE_UNITS:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"ProfileLimits.{name} must be finite and > 0, got {v!r}")
 
     def as_dict(self) -> dict:
-        return {
-            "lin_vel_m_s": self.lin_vel,
-            "lin_acc_m_s2": self.lin_acc,
-            "ang_vel_rad_s": self.ang_vel,
-            "ang_acc_rad_s2": self.ang_acc,
-            "source": self.source,
-        }
+        """The limits with their units in the keys (``lin_vel_m_s`` ...) and the source."""
+        out = {f"{name}_{unit}": getattr(self, name) for name, unit in _PROFILE_UNITS.items()}
+        return {**out, "source": self.source}
+
+
+_PROFILE_UNITS = {"lin_vel": "m_s", "lin_acc": "m_s2", "ang_vel": "rad_s", "ang_acc": "rad_s2"}
 
 
 COLLABORATIVE_LIMITS = ProfileLimits(0.2, 2.0, 0.8, 5.0, "thesis Table 4.2")
