@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.figures import figure, label_target_errors
 from drake_lmpc.experiments.metrics import joint_limit_margin, plan_lead, target_error_components
 from drake_lmpc.workspace.reachable import shrunk_joint_bounds
 
@@ -75,11 +75,7 @@ def plot_fig_5_12(path: Path, log, s, R_q, el, ea, L) -> None:
         ax[3, 0].plot(t, ang[:, k], color=c, lw=1.0, label="xyz"[k])
     ax[2, 0].plot(t, 1e3 * el, color="k", lw=0.8, label="norm")
     ax[3, 0].plot(t, ea, color="k", lw=0.8, label="norm")
-    ax[2, 0].set_ylabel("position error [mm]")
-    ax[3, 0].set_ylabel("orientation error [rad]")
-    ax[2, 0].set_title("(c) target position error (5.83)", fontsize=10, loc="left")
-    ax[3, 0].set_title("(d) target orientation error (5.84)", fontsize=10, loc="left")
-    ax[3, 0].set_xlabel("time [s]")
+    label_target_errors(ax[2, 0], ax[3, 0])
     for a in ax[:, 0]:
         a.grid(alpha=0.3)
         if s.switch_s < t[-1]:

@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_lmpc.experiments.figures import figure
+from drake_lmpc.experiments.figures import figure, label_target_errors
 from drake_lmpc.experiments.metrics import mpc_failures
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.presets import chapter5_mpc
@@ -314,12 +314,8 @@ def _plot(path: Path, log, s: JointVelocityModulationScenario, variant: str) -> 
     ax[0, 0].set_title("(a) normalised joint velocities", fontsize=10, loc="left")
     ax[1, 0].set_title("(b) non-kernel normalised joint velocities", fontsize=10, loc="left")
     ax[2, 0].plot(t, 1e3 * el, color="k", lw=0.9)
-    ax[2, 0].set_ylabel("position error [mm]")
     ax[3, 0].plot(t, ea, color="k", lw=0.9)
-    ax[3, 0].set_ylabel("orientation error [rad]")
-    ax[2, 0].set_title("(c) target position error (5.83)", fontsize=10, loc="left")
-    ax[3, 0].set_title("(d) target orientation error (5.84)", fontsize=10, loc="left")
-    ax[3, 0].set_xlabel("time [s]")
+    label_target_errors(ax[2, 0], ax[3, 0])
     for a in ax[:, 0]:
         a.grid(alpha=0.3)
         for i in range(1, len(s.factors)):
