@@ -191,8 +191,7 @@ class TsidSolver:
         # the most the torque may change in one control period (4.20)
         self._rate_step = self.config.limits.taud_max * self.config.control_period
         c = self.config
-        # the limits the QP aims at: q̇_M with its margin (QD_MARGIN)
-        self.aimed = lim = replace(c.limits, qd_max=c.limits.qd_max * (1.0 - QD_MARGIN))
+        self.aimed = lim = aimed_limits(c.limits)
         # the QP's per-joint constants as the rows of one array (named by _Q_REG ...
         # _QDD_MAX below): one argument of the compiled builder instead of nine
         self._constants = np.array(
@@ -318,6 +317,11 @@ RATE_JERK_SHARE = 0.8
 QD_MARGIN = 1e-4
 
 
+def aimed_limits(limits: FrankaLimits) -> FrankaLimits:
+    """The limits the QP aims at: ``limits`` with q̇_M lowered by :data:`QD_MARGIN`."""
+    return replace(limits, qd_max=limits.qd_max * (1.0 - QD_MARGIN))
+
+
 def rate_jerk(M: np.ndarray, taud_max: np.ndarray) -> np.ndarray:
     """``j_i = s·τ̇_M,i / M_ii`` (s = :data:`RATE_JERK_SHARE`): the joint jerk at which an
     acceleration is taken back; joint i's own torque rate gives at least τ̇_M,i / M_ii
@@ -398,7 +402,7 @@ def tsid_qp(s: DynamicsSnapshot, vdot_star, tau_prev, config: TsidConfig, R_q=1.
     :func:`_tsid_qp` that :meth:`TsidSolver.qp` calls (the tests compare the two).
     ``G = [I; M⁻¹]``: the torque rows, then q̈(τ) = M⁻¹(τ − b) with b moved to the bounds."""
     c, g = config, config.gains
-    lim = replace(c.limits, qd_max=c.limits.qd_max * (1.0 - QD_MARGIN))  # TsidSolver.aimed
+    lim = aimed_limits(c.limits)
     tau_prev = np.asarray(tau_prev, dtype=float)
     Minv = np.linalg.inv(s.M)
     A = s.J @ Minv  # v̇(τ) = A τ + a0  (4.1, 4.8)

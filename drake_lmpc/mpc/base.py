@@ -196,7 +196,7 @@ class CondensedMpc:
         if getattr(self._backend, "uses_guess_values", True):
             guess = self._warm_start(elapsed)
         settings = self.config.solver
-        revisions = {"hessian_revision": qp.hessian_revision, "rows_revision": qp.rows_revision}
+        revisions = (qp.hessian_revision, qp.rows_revision)
         out = self._checked(self._backend, settings, H, f, G, lo, hi, guess, scale, revisions)
         if out.status != "ok" and self._fallback is not None:
             if getattr(self._fallback, "uses_guess_values", True):
@@ -223,7 +223,8 @@ class CondensedMpc:
         lo_true, hi_true = lo, hi
         if margin:
             lo, hi = _tightened(lo, hi, margin)
-        result = backend.solve(H, f, G, lo, hi, guess, **revisions)
+        h_rev, g_rev = revisions  # which H and G these are (qp.DaqpQp)
+        result = backend.solve(H, f, G, lo, hi, guess, hessian_revision=h_rev, rows_revision=g_rev)
         if not result.success:
             return SolveOutcome(None, result.status, result.solve_time, np.inf, name)
         U = result.x

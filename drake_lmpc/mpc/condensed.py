@@ -419,7 +419,11 @@ def _two_sided(P: Polyhedron):
     """``(A, low, up, live)``: the rows of ``P`` as ``low <= A y <= up``, one per pair
     (``Polyhedron.pairs``) and one per other row (``low = −inf``); ``live`` marks the rows
     with a finite bound. (:func:`_mapped_rows` does the same row by row.)"""
-    C, d, p = P.C, P.d, P.pairs
+    return _two_sided_rows(P.C, P.d, P.pairs)
+
+
+def _two_sided_rows(C, d, p: int):
+    """:func:`_two_sided` of the rows ``C y <= d`` with ``p`` pairs."""
     A = np.concatenate((C[:p], C[2 * p :]))
     up = np.concatenate((d[:p], d[2 * p :]))
     low = np.concatenate((-d[p : 2 * p], np.full(C.shape[0] - 2 * p, -np.inf)))
@@ -432,10 +436,7 @@ def mapped_rows(C, d, pairs: int, M, c, keep) -> np.ndarray:
     :func:`_two_sided` that ``keep`` (1 or n_steps, rows) marks and that have a finite
     bound, each mapped through ``M_k``, its bounds moved by ``c_k``, made unit-norm
     (``scale`` the norm). The readable twin of the compiled :func:`_mapped_rows`."""
-    A = np.concatenate((C[:pairs], C[2 * pairs :]))
-    up = np.concatenate((d[:pairs], d[2 * pairs :]))
-    low = np.concatenate((-d[pairs : 2 * pairs], np.full(C.shape[0] - 2 * pairs, -np.inf)))
-    live = np.isfinite(up) | np.isfinite(low)
+    A, low, up, live = _two_sided_rows(C, d, pairs)
     marked = np.concatenate(
         (keep[:, :pairs] | keep[:, pairs : 2 * pairs], keep[:, 2 * pairs :]), axis=1
     )
