@@ -107,5 +107,5 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
     assert "latency ms median" in proc.stdout and "Aims" in proc.stdout
     data = json.loads(out.read_text())
     r = data["default ch. 4"]
-    assert r["cycles"] == 301 and r["reflexes"] >= 0 and r["paced"] is True
+    assert r["cycles"] == 301 and r["reflexes"] == 0 and r["paced"] is True
     assert r["latency_ms"]["median"] > 0 and r["record_us_per_step"] > 0

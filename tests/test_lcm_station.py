@@ -313,8 +313,9 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
     r = m["realtime"]
     assert set(r["latency_ms"]) == {"median", "p99", "p999", "max"}
     assert {"deadline_misses", "command_success_rate", "reflexes"} <= set(r)
-    # paced by the wall clock, what it measures depends on the machine: here its shape
-    assert r["cycles"] == 301 and r["paced"] is True and r["reflexes"] >= 0
+    # paced by the wall clock, latency and success rate depend on the machine; a reflex
+    # would mean a command the robot refuses, on any machine
+    assert r["cycles"] == 301 and r["paced"] is True and r["reflexes"] == 0
     assert 0 <= r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     assert m["station"] == {"kind": "lcm", "lcm_url": "memq://", "driver_sim": True,
                             "paced": True}  # fmt: skip
