@@ -103,7 +103,8 @@ def _study_output(out: Path, study: str):
 
 
 def _run_study_me2(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
-    from drake_lmpc.studies.me2 import LIMIT_PRESETS, run_me2_study
+    from drake_lmpc.studies.me2 import run_me2_study
+    from drake_lmpc.studies.me2_propagation import LIMIT_PRESETS
 
     out = Path(args.out).resolve()
     dt = 1e-3  # the thesis's Δt; --horizon-ms is then the number of steps

@@ -10,6 +10,7 @@ from drake_lmpc.cli import main
 from drake_lmpc.lie import se3_exp, se3_log, so3_exp, so3_log
 from drake_lmpc.robot import FRANKA_LIMITS, PandaKinematics
 from drake_lmpc.studies import me2 as study
+from drake_lmpc.studies import me2_propagation as propagation
 
 FILES = ("metrics.json", "table.md", "errors.png", "horizon_sweep.png")
 SWEEP = (25, 100, 300)
@@ -159,12 +160,12 @@ def test_errors_grow_with_the_horizon(result):
 def test_profile_respects_its_bounds_and_limits():
     X0 = study.home_pose()
     spec = study.TRAJECTORIES[0]
-    traj = study.geodesic_trajectory(X0, spec.from_pose(X0), dt=1e-3)
+    traj = propagation.geodesic_trajectory(X0, spec.from_pose(X0), dt=1e-3)
     assert traj.s[0] == 0.0 and traj.s[-1] == 1.0
     sdot = np.diff(traj.s) / traj.dt
     assert np.all(sdot >= -1e-12) and sdot.max() <= traj.sdot_max * (1 + 1e-9)
     # body twists are ṡ δ: their linear and angular norms stay within Table 4.2
-    lim = study.COLLABORATIVE_LIMITS
+    lim = propagation.COLLABORATIVE_LIMITS
     assert np.linalg.norm(traj.twists[:, :3], axis=1).max() <= lim.lin_vel * (1 + 1e-6)
     assert np.linalg.norm(traj.twists[:, 3:], axis=1).max() <= lim.ang_vel * (1 + 1e-6)
     # the trapezoid reaches its cruise speed on this 0.71 m motion
@@ -176,7 +177,7 @@ def test_absolute_log_fixes_the_sign_on_the_cut_locus():
         X = np.eye(4)
         X[:3, :3] = so3_exp([sign * math.pi, 0.0, 0.0])  # a half turn, as at HOME_Q
         X[:3, 3] = [0.3, 0.1, 0.5]
-        xi = study.absolute_log(X)
+        xi = propagation.absolute_log(X)
         assert xi[3] == pytest.approx(math.pi) and abs(xi[4]) < 1e-12 and abs(xi[5]) < 1e-12
         np.testing.assert_allclose(se3_exp(xi), X, atol=1e-12)
 

@@ -15,10 +15,6 @@ Table 4.2 (0.2 m/s, 2 m/s², 1000 m/s³) for every planner. Three planners:
 - the same with :meth:`MpcConfig.thesis` (uniform grid, weights of 4.30 / Table 5.2,
   accelerations interpolated by 4.58).
 
-The acceleration MPCs' planned acceleration is integrated exactly on SE(3) at every 1 ms
-substep, ``X ← X exp(Δt v + Δt²/2 a)``, ``v ← v + Δt a`` (the model 4.45–4.46 the plan
-was made with).
-
 Part B — the 6-DoF case (§4.4's free-floating end effector). Pose targets 0.3–0.5 m and
 0.6–1 rad away (:data:`POSE_TARGETS`) under all of Table 4.2, re-planned every 10 ms,
 against ruckig run on the six tangent coordinates ``ξ = log(X0⁻¹ Xt)`` (3.44) with the
@@ -39,16 +35,9 @@ Metrics (each run):
   ``max_constrained`` is the largest over what the planner bounds: the velocity MPC has no
   jerk bound (the thesis says so of Fig 3.7), so its jerk is reported but not counted.
 
-The QPs are solved with DAQP (dense dual active set), the fastest backend here; Clarabel
-is its fallback (``fallback_solves`` counts its use, ``failures`` the solves that failed
-both, after which the previous plan is followed, as ``TangentSpaceMPC`` does).
-
-Executed-rate bound. The first rate row of each MPC bounds ``(u_0 − u_prev)/rate_dt``.
-At re-planning the applied signal jumps from the last value of the old plan to ``u_0``
-between two 1 ms substeps, so we pass ``rate_dt = Δt`` (1 ms): the jump is then bounded
-as the 1 kHz executed motion sees it (``elapsed``, the re-planning period, only shifts
-the warm start). Bounding the jump over the re-planning period instead lets the velocity
-MPC jump its twist by ``a_max · 20 ms`` in one substep (40 m/s² executed).
+The planners' closed loops (the exact integration, the QP solvers and the executed-rate
+bound) are in :mod:`drake_lmpc.studies.time_optimality_closed_loop`; the figures in
+:mod:`drake_lmpc.studies.time_optimality_figures`.
 """
 
 from __future__ import annotations
@@ -57,49 +46,37 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import ruckig
 
 from drake_lmpc import lie
-from drake_lmpc.experiments.figures import figure
 from drake_lmpc.experiments.metrics import limit_excess, settle_time
 from drake_lmpc.experiments.poses import RelativePose
 from drake_lmpc.experiments.records import mpc_record
-from drake_lmpc.mpc import AccelerationMPC, MpcConfig, SolverSettings, VelocityMPC
-from drake_lmpc.mpc.config import TABLE_4_2_A_MAX, TABLE_4_2_J_MAX, TABLE_4_2_V_MAX
+from drake_lmpc.mpc import AccelerationMPC, MpcConfig, VelocityMPC
+from drake_lmpc.studies.time_optimality_closed_loop import (
+    DT,
+    LIMITS,
+    ClosedLoopRun,
+    acceleration_mpc_configs,
+    simulate_acceleration_mpc,
+    simulate_velocity_mpc,
+    velocity_mpc_config,
+)
+from drake_lmpc.studies.time_optimality_figures import plot_fig_3_7, plot_pose_targets
 
 __all__ = [
-    "DAQP",
-    "LIMITS",
     "POSE_TARGETS",
-    "ClosedLoopRun",
-    "acceleration_mpc_configs",
     "pose_errors",
     "ruckig_reference",
     "run_fig_3_7",
     "run_pose_targets",
     "run_time_optimality",
     "sample_reference",
-    "simulate_acceleration_mpc",
-    "simulate_velocity_mpc",
-    "velocity_mpc_config",
 ]
 
-DAQP = SolverSettings(solver="daqp")
-"""DAQP for speed; Clarabel (the library default fallback) if it fails."""
-
-LIMITS = {
-    "v_max": np.array(TABLE_4_2_V_MAX),
-    "a_max": np.array(TABLE_4_2_A_MAX),
-    "j_max": np.array(TABLE_4_2_J_MAX),
-}
-"""Table 4.2, ``[linear; angular]``: v 0.2 m/s / 0.8 rad/s, v̇ 2 m/s² / 5 rad/s²,
-v̈ 1000 m/s³ / 3000 rad/s³."""
-
-DT = 1e-3  # the 1 kHz Cartesian state update of §3.4.2
 LIN_TOL = 1e-3  # m
 ANG_TOL = 1e-2  # rad
 
@@ -110,29 +87,6 @@ POSE_TARGETS: tuple[RelativePose, ...] = (
     RelativePose("target-2", 0.4, 0.8, (1.0, -1.0, 0.5), (0.3, 1.0, -0.2)),
     RelativePose("target-3", 0.5, 1.0, (-0.4, 0.7, -0.6), (1.0, 0.5, 0.8)),
 )
-
-
-# --------------------------------------------------------------------------- configs
-
-
-def velocity_mpc_config(solver: SolverSettings = DAQP) -> MpcConfig:
-    """Fig 3.7's velocity MPC: h = 15, T = 5 ms (75 ms), the thesis's uniform grid, twist
-    and twist-rate boxes of Table 4.2 (3.49), cost (3.47) with the default γ."""
-    return MpcConfig(
-        horizon_steps=15,
-        step_duration=5e-3,
-        first_step_fraction=1.0,
-        v_max=LIMITS["v_max"],
-        a_max=LIMITS["a_max"],
-        j_max=None,  # (3.49) has no jerk bound
-        solver=solver,
-    )
-
-
-def acceleration_mpc_configs(solver: SolverSettings = DAQP) -> dict[str, MpcConfig]:
-    """The acceleration MPC's library default (h = 5, T = 0.15 s) and the thesis's literal
-    preset (:meth:`MpcConfig.thesis`), both with Table 4.2's boxes."""
-    return {"default": MpcConfig(solver=solver), "thesis": MpcConfig.thesis(solver=solver)}
 
 
 # --------------------------------------------------------------------------- ruckig
@@ -170,182 +124,6 @@ def sample_reference(traj: ruckig.Trajectory, t) -> tuple[np.ndarray, np.ndarray
     v[past] = 0.0
     a[past] = 0.0
     return p, v, a
-
-
-# --------------------------------------------------------------------------- closed loop
-
-
-@dataclass(frozen=True, eq=False)
-class ClosedLoopRun:
-    """A kinematic re-planning run on the ``dt`` grid ``t_i = i·dt``, i = 0…N.
-
-    ``poses`` (N+1, 4, 4) at t_i; ``twists`` (N+1, 6) the body twist at t_i (velocity
-    MPC: the twist applied over [t_i, t_i+dt), the last one repeated; acceleration MPC:
-    the state, linear in between); ``accelerations`` and ``jerks`` (N, 6) over
-    [t_i, t_i+dt) (velocity MPC: finite differences of the applied twist; acceleration
-    MPC: the applied acceleration and its finite difference), from rest.
-    ``planned``: the largest ``|y|/y_max − 1`` over every planned horizon per quantity.
-    """
-
-    t: np.ndarray
-    poses: np.ndarray
-    twists: np.ndarray
-    accelerations: np.ndarray
-    jerks: np.ndarray
-    planned: dict
-    solves: int
-    failures: int
-    fallback_solves: int
-    solve_times: np.ndarray  # QP time per solve (s)
-    call_times: np.ndarray  # wall time of each MPC.solve call (s)
-
-
-def _update(planned: dict, name: str, values, bound) -> None:
-    if bound is not None:
-        planned[name] = max(planned.get(name, -1.0), limit_excess(values, bound))
-
-
-def simulate_velocity_mpc(
-    mpc: VelocityMPC,
-    X0,
-    X_target,
-    duration: float,
-    *,
-    replan_period: float = 0.02,
-    dt: float = DT,
-) -> ClosedLoopRun:
-    """Re-plan every ``replan_period`` (Fig 3.7: 50 Hz) and apply the planned twist.
-
-    At each substep the twist ``Horizon.sample(t − t_plan)`` is held over dt and the pose
-    integrated exactly, ``X ← X exp(dt v)`` (3.41). The MPC is given the twist applied last,
-    ``elapsed = replan_period`` and ``rate_dt = dt`` (see the module docstring).
-    """
-    cfg = mpc.config
-    steps = _steps(duration, replan_period, dt)
-    per_plan = round(replan_period / dt)
-    X = np.array(X0, dtype=float)
-    v_applied = np.zeros(6)
-    poses, twists = [X.copy()], []
-    planned: dict = {}
-    solve_times, call_times = [], []
-    failures = fallbacks = 0
-    mpc.reset()
-    hz, t_plan = None, 0.0
-    for i in range(steps):
-        if i % per_plan == 0:
-            started = time.perf_counter()
-            new = mpc.solve(X, v_applied, X_target, elapsed=replan_period, rate_dt=dt)
-            call_times.append(time.perf_counter() - started)
-            solve_times.append(new.solve_time)
-            if new.ok:
-                hz, t_plan = new, i * dt
-                fallbacks += new.solver != cfg.solver.solver
-                U = new.twists[:-1]
-                _update(planned, "velocity", U, cfg.v_max)
-                rates = np.vstack(
-                    ((U[0] - v_applied) / dt, np.diff(U, axis=0) / cfg.step_durations[:-1, None])
-                )
-                _update(planned, "acceleration", rates, cfg.a_max)
-            else:
-                failures += 1
-        v_applied = np.zeros(6) if hz is None else np.asarray(hz.sample(i * dt - t_plan)[1])
-        X = X @ lie.se3_exp(dt * v_applied)
-        poses.append(X.copy())
-        twists.append(v_applied.copy())
-    twists = np.array(twists)
-    acc = np.diff(np.vstack((np.zeros(6), twists)), axis=0) / dt
-    jerk = np.diff(np.vstack((np.zeros(6), acc)), axis=0) / dt
-    return ClosedLoopRun(
-        dt * np.arange(steps + 1),
-        np.array(poses),
-        np.vstack((twists, twists[-1:])),
-        acc,
-        jerk,
-        planned,
-        len(solve_times),
-        failures,
-        fallbacks,
-        np.array(solve_times),
-        np.array(call_times),
-    )
-
-
-def simulate_acceleration_mpc(
-    mpc: AccelerationMPC,
-    X0,
-    X_target,
-    duration: float,
-    *,
-    replan_period: float = 0.01,
-    dt: float = DT,
-) -> ClosedLoopRun:
-    """Re-plan every ``replan_period`` and integrate the planned acceleration exactly.
-
-    At each substep ``a = Horizon.sample(t − t_plan)`` (held or interpolated by 4.58, as
-    the configuration says) is held over dt: ``X ← X exp(dt v + dt²/2 a)``,
-    ``v ← v + dt a`` (4.45–4.46). The MPC gets the measured twist, the acceleration applied
-    last, ``elapsed = replan_period`` and ``rate_dt = dt`` (see the module docstring).
-    """
-    cfg = mpc.config
-    steps = _steps(duration, replan_period, dt)
-    per_plan = round(replan_period / dt)
-    X = np.array(X0, dtype=float)
-    v = np.zeros(6)
-    a = np.zeros(6)
-    poses, twists, accs = [X.copy()], [v.copy()], []
-    planned: dict = {}
-    solve_times, call_times = [], []
-    failures = fallbacks = 0
-    mpc.reset()
-    hz, t_plan = None, 0.0
-    for i in range(steps):
-        if i % per_plan == 0:
-            started = time.perf_counter()
-            new = mpc.solve(X, v, X_target, a_prev=a, elapsed=replan_period, rate_dt=dt)
-            call_times.append(time.perf_counter() - started)
-            solve_times.append(new.solve_time)
-            if new.ok:
-                hz, t_plan = new, i * dt
-                fallbacks += new.solver != cfg.solver.solver
-                U = new.accelerations[:-1]
-                _update(planned, "velocity", new.twists[1:], cfg.v_max)
-                _update(planned, "acceleration", U, cfg.a_max)
-                rates = np.vstack(((U[0] - a) / dt, new.jerks[:-1]))
-                _update(planned, "jerk", rates, cfg.j_max)
-            else:
-                failures += 1
-        a = np.zeros(6) if hz is None else np.asarray(hz.sample(i * dt - t_plan)[2])
-        X = X @ lie.se3_exp(dt * v + 0.5 * dt * dt * a)
-        v = v + dt * a
-        poses.append(X.copy())
-        twists.append(v.copy())
-        accs.append(a.copy())
-    accs = np.array(accs)
-    jerk = np.diff(np.vstack((np.zeros(6), accs)), axis=0) / dt
-    return ClosedLoopRun(
-        dt * np.arange(steps + 1),
-        np.array(poses),
-        np.array(twists),
-        accs,
-        jerk,
-        planned,
-        len(solve_times),
-        failures,
-        fallbacks,
-        np.array(solve_times),
-        np.array(call_times),
-    )
-
-
-def _steps(duration: float, replan_period: float, dt: float) -> int:
-    if not (math.isfinite(duration) and duration > 0):
-        raise ValueError(f"duration must be finite and > 0, got {duration!r}")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-    per_plan = replan_period / dt
-    if not (per_plan >= 1 and abs(per_plan - round(per_plan)) < 1e-9):
-        raise ValueError(f"replan_period ({replan_period}) must be a multiple of dt ({dt})")
-    return math.ceil(duration / dt - 1e-9)
 
 
 # --------------------------------------------------------------------------- metrics
@@ -458,7 +236,9 @@ def run_fig_3_7(
     }
     if write:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        _plot_fig_3_7(Path(out_dir) / "fig_3_7.png", t, (p_ref, v_ref, a_ref), series, distance)
+        plot_fig_3_7(
+            Path(out_dir) / "fig_3_7.png", t, (p_ref, v_ref, a_ref), series, distance, LIN_TOL
+        )
     return metrics
 
 
@@ -541,7 +321,14 @@ def run_pose_targets(
     }
     if write:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        _plot_pose_targets(Path(out_dir) / "pose_targets.png", entries, series)
+        plot_pose_targets(
+            Path(out_dir) / "pose_targets.png",
+            entries,
+            series,
+            LIMITS["v_max"],
+            LIN_TOL,
+            ANG_TOL,
+        )
     return metrics
 
 
@@ -575,95 +362,3 @@ def run_time_optimality(
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
-
-
-# --------------------------------------------------------------------------- figures
-
-
-_LABELS = {
-    "velocity_mpc": "velocity MPC (h=15, T=5 ms)",
-    "acceleration_mpc_default": "acceleration MPC, default (h=5, T=0.15 s)",
-    "acceleration_mpc_thesis": "acceleration MPC, thesis preset",
-    "default": "acceleration MPC, default",
-    "thesis": "acceleration MPC, thesis preset",
-    "ruckig": "ruckig (time-optimal)",
-}
-
-
-_COMPONENTS = ("v_x", "v_y", "v_z", "ω_x", "ω_y", "ω_z")
-
-
-def _plot_fig_3_7(path: Path, t, ref, series: dict, distance: float) -> None:
-    fig, axes = figure(4, 1, (9, 11))
-    p_ref, v_ref, a_ref = ref
-    ax = axes[:, 0]
-    ax[0].plot(t, p_ref[:, 0], "k--", lw=1.5, label=_LABELS["ruckig"])
-    ax[1].plot(t, v_ref[:, 0], "k--", lw=1.5)
-    ax[2].plot(t, a_ref[:, 0], "k--", lw=1.5)
-    ax[3].semilogy(t, np.maximum(np.abs(p_ref[:, 0] - distance), 1e-7), "k--", lw=1.5)
-    for c, (name, run) in enumerate(series.items()):
-        style = {"color": f"C{c}", "lw": 1.1, "label": _LABELS[name]}
-        ax[0].plot(run.t, run.poses[:, 0, 3], **style)
-        ax[1].plot(run.t, run.twists[:, 0], **style)
-        ax[2].plot(run.t[:-1], run.accelerations[:, 0], **{**style, "lw": 0.8})
-        err = np.abs(run.poses[:, 0, 3] - distance)
-        ax[3].semilogy(run.t, np.maximum(err, 1e-7), **style)
-    for y, a in ((0.2, ax[1]), (2.0, ax[2])):
-        for s in (-1, 1):
-            a.axhline(s * y, color="0.5", lw=0.7, ls=":")
-    ax[3].axhline(LIN_TOL, color="0.5", lw=0.7, ls=":")
-    ax[2].set_ylim(-3.0, 3.0)
-    ax[3].set_ylim(1e-6, 1.0)
-    for a, label in zip(ax, ("x [m]", "v_x [m/s]", "v̇_x [m/s²]", "|x − x_t| [m]"), strict=True):
-        a.set_ylabel(label)
-        a.grid(alpha=0.3)
-    ax[-1].set_xlabel("time [s]")
-    ax[0].legend(fontsize=8, loc="lower right")
-    fig.suptitle(f"1-DoF motion of {distance:g} m along x re-planned at 50 Hz (Fig 3.7)")
-    fig.savefig(path, dpi=110)
-
-
-def _plot_pose_targets(path: Path, entries, series) -> None:
-    n = len(entries)
-    fig, axes = figure(3, n, (5.5 * n, 10))
-    names = [e["name"] for e in entries]
-    colours = {"default": "C0", "thesis": "C1", "ruckig": "k"}
-    for target, kind, t, lin, ang, twist in series:
-        col = names.index(target)
-        style = {"color": colours[kind], "lw": 1.1, "label": _LABELS[kind]}
-        if kind == "ruckig":
-            style["ls"] = "--"
-        axes[0, col].semilogy(t, np.maximum(lin, 1e-7), **style)
-        axes[1, col].semilogy(t, np.maximum(ang, 1e-7), **style)
-        if kind != "thesis":  # the twist row compares the default MPC with ruckig's ξ̇
-            for i in range(6):
-                axes[2, col].plot(
-                    t,
-                    twist[:, i] / LIMITS["v_max"][i],
-                    color=f"C{i + 2}",
-                    lw=0.9,
-                    ls=style.get("ls", "-"),
-                    label=_COMPONENTS[i] if kind == "default" else None,
-                )
-    for col, e in enumerate(entries):
-        d = e["runs"]["default"]
-        ratio = d["ratio_to_ruckig"]
-        axes[0, col].set_title(
-            f"{e['name']}: {e['displacement_m']:g} m, {e['rotation_rad']:g} rad — default MPC "
-            + (f"{ratio:.2f}× ruckig" if ratio is not None else "not settled"),
-            fontsize=9,
-        )
-        axes[0, col].axhline(LIN_TOL, color="0.5", lw=0.7, ls=":")
-        axes[1, col].axhline(ANG_TOL, color="0.5", lw=0.7, ls=":")
-        axes[0, col].set_ylabel("linear error [m]")
-        axes[1, col].set_ylabel("angular error [rad]")
-        axes[2, col].set_ylabel("twist / v_max")
-        axes[2, col].set_title("solid: default MPC body twist, dashed: ruckig ξ̇", fontsize=8)
-        axes[2, col].set_xlabel("time [s]")
-        axes[2, col].set_ylim(-1.1, 1.1)
-        for row in range(3):
-            axes[row, col].grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    axes[2, 0].legend(fontsize=7, ncol=2, loc="lower left")
-    fig.suptitle("6-DoF pose targets under Table 4.2, re-planned every 10 ms")
-    fig.savefig(path, dpi=100)
