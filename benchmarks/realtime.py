@@ -1,9 +1,16 @@
 """Real-time figures of a controller on the LCM station against the simulated Panda driver,
-both in this process on a memq:// bus, paced by the wall clock at 1 kHz: per control
-cycle, the latency from a status message's arrival to the publication of its command
-(median, p99, p99.9, max), deadline misses, the driver's command success rate and
-reflexes, and what recording costs per tick. The default ch. 4 cascade and the ch. 5
-cascade with every set active, one after the other, each after an unpaced warm-up.
+paced by the wall clock at 1 kHz: per control cycle, the latency from a status message's
+arrival to the publication of its command (median, p99, p99.9, max), deadline misses, the
+driver's command success rate and reflexes, and what recording costs per tick. The
+default ch. 4 cascade and the ch. 5 cascade with every set active, one after the other,
+each after an unpaced warm-up, on two transports:
+
+- ``memq``: the driver in this process, on an in-process bus, stepped between the
+  controller's periods (one core for both);
+- ``tcpq``: the driver a program of its own (``drake-lmpc driver-sim``), on LCM's TCP
+  transport through ``drake-lmpc lcm-hub`` on 127.0.0.1, as a robot would be: it
+  publishes each period's state at the period's start and applies the newest command the
+  next; its success rate counts from the first command to the last.
 
     python benchmarks/realtime.py --duration 60
 
@@ -47,11 +54,14 @@ def configs():
             "ch. 5, every set": CascadeConfig(workspace_sources=chapter5_sources())}  # fmt: skip
 
 
-def run(config, duration: float, paced: bool, record_period: float, seed: int):
+def run(config, duration: float, paced: bool, record_period: float, seed: int,
+        low_pass_hz: float = 0.0):  # fmt: skip
     from drake_lmpc.diagram import StationOptions, build_run
     from drake_lmpc.runs import simulate
+    from drake_lmpc.station.driver_sim import DriverSimConfig
 
-    st = StationOptions(kind="lcm", driver_sim=True, paced=paced)
+    driver = DriverSimConfig(low_pass_hz=low_pass_hz or None)
+    st = StationOptions(kind="lcm", driver_sim=True, paced=paced, driver=driver)
     diagram, bridge = build_run(config, st)
     poses = targets(seed, int(duration / 2.0) + 2)
     humans = np.array([2.0, 0.0, 0.5])  # nobody within d_M: the bound is V_M
@@ -67,6 +77,81 @@ def run(config, duration: float, paced: bool, record_period: float, seed: int):
     return log
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _wait_for_status(url: str, timeout: float) -> None:
+    from pydrake.lcm import DrakeLcm
+
+    lcm, seen = DrakeLcm(url), []
+    lcm.Subscribe("PANDA_STATUS", seen.append)
+    end = time.monotonic() + timeout
+    while not seen:
+        if time.monotonic() > end:
+            raise RuntimeError(f"no driver-sim status on {url} within {timeout} s")
+        lcm.HandleSubscriptions(100)
+
+
+def run_two_process(config, duration: float, record_period: float, seed: int, tmp: Path,
+                    low_pass_hz: float = 0.0):  # fmt: skip
+    """``(log, driver report)`` of a paced run against ``drake-lmpc driver-sim`` in its own
+    process, both on ``drake-lmpc lcm-hub`` (127.0.0.1)."""
+    import signal
+    import subprocess
+
+    from drake_lmpc.diagram import StationOptions, build_run
+    from drake_lmpc.runs import simulate
+
+    port = _free_port()
+    url = f"tcpq://127.0.0.1:{port}"
+    cli = [sys.executable, "-m", "drake_lmpc.cli"]
+    hub = subprocess.Popen(cli + ["lcm-hub", "--port", str(port)], stderr=subprocess.PIPE,
+                           stdout=subprocess.DEVNULL, text=True)  # fmt: skip
+    hub.stderr.readline()  # listening
+    report = tmp / "driver.json"
+    driver = subprocess.Popen(
+        cli + ["driver-sim", "--lcm-url", url, "--json", str(report),
+               "--low-pass-hz", str(low_pass_hz)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        _wait_for_status(url, 120.0)
+        diagram, bridge = build_run(config, StationOptions(kind="lcm", lcm_url=url))
+        poses = targets(seed, int(duration / 2.0) + 2)
+        log = simulate(
+            diagram, duration, lambda t: poses[int(t / 2.0)], bridge=bridge,
+            humans=np.array([2.0, 0.0, 0.5]) if diagram.HasInputPort("human_positions") else None,
+            record_period=record_period, horizons="none",
+        )  # fmt: skip
+        driver.send_signal(signal.SIGTERM)
+        driver.wait(60)
+        return log, json.loads(report.read_text())
+    finally:
+        for proc in (driver, hub):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+
+
+def _line(name, duration, wall, r, record_us, qd_ratio):
+    lat = r["latency_ms"]
+    return (
+        f"{name}: {duration:g} s in {wall:.1f} s wall; latency ms median "
+        f"{lat['median']:.3f}, p99 {lat['p99']:.3f}, p99.9 {lat['p999']:.3f}, max "
+        f"{lat['max']:.3f}; deadline misses {r['deadline_misses']}, command success rate "
+        f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}; recording "
+        f"{record_us:.1f} µs per tick; max |qd|/qd_max {qd_ratio:.4f}"
+    )
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per cascade")
@@ -74,33 +159,52 @@ def main(argv=None) -> int:
                         help="seconds between recorded rows (default 0.01)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--only-default", action="store_true")
+    parser.add_argument(
+        "--low-pass-hz", type=float, default=0.0,
+        help="the driver's low-pass on the commanded torque, 0: off (default, as the README "
+        "sets the real driver; the real driver's own default is 30)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--transport", choices=("memq", "tcpq", "both"), default="both",
+        help="the driver in this process (memq), in its own (tcpq), or both",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     shared = bool(sysconfig.get_config_var("Py_ENABLE_SHARED"))
     print(f"{platform.python_implementation()} {platform.python_version()} "
           f"({'shared' if shared else 'static'} libpython), {sys.executable}")  # fmt: skip
     results = {}
+    transports = ("memq", "tcpq") if args.transport == "both" else (args.transport,)
     for name, config in configs().items():
         if args.only_default and name != "default ch. 4":
             continue
-        run(config, 1.0, paced=False, record_period=args.record_period, seed=args.seed)
-        started = time.perf_counter()
-        log = run(config, args.duration, True, args.record_period, args.seed)
-        wall = time.perf_counter() - started
-        r = log.realtime
-        lat = r["latency_ms"]
-        steps = max(log.summary.steps, 1)
-        record_us = 1e6 * log.summary.record_s / steps
-        results[name] = {**{k: v for k, v in r.items() if k != "driver"},
-                         "record_us_per_step": record_us, "wall_s": wall,
-                         "max_qd_ratio": log.summary.max_qd_ratio}  # fmt: skip
-        print(
-            f"{name}: {args.duration:g} s in {wall:.1f} s wall; latency ms median "
-            f"{lat['median']:.3f}, p99 {lat['p99']:.3f}, p99.9 {lat['p999']:.3f}, max "
-            f"{lat['max']:.3f}; deadline misses {r['deadline_misses']}, command success rate "
-            f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}; recording "
-            f"{record_us:.1f} µs per tick; max |qd|/qd_max {log.summary.max_qd_ratio:.4f}"
-        )
+        run(config, 1.0, False, args.record_period, args.seed, args.low_pass_hz)
+        for transport in transports:
+            started = time.perf_counter()
+            if transport == "memq":
+                log = run(config, args.duration, True, args.record_period, args.seed,
+                          args.low_pass_hz)  # fmt: skip
+                r = log.realtime
+            else:
+                import tempfile
+
+                with tempfile.TemporaryDirectory() as tmp:
+                    log, driver = run_two_process(
+                        config, args.duration, args.record_period, args.seed, Path(tmp),
+                        args.low_pass_hz,
+                    )
+                r = dict(log.realtime, command_success_rate=driver["session_success_rate"],
+                         reflexes=driver["reflexes"], reflex_reasons=driver["reflex_reasons"],
+                         driver_session_cycles=driver["session_cycles"])  # fmt: skip
+            wall = time.perf_counter() - started
+            steps = max(log.summary.steps, 1)
+            record_us = 1e6 * log.summary.record_s / steps
+            key = f"{name}, {transport}"
+            results[key] = {**{k: v for k, v in r.items() if k != "driver"},
+                            "record_us_per_step": record_us, "wall_s": wall,
+                            "max_qd_ratio": log.summary.max_qd_ratio}  # fmt: skip
+            print(_line(key, args.duration, wall, r, record_us, log.summary.max_qd_ratio),
+                  flush=True)  # fmt: skip
     print("Aims (default ch. 4): success rate >= 0.999, latency median <= 0.4 ms, "
           "p99 <= 0.8 ms, p99.9 <= 1 ms, no reflex")  # fmt: skip
     if args.json is not None:

@@ -21,7 +21,10 @@ Commands:
   one in-process with ``--driver-sim``), paced by the wall clock; ``metrics.json`` gains
   the loop's ``"realtime"`` figures.
 - ``driver-sim [--lcm-url URL] [--duration S] [--expire-sec S] [--low-pass-hz HZ]
-  [--delay-ms MS] [--drop-rate P] [--seed N]``: the simulated Panda driver as a program.
+  [--delay-ms MS] [--drop-rate P] [--seed N] [--no-limit-rate] [--json FILE]``: the
+  simulated Panda driver as a program.
+- ``lcm-hub [--host H] [--port P]``: a relay for LCM's ``tcpq://`` transport, so that the
+  controller and ``driver-sim`` talk between processes without a multicast group.
 - ``graph SCENARIO [--format dot|svg|png] --out FILE [--config FILE]``: the scenario's
   Drake diagram, ``GetGraphvizString()`` as text or rendered by Graphviz ``dot``.
 - ``bench [NAME] [--full] [-- ARGS]``: list the benchmarks of the source checkout's
@@ -47,6 +50,7 @@ aim, 2 a usage, configuration or ``--out`` error (nothing ran), 130 interrupted 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -89,8 +93,6 @@ def _output_dir(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Pa
 def _study_output(out: Path, study: str):
     """:func:`~drake_lmpc.results.staged_output` for ``study NAME``, whose metrics.json is
     stamped with the study's name (what a later run into the same folder checks)."""
-    import json
-
     from drake_lmpc.results import staged_output
 
     name = f"study {study}"
@@ -667,6 +669,18 @@ def _add_bench(commands) -> None:
 # --------------------------------------------------------------------------- driver-sim
 
 
+def _stop_on_sigterm() -> None:
+    """SIGTERM stops a long-running command as Ctrl-C does: with its report. (A program
+    started in the background of a script has SIGINT ignored, so SIGTERM is how another
+    program stops it.)"""
+    import signal
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+
+
 def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from pydrake.lcm import DrakeLcm
 
@@ -679,6 +693,7 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
             delay_periods=round(args.delay_ms),
             drop_rate=args.drop_rate,
             seed=args.seed,
+            limit_rate=not args.no_limit_rate,
         )
     except ValueError as e:
         parser.error(str(e))
@@ -690,8 +705,11 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         file=sys.stderr,
         flush=True,
     )
+    _stop_on_sigterm()
     driver = run_driver(DrakeLcm(url), config, duration=args.duration)
     r = driver.report()
+    if args.json is not None:
+        args.json.write_text(json.dumps(r, indent=2) + "\n")
     print(
         f"driver-sim: {r['cycles']} periods, {r['commands']} commands, command success rate "
         f"{r['command_success_rate']:.4f}, {r['expired_cycles']} expired, {r['reflexes']} "
@@ -721,7 +739,51 @@ def _add_driver_sim(commands) -> None:
     p.add_argument("--drop-rate", type=_nonnegative_float, default=0.0, metavar="P",
                    help="share of messages lost on each channel (default 0)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of the losses (default 0)")
+    p.add_argument("--no-limit-rate", action="store_true",
+                   help="no libfranka rate limiting (the real driver has it in torque mode): "
+                   "a torque-rate excess is then a reflex")  # fmt: skip
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="write the driver's report (its counters) to FILE at the end")  # fmt: skip
     p.set_defaults(handler=_driver_sim)
+
+
+# --------------------------------------------------------------------------- lcm-hub
+
+
+def _lcm_hub(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.station.hub import LcmHub
+
+    try:
+        hub = LcmHub(args.host, args.port)
+    except OSError as e:
+        parser.error(f"--host/--port: cannot listen on {args.host}:{args.port}: {e}")
+    print(f"lcm-hub: {hub.url} (LCM URL of the processes to join); Ctrl-C to stop",
+          file=sys.stderr, flush=True)  # fmt: skip
+    _stop_on_sigterm()
+    try:
+        hub.serve(args.duration)
+    except KeyboardInterrupt:  # how it is stopped
+        pass
+    finally:
+        hub.close()
+    print(f"lcm-hub: {hub.relayed} messages relayed")
+    return EXIT_CODES["ok"]
+
+
+def _add_lcm_hub(commands) -> None:
+    p = commands.add_parser(
+        "lcm-hub",
+        help="a relay for LCM's tcpq:// transport (LCM between processes, no multicast)",
+        description="Relay LCM messages between the processes that join tcpq://HOST:PORT "
+        "(LCM's TCP transport), e.g. the controller and driver-sim on one machine without "
+        "a multicast group.",
+    )
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1, this machine only)")  # fmt: skip
+    p.add_argument("--port", type=int, default=7700, help="TCP port (default 7700, LCM's)")
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                   help="stop after S seconds (default: run until Ctrl-C)")  # fmt: skip
+    p.set_defaults(handler=_lcm_hub)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -737,6 +799,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(commands)
     _add_study(commands)
     _add_driver_sim(commands)
+    _add_lcm_hub(commands)
     return parser
 
 

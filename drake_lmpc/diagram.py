@@ -30,7 +30,7 @@ is refused: not finite).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.systems.controllers import InverseDynamicsController
@@ -134,15 +134,19 @@ _MPC_OUTPUTS = (
 )
 
 
-def _planner(builder, mpc_system, sources, max_humans, dyn):
+def _planner(builder, mpc_system, sources, max_humans, dyn, control_period):
     """Sensor and analyzer around the MPC, the ``state`` input they read and the exported
     ports both controllers share.
 
     ``dyn`` (one controller-side model) is shared by every block that reads the measured
-    state, so one tick computes the kinematics once."""
+    state, so one tick computes the kinematics once; the analyzer latches its inputs once
+    per ``control_period``."""
     sensor = builder.AddNamedSystem("EndEffectorSensor", EndEffectorSensor(dyn))
     analyzer = builder.AddNamedSystem(
-        "WorkspaceAnalyzer", WorkspaceAnalyzer(sources, max_humans=max_humans, dynamics=dyn)
+        "WorkspaceAnalyzer",
+        WorkspaceAnalyzer(
+            sources, max_humans=max_humans, dynamics=dyn, latch_period=control_period
+        ),
     )
     builder.ExportInput(sensor.GetInputPort("state"), "state")
     builder.ConnectInput("state", analyzer.GetInputPort("state"))
@@ -163,7 +167,9 @@ def _planner(builder, mpc_system, sources, max_humans, dyn):
         builder.ExportOutput(mpc_system.GetOutputPort(name), exported)
 
 
-def build_controller(config: CascadeConfig | None = None, dynamics=None) -> Diagram:
+def build_controller(
+    config: CascadeConfig | None = None, dynamics=None, periodic_mpc: bool = True
+) -> Diagram:
     """The ch. 4–5 controller, which knows no plant: WorkspaceAnalyzer, TangentSpaceMPC
     and TSIDController on one controller-side model (the nominal Panda).
 
@@ -173,15 +179,16 @@ def build_controller(config: CascadeConfig | None = None, dynamics=None) -> Diag
     ``ee_twist``, ``horizon``, ``mpc_status``, ``desired_pose``, ``desired_twist``,
     ``desired_acceleration``, ``constraints``, ``analyzer_status``. ``dynamics``: the
     controller-side model (a :class:`PandaDynamics`, shared by every block; a new one by
-    default)."""
+    default). ``periodic_mpc=False``: the loop re-plans (:meth:`TangentSpaceMPC.plan`)."""
     c = config if config is not None else CascadeConfig()
     builder = DiagramBuilder()
     mpc = builder.AddNamedSystem(
-        "TangentSpaceMPC", TangentSpaceMPC(AccelerationMPC(c.mpc), period=c.mpc_period)
+        "TangentSpaceMPC",
+        TangentSpaceMPC(AccelerationMPC(c.mpc), period=c.mpc_period, periodic=periodic_mpc),
     )
     dyn = dynamics if dynamics is not None else PandaDynamics()
     tsid = builder.AddNamedSystem("TSIDController", TSIDController(c.tsid, dynamics=dyn))
-    _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn)
+    _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn, c.tsid.control_period)
     builder.ConnectInput("state", tsid.GetInputPort("state"))
     for name in ("desired_pose", "desired_twist", "desired_acceleration"):
         builder.Connect(mpc.GetOutputPort(name), tsid.GetInputPort(name))
@@ -196,22 +203,26 @@ def build_controller(config: CascadeConfig | None = None, dynamics=None) -> Diag
 
 
 def build_velocity_controller(
-    config: VelocityCascadeConfig | None = None, dynamics=None
+    config: VelocityCascadeConfig | None = None, dynamics=None, periodic_mpc: bool = True
 ) -> Diagram:
     """The ch. 3 controller: velocity MPC (50 Hz) → DiffIKController (1 kHz) → joint
     tracking by Drake's ``InverseDynamicsController`` on a continuous copy of the nominal
-    Panda, saturated at τ_max. The same ports as :func:`build_controller`."""
+    Panda, saturated at τ_max. The same ports and ``periodic_mpc`` as
+    :func:`build_controller`."""
     c = config if config is not None else VelocityCascadeConfig()
     builder = DiagramBuilder()
     mpc = builder.AddNamedSystem(
         "TangentSpaceMPC",
         TangentSpaceMPC(
-            VelocityMPC(c.mpc), period=c.mpc_period, execution_period=c.ik.control_period
+            VelocityMPC(c.mpc),
+            period=c.mpc_period,
+            execution_period=c.ik.control_period,
+            periodic=periodic_mpc,
         ),
     )
     dyn = dynamics if dynamics is not None else PandaDynamics()
     ik = builder.AddNamedSystem("DiffIKController", DiffIKController(c.ik, dynamics=dyn))
-    _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn)
+    _planner(builder, mpc, c.workspace_sources, c.max_humans, dyn, c.ik.control_period)
     ctrl_plant, _ = make_panda_plant(0.0)
     kp = np.full(NQ, c.joint_kp)
     kd = np.full(NQ, c.joint_kd)
@@ -295,11 +306,13 @@ def build_lcm_cascade(config=None, lcm=None, station=None, meshcat=None) -> Diag
     controller's) and with the station's ``torque_external``, ``station_status`` and
     ``torque_command`` (what is published, without gravity). Run it with
     :class:`~drake_lmpc.station.realtime.LcmBridge`."""
-    from .station.lcm import build_lcm_station
+    from .station.lcm import LcmStationConfig, build_lcm_station
 
     c = config if config is not None else CascadeConfig()
     if lcm is None:
         raise ValueError("build_lcm_cascade needs the DrakeLcm to talk on")
+    st = station if station is not None else LcmStationConfig()
+    c = _with_qd_margin(c, st.qd_margin)
     # one nominal model for the controller and the station's gravity removal: both ask it
     # about the same measured state, so the station's gravity is the controller's, cached
     dyn = PandaDynamics()
@@ -307,10 +320,26 @@ def build_lcm_cascade(config=None, lcm=None, station=None, meshcat=None) -> Diag
     build = build_velocity_controller if velocity else build_controller
     builder = DiagramBuilder()
     station_diagram = build_lcm_station(lcm, station, dynamics=dyn)
-    connect_controller(builder, build(c, dynamics=dyn), station_diagram, c, meshcat)
+    # the loop re-plans after each command is out: off the status-to-command path
+    controller = build(c, dynamics=dyn, periodic_mpc=False)
+    connect_controller(builder, controller, station_diagram, c, meshcat)
     diagram = builder.Build()
     diagram.set_name("lcm_cascade")
     return diagram
+
+
+def _with_qd_margin(c, margin: float):
+    """``c`` with its tracker's q̇_M lowered by the share ``margin`` (the MPC plans the end
+    effector, the tracker keeps the joints: LcmStationConfig.qd_margin)."""
+    if margin == 0:
+        return c
+    if isinstance(c, VelocityCascadeConfig):
+        lim = c.ik.limits
+        ik = replace(c.ik, limits=replace(lim, qd_max=lim.qd_max * (1.0 - margin)))
+        return replace(c, ik=ik)
+    lim = c.tsid.limits
+    tsid = replace(c.tsid, limits=replace(lim, qd_max=lim.qd_max * (1.0 - margin)))
+    return replace(c, tsid=tsid)
 
 
 STATION_KINDS = ("sim", "lcm")

@@ -409,6 +409,13 @@ def simulate(
         d["mpc"][i] = out["mpc_status"].Eval(context)
         d["ctrl"][i] = out["controller_status"].Eval(context)
 
+    def after_command(context):
+        """With a bridge: the row, and the inputs of the next period, written once the
+        command is out (off the status-to-command path)."""
+        record(context)
+        if varying:
+            write_inputs(context.get_time())
+
     t0 = ctx.get_time()
     write_inputs(t0)
     if bridge is None:
@@ -420,16 +427,17 @@ def simulate(
             bridge.start(sim)
         sim.Initialize()
         if bridge is not None:  # the period at t0: its events, the first command (zero)
-            bridge.cycle(0.0, sim, after_publish=record)
+            bridge.cycle(0.0, sim, after_publish=after_command)
+
         wall = time.perf_counter()
         for i in range(1, n + 1):
             # with a bridge, on the periods' own times k·T (Drake's event times), so that
             # each advance takes exactly one period's events
             t = t0 + (i * step if bridge is not None else i * duration / n)
             sim.AdvanceTo(t)
-            if bridge is not None:  # recorded after the command is out, not before
-                bridge.cycle(t - t0, sim, after_publish=record)
-            if varying:
+            if bridge is not None:
+                bridge.cycle(t - t0, sim, after_publish=after_command)
+            elif varying:
                 write_inputs(t)
             if progress is not None:
                 progress(t - t0)

@@ -12,7 +12,14 @@ from drake_lmpc.diagram import StationOptions, build_lcm_cascade
 from drake_lmpc.robot import FRANKA_LIMITS, HOME_Q, PandaDynamics
 from drake_lmpc.runs import simulate
 from drake_lmpc.station.driver_sim import DRIVER_DAMPING, DriverSim, DriverSimConfig
-from drake_lmpc.station.lcm import STATION_STATUS_FIELDS, LcmStationConfig
+from drake_lmpc.station.lcm import (
+    ROBOT_MODES,
+    STATION_STATUS_FIELDS,
+    LcmStationConfig,
+    _guarded,
+    guarded_torque,
+    status_header,
+)
 from drake_lmpc.station.realtime import LcmBridge
 
 GOOD = RigidTransform(RollPitchYaw(3.14, 0, 0.3), [0.45, 0.2, 0.35])
@@ -55,6 +62,7 @@ def test_the_lcm_path_reaches_the_target_with_gravity_off_the_wire(low_pass_hz):
     assert lin[-1] < 1e-3 and ang[-1] < 1e-2
     r = log.realtime
     assert r["reflexes"] == 0 and r["deadline_misses"] == 0
+    assert r["driver"]["rate_limited_cycles"] == 0  # no command was too fast for the robot
     assert r["command_success_rate"] > 0.999
     tau = wire.check()
     # at rest at the target the controller's torque holds the arm against gravity, and the
@@ -128,7 +136,7 @@ def test_a_50_ms_status_gap_stops_the_motion_and_resumes_cleanly():
     stale = np.abs(tau[605:650])
     assert np.all(np.diff(stale, axis=0) <= 1e-12)
     assert np.all(tau[615:650] == 0.0) and np.abs(tau[600]).max() > 0
-    assert driver.report()["reflexes"] == 0
+    assert driver.report()["reflexes"] == 0 and driver.report()["rate_limited_cycles"] == 0
     lin, ang = log.target_error()
     assert lin[-1] < 1e-3 and ang[-1] < 1e-2
 
@@ -146,6 +154,7 @@ def test_a_reflex_stops_commanding_motion_until_recovery():
     assert np.abs(tau[560:1000]).max() < np.abs(tau[500]).max()  # ramped down, not up
     assert s[t > 1.05, ST["ready"]].min() == 1 and s[-1, ST["mode_events"]] == 1
     assert driver.report()["reflexes"] == 1  # the forced one only: the resume is smooth
+    assert driver.report()["rate_limited_cycles"] == 0
     lin, ang = log.target_error()
     assert lin[-1] < 1e-3 and ang[-1] < 1e-2
 
@@ -165,6 +174,7 @@ def test_no_published_command_breaks_a_limit_whatever_the_controller_gets(kind):
                    record_period=0.01)  # fmt: skip
     wire.check()
     assert log.realtime["reflexes"] == 0
+    assert log.realtime["driver"]["rate_limited_cycles"] == 0
     assert log.summary.max_qd_ratio <= 1.0
 
 
@@ -237,8 +247,8 @@ def test_an_expired_command_gives_the_drivers_damping():
     assert driver.report()["expired_cycles"] == 1 and np.isfinite(q).all()
 
 
-def test_a_torque_rate_above_the_limit_is_a_reflex():
-    lcm, driver, clock, statuses = driver_with(low_pass_hz=None)
+def test_a_torque_rate_above_the_limit_is_a_reflex_without_rate_limiting():
+    lcm, driver, clock, statuses = driver_with(low_pass_hz=None, limit_rate=False)
     send(lcm, driver, np.zeros(7), clock.now * 1e6)
     clock.now += 1e-3
     jump = np.zeros(7)
@@ -254,6 +264,21 @@ def test_a_torque_rate_above_the_limit_is_a_reflex():
     driver.recover()
     send(lcm, driver, jump * 0.5, clock.now * 1e6)
     assert statuses[-1].robot_mode == lcmt_panda_status.kMove
+
+
+def test_with_rate_limiting_a_torque_jump_is_applied_at_the_rate_limit():
+    lcm, driver, clock, statuses = driver_with(low_pass_hz=None)  # limit_rate, the default
+    send(lcm, driver, np.zeros(7), clock.now * 1e6)
+    jump = np.zeros(7)
+    jump[3] = 1.5  # 1500 N·m/s
+    for k in (1, 2):
+        clock.now += 1e-3
+        send(lcm, driver, jump, clock.now * 1e6)
+        assert statuses[-1].robot_mode == lcmt_panda_status.kMove
+        # the applied torque (gravity removed by the robot) moved by τ̇_M·Δt a period
+        assert statuses[-1].joint_torque_desired[3] == pytest.approx(min(1.0 * k, 1.5))
+    assert driver.report()["rate_limited_cycles"] == 1
+    assert driver.report()["reflexes"] == 0
 
 
 def test_silence_longer_than_tolerated_is_a_reflex():
@@ -294,6 +319,7 @@ def test_a_delayed_and_lossy_link_still_reaches_the_target():
     wire.check()
     d = log.realtime["driver"]
     assert d["dropped_commands"] > 0 and d["dropped_statuses"] > 0 and d["reflexes"] == 0
+    assert d["rate_limited_cycles"] == 0
     lin, ang = log.target_error()
     assert lin[-1] < 1e-3 and ang[-1] < 1e-2
 
@@ -342,3 +368,54 @@ def test_the_driver_sim_program_runs_and_reports(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "driver-sim: 200 periods, 0 commands" in proc.stdout
     assert "memq://" in proc.stderr
+
+
+def _status(rng, n=7):
+    msg = lcmt_panda_status()
+    msg.utime, msg.num_joints = int(rng.integers(1, 2**62)), n
+    for f in ("joint_position", "joint_position_desired", "joint_velocity",
+              "joint_velocity_desired", "joint_acceleration_desired", "joint_torque",
+              "joint_torque_desired", "joint_torque_external"):  # fmt: skip
+        setattr(msg, f, rng.normal(size=n).tolist())
+    msg.control_command_success_rate = float(rng.uniform())
+    msg.robot_mode = int(rng.choice(list(ROBOT_MODES.values())))
+    msg.robot_utime, msg.control_mode = int(rng.integers(0, 2**40)), 2
+    return msg
+
+
+@pytest.mark.parametrize("n", [7, 0, 3])
+def test_the_status_header_reads_what_the_full_decode_reads(n):
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        msg = _status(rng, n)
+        h = status_header(msg.encode())
+        full = lcmt_panda_status.decode(msg.encode())
+        assert (h.utime, h.robot_mode) == (full.utime, full.robot_mode)
+        assert h.success_rate == full.control_command_success_rate
+    with pytest.raises(ValueError, match="fingerprint"):
+        status_header(lcmt_panda_command().encode())
+    with pytest.raises(ValueError, match="truncated"):
+        status_header(_status(rng, n).encode()[:-10])
+
+
+def test_the_compiled_guard_is_its_numpy_twin():
+    rng = np.random.default_rng(3)
+    step = LIM.taud_max * 1e-3
+    for i in range(500):
+        tau = rng.normal(scale=60.0, size=7)
+        x = rng.normal(size=14)
+        if i % 7 == 0:
+            tau[rng.integers(7)] = np.nan
+        if i % 11 == 0:
+            x[rng.integers(14)] = np.inf
+        tau_g = rng.normal(scale=20.0, size=7)
+        # the last published torque is within the limits (it went through the guard)
+        last = np.append(rng.uniform(-LIM.tau_max, LIM.tau_max), float(i % 5))
+        ready = bool(i % 3)
+        out = np.empty(7)
+        _guarded(tau, x, tau_g, ready, last, step, LIM.tau_max, out)
+        ref = guarded_torque(tau, x, tau_g, ready, last, step, LIM.tau_max)
+        np.testing.assert_array_equal(out, ref)
+        assert np.isfinite(out).all() and np.all(np.abs(out) <= LIM.tau_max)
+        if last[7]:
+            assert np.all(np.abs(out - last[:7]) <= step + 1e-12)

@@ -104,6 +104,10 @@ class TangentSpaceMPC(LeafSystem):
     the velocity MPC), so the executed motion never jumps past its bounds.
     The MPC object keeps the warm start between solves; it belongs to this system, so
     one instance serves one simulation at a time.
+
+    ``periodic=False`` declares no periodic event: the loop that owns the diagram re-plans
+    with :meth:`plan` at the period's times instead (the LCM loop does it after the
+    period's command is out, since a plan is only followed from the next period on).
     """
 
     def __init__(
@@ -111,6 +115,7 @@ class TangentSpaceMPC(LeafSystem):
         mpc: AccelerationMPC | VelocityMPC,
         period: float = 1e-3,
         execution_period: float | None = None,
+        periodic: bool = True,
     ):
         super().__init__()
         if not isinstance(mpc, (AccelerationMPC, VelocityMPC)):
@@ -142,7 +147,10 @@ class TangentSpaceMPC(LeafSystem):
         self._status_index = self.DeclareDiscreteState(np.zeros(len(STATUS_FIELDS)))
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+        if periodic:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+        self.periodic = bool(periodic)
 
         state = {self.all_state_ticket(), self.time_ticket()}
         self.DeclareAbstractOutputPort(
@@ -198,6 +206,11 @@ class TangentSpaceMPC(LeafSystem):
         )
         self.mpc.reset()
         self._solve_into(context, state, status, hold=_HOLD)
+
+    def plan(self, root_context) -> None:
+        """Re-plan now, in ``root_context`` (this system's or a diagram's holding it): what
+        the periodic event does, for a loop that schedules it (``periodic=False``)."""
+        self.ExecuteForcedEvents(self.GetMyMutableContextFromRoot(root_context), publish=False)
 
     def _update(self, context, state):
         status = context.get_discrete_state(self._status_index).get_value().copy()

@@ -9,9 +9,13 @@ do with the newest ``lcmt_panda_command``:
   gravity compensation with joint damping (the real driver's gains), as the real one does;
 - the optional first-order low-pass on the commanded torque (libfranka's, at
   ``low_pass_hz``; the real driver's default is 30 Hz);
-- a command whose torque changes faster than τ̇_M (1000 N·m/s), is not finite or exceeds
-  τ_M, a joint velocity above q̇_M, or no fresh command for ``silence_reflex_s``, puts the
-  robot into ``kReflex``: it brakes to rest and ignores commands until :meth:`recover`;
+- ``limit_rate`` (libfranka's, which the real driver turns on in torque mode): a command
+  whose torque changes faster than τ̇_M (1000 N·m/s) from the last one applied is moved
+  towards it at τ̇_M, and the period counted in ``rate_limited_cycles``; without it such a
+  command is the robot's own torque-rate reflex;
+- a command that is not finite or exceeds τ_M, a joint velocity above q̇_M, or no fresh
+  command for ``silence_reflex_s`` once commands have been coming, puts the robot into
+  ``kReflex``: it brakes to rest and ignores commands until :meth:`recover`;
 - it publishes ``lcmt_panda_status`` (``utime`` from the wall clock, measured q, q̇, the
   applied torque, the external torque in Franka's sign, ``robot_mode``) and, as libfranka
   does, ``control_command_success_rate``: the share of the last 100 periods that applied
@@ -19,12 +23,16 @@ do with the newest ``lcmt_panda_command``:
 
 The link can be made worse: ``delay_periods`` of one-way delay on both channels, and a
 share ``drop_rate`` of the messages lost on each (seeded). ``drake-lmpc driver-sim`` runs
-it as a program, paced by the wall clock; in-process (``memq://``) the real-time loop of
-:mod:`drake_lmpc.station.realtime` steps it between the controller's ticks.
+it as a program (:func:`run_driver`), paced by the wall clock, as a robot runs: at each
+period's start it publishes the state measured then and applies the newest command, which
+a controller had the whole previous period to send, while it computes the period's motion.
+In-process (``memq://``) the real-time loop of :mod:`drake_lmpc.station.realtime` steps it
+between the controller's ticks instead.
 """
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections import deque
@@ -55,6 +63,7 @@ class DriverSimConfig:
     control_period: float = 1e-3
     expire_sec: float = 0.1
     low_pass_hz: float | None = 30.0
+    limit_rate: bool = True
     delay_periods: int = 0
     drop_rate: float = 0.0
     seed: int = 0
@@ -127,6 +136,8 @@ class DriverSim:
         self.command: lcmt_panda_command | None = None
         self._fresh = False  # a new command arrived this period
         self._last_fresh = 0  # the cycle of the last fresh command applied
+        self._first_fresh = None  # ... and of the first
+        self._session_fresh = 0  # fresh periods since the first
         self._raw_prev = None  # the last commanded torque (the rate rule's reference)
         self._raw_cycle = 0  # ... and the period it arrived in
         self._filtered = np.zeros(NQ)
@@ -134,7 +145,8 @@ class DriverSim:
         self._window: deque = deque(maxlen=_WINDOW)
         self._window_fresh = 0  # how many of the window's periods were fresh
         self.wrench = np.zeros(6)
-        self.counts = {"commands": 0, "fresh_cycles": 0, "expired_cycles": 0, "reflexes": 0}
+        self.counts = {"commands": 0, "fresh_cycles": 0, "expired_cycles": 0, "reflexes": 0,
+                       "rate_limited_cycles": 0}  # fmt: skip
         self.reflex_reasons: list[str] = []
         self._wrench.FixValue(self.context, self.wrench)
         self._torque.FixValue(self.context, np.zeros(NQ))
@@ -215,7 +227,8 @@ class DriverSim:
         if self.mode == lcmt_panda_status.kReflex:
             return self._brake(q, qd)
         silent = (self.cycle - self._last_fresh) * c.control_period
-        if not self._fresh and c.silence_reflex_s is not None and silent > c.silence_reflex_s:
+        if (not self._fresh and self.command is not None and c.silence_reflex_s is not None
+                and silent > c.silence_reflex_s):  # fmt: skip
             self._reflex(f"no fresh command for {silent:.3f} s")
             return self._brake(q, qd)
         expired = self.command is not None and abs(
@@ -237,11 +250,17 @@ class DriverSim:
             dt = (self.cycle - self._raw_cycle) * c.control_period
             rate = np.abs(tau - self._raw_prev) / dt
             if np.any(rate > lim.taud_max * (1 + 1e-9)):
-                self._reflex(f"torque rate {rate.max():.0f} N·m/s above tau_dot_max")
-                return self._brake(q, qd)
+                if not c.limit_rate:
+                    self._reflex(f"torque rate {rate.max():.0f} N·m/s above tau_dot_max")
+                    return self._brake(q, qd)
+                step = lim.taud_max * dt
+                tau = np.clip(tau, self._raw_prev - step, self._raw_prev + step)
+                self.counts["rate_limited_cycles"] += 1
         if self._fresh:
             self._last_fresh = self.cycle
             self._raw_prev, self._raw_cycle = tau, self.cycle
+            if self._first_fresh is None:
+                self._first_fresh = self.cycle
         if c.low_pass_hz is None:
             self._filtered = tau
         else:
@@ -254,9 +273,9 @@ class DriverSim:
         M = self.model.snapshot(q, qd).M
         return np.clip(-_BRAKE * (M @ qd), -FRANKA_LIMITS.tau_max, FRANKA_LIMITS.tau_max)
 
-    def step(self) -> None:
+    def step(self, publish: bool = True) -> None:
         """One control period: take the newest command, apply the rules, advance the
-        plant, publish the status."""
+        plant and (``publish``) publish the status of the state it ends in."""
         self._fresh = False
         x = np.asarray(self._state.Eval(self.context), dtype=float)
         q, qd = x[:NQ], x[NQ:]
@@ -267,6 +286,7 @@ class DriverSim:
         self._window.append(fresh)
         self._window_fresh += fresh
         self.counts["fresh_cycles"] += fresh
+        self._session_fresh += fresh and self._first_fresh is not None
         self._applied = tau - self.model.gravity_forces(q)  # + the holding torque −τ_g
         self._torque.FixValue(self.context, self._applied)
         self._wrench.FixValue(self.context, self.wrench)
@@ -277,7 +297,8 @@ class DriverSim:
             np.abs(x[NQ:]) > FRANKA_LIMITS.qd_max * (1 + 1e-6)
         ):
             self._reflex(f"joint velocity above qd_max: {x[NQ:].tolist()}")
-        self.publish_status()
+        if publish:
+            self.publish_status()
 
     def close(self) -> None:
         """Stop taking commands."""
@@ -285,11 +306,17 @@ class DriverSim:
 
     def report(self) -> dict:
         """Counters of the run: commands received, periods with a fresh command, with an
-        expired one, reflexes (and why), messages dropped on each channel."""
+        expired one, reflexes (and why), messages dropped on each channel; the success
+        rate over the whole run and over the controller's session (the periods from the
+        first fresh command to the last)."""
+        first, last = self._first_fresh, self._last_fresh
+        session = last - first + 1 if first is not None else 0
         return {
             **self.counts,
             "cycles": self.cycle,
             "command_success_rate": self.counts["fresh_cycles"] / max(self.cycle, 1),
+            "session_cycles": session,
+            "session_success_rate": self._session_fresh / session if session else None,
             "reflex_reasons": list(self.reflex_reasons),
             "dropped_commands": self._commands.dropped,
             "dropped_statuses": self._statuses.dropped,
@@ -300,16 +327,23 @@ class DriverSim:
 def run_driver(lcm, config: DriverSimConfig | None = None, duration: float | None = None,
                progress=None, clock=time.perf_counter) -> DriverSim:  # fmt: skip
     """Run a :class:`DriverSim` on ``lcm`` in real time, one period per ``control_period``
-    of the wall clock, for ``duration`` seconds (None: until interrupted); ``progress``
-    is called with the elapsed time now and then. Returns the driver (its ``report``)."""
+    of the wall clock, for ``duration`` seconds or until interrupted (Ctrl-C, SIGINT);
+    ``progress`` is called with the elapsed time now and then. The garbage collector is
+    stopped while it runs. Returns the driver (its ``report``)."""
     driver = DriverSim(lcm, config)
     period = driver.config.control_period
+    gc.collect()
+    gc.freeze()
+    enabled = gc.isenabled()
+    gc.disable()
     start = clock()
     driver.publish_status(now=True)
     try:
         while duration is None or driver.cycle * period < duration:
-            lcm.HandleSubscriptions(0)
-            driver.step()
+            if driver.cycle:
+                driver.publish_status()  # the state measured at this period's start
+            lcm.HandleSubscriptions(0)  # the commands that arrived during the last period
+            driver.step(publish=False)
             due = start + driver.cycle * period
             left = due - clock()
             if left > 2e-4:
@@ -318,6 +352,11 @@ def run_driver(lcm, config: DriverSimConfig | None = None, duration: float | Non
                 pass
             if progress is not None and driver.cycle % 1000 == 0:
                 progress(driver.cycle * period)
+    except KeyboardInterrupt:
+        pass
     finally:
         driver.close()
+        if enabled:
+            gc.enable()
+        gc.unfreeze()
     return driver

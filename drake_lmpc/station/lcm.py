@@ -35,11 +35,13 @@ Tests and CI use ``memq://`` only; on a lab network the URL is LCM's default.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from dataclasses import dataclass
 
 import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.manipulation import PandaStatusReceiver
 from pydrake.systems.framework import (
@@ -57,6 +59,7 @@ from pydrake.systems.lcm import (
 )
 from pydrake.systems.primitives import Gain, Multiplexer
 
+from ..arrays import all_finite
 from ..checks import check_fields
 from ..robot import FRANKA_LIMITS, NQ, FrankaLimits, PandaDynamics
 
@@ -96,13 +99,17 @@ _NONE_YET, _STALE, _NOT_MOVE = 1, 2, 3
 
 @dataclass(frozen=True)
 class LcmStationConfig:
-    """Channels (the driver's defaults), the control period, and ``stale_after``: a status
-    older than this (a few periods) stops the motion."""
+    """Channels (the driver's defaults), the control period, ``stale_after``: a status
+    older than this (a few periods) stops the motion, and ``qd_margin``: the share of q̇_M
+    the controller keeps off on a robot. A command computed from a period's state acts
+    from the next period on (libfranka's 1 kHz loop) and through the driver's low-pass, so
+    an arm braked to just reach q̇_M passes it slightly, where the robot's reflex is."""
 
     status_channel: str = "PANDA_STATUS"
     command_channel: str = "PANDA_COMMAND"
     control_period: float = 1e-3
     stale_after: float = 5e-3
+    qd_margin: float = 0.02
 
     def __post_init__(self):
         check_fields(self, "station.")
@@ -115,26 +122,49 @@ class LcmStationConfig:
                 f"station.stale_after ({self.stale_after}) must be >= control_period "
                 f"({self.control_period})"
             )
+        if not (isinstance(self.qd_margin, (int, float)) and 0.0 <= self.qd_margin < 0.5):
+            raise ValueError(f"station.qd_margin must be in [0, 0.5), got {self.qd_margin!r}")
         for name in ("status_channel", "command_channel"):
             if not getattr(self, name):
                 raise ValueError(f"station.{name} must not be empty")
 
 
 class StatusHeader:
-    """What the watchdog reads of an ``lcmt_panda_status``: ``utime`` and ``robot_mode``.
-    Immutable, so the subscriber's state copies share it (a whole decoded message is
-    deep-copied with every copy of the state: a millisecond per control period)."""
+    """What the watchdog reads of an ``lcmt_panda_status``: ``utime``, ``robot_mode`` and
+    the driver's ``control_command_success_rate``. Immutable, so the subscriber's state
+    copies share it (a whole decoded message is deep-copied with every copy of the state:
+    a millisecond per control period)."""
 
-    __slots__ = ("utime", "robot_mode")
+    __slots__ = ("utime", "robot_mode", "success_rate")
 
-    def __init__(self, utime: int = 0, robot_mode: int = -1):
+    def __init__(self, utime: int = 0, robot_mode: int = -1, success_rate: float = math.nan):
         self.utime, self.robot_mode = int(utime), int(robot_mode)
+        self.success_rate = float(success_rate)
 
     def __deepcopy__(self, memo):
         return self
 
     def __copy__(self):
         return self
+
+
+_FINGERPRINT = lcmt_panda_status._get_packed_fingerprint()
+
+
+def status_header(data: bytes) -> StatusHeader:
+    """The :class:`StatusHeader` of an encoded ``lcmt_panda_status``, read at its fields'
+    offsets (a quarter of ``lcmt_panda_status.decode``'s time): the fingerprint (8 bytes),
+    ``utime`` (int64), ``num_joints`` n (int32), eight arrays of n doubles, then
+    ``control_command_success_rate`` (double) and ``robot_mode`` (int8), big-endian."""
+    data = bytes(data)
+    if data[:8] != _FINGERPRINT:
+        raise ValueError("not an lcmt_panda_status message (its fingerprint differs)")
+    utime, n = struct.unpack_from(">qi", data, 8)
+    end = 20 + 64 * n
+    if n < 0 or len(data) < end + 9:
+        raise ValueError(f"a truncated lcmt_panda_status ({len(data)} bytes, {n} joints)")
+    rate, mode = struct.unpack_from(">db", data, end)
+    return StatusHeader(utime, mode, rate)
 
 
 class StatusHeaderSerializer(SerializerInterface):
@@ -147,8 +177,7 @@ class StatusHeaderSerializer(SerializerInterface):
         return AbstractValue.Make(StatusHeader())
 
     def Deserialize(self, buffer, abstract_value):
-        msg = lcmt_panda_status.decode(buffer)
-        abstract_value.set_value(StatusHeader(msg.utime, msg.robot_mode))
+        abstract_value.set_value(status_header(buffer))
 
     def Serialize(self, abstract_value):
         raise NotImplementedError("StatusHeaderSerializer only decodes")
@@ -233,30 +262,56 @@ class TorqueGuard(LeafSystem):
     def record_published(self, context, torque) -> None:
         """Note in ``context`` that ``torque`` was published: the next command moves from it
         by at most τ̇_M·Δt. The loop that publishes calls it (:mod:`.realtime`)."""
-        state = context.get_mutable_discrete_state(self._last)
-        count = state.get_value()[NQ]
-        state.set_value(np.append(np.asarray(torque, dtype=float), count + 1))
+        # the mutable access invalidates what depends on it; the values are written in place
+        last = context.get_mutable_discrete_state(self._last).get_mutable_value()
+        last[:NQ] = torque
+        last[NQ] += 1
 
     def gravity_free(self, tau, q) -> np.ndarray:
         """``τ − (−τ_g(q))``: the torque without the holding torque, by the nominal model."""
         return np.asarray(tau, dtype=float) + self.dynamics.gravity_forces(q)
 
-    def _target(self, context) -> np.ndarray:
-        tau = self._torque.Eval(context)
-        x = self._state_in.Eval(context)
-        if self._ready.Eval(context)[0] < 0.5 or not (np.isfinite(tau).all()
-                                                        and np.isfinite(x).all()):  # fmt: skip
-            return np.zeros(NQ)
-        return self.gravity_free(tau, x[:NQ])
-
     def _calc(self, context, output: BasicVector):
         last = context.get_discrete_state(self._last).get_value()
-        if last[NQ] == 0:  # the first command is zero
-            output.SetFromVector(np.zeros(NQ))
-            return
-        target = np.clip(self._target(context), -self.limits.tau_max, self.limits.tau_max)
-        output.SetFromVector(np.clip(target, last[:NQ] - self._step, last[:NQ] + self._step))
+        tau = self._torque.Eval(context)
+        x = self._state_in.Eval(context)
+        ready = self._ready.Eval(context)[0] >= 0.5
+        # τ_g only when it is used (the snapshot's, cached, when the state is finite)
+        tau_g = self.dynamics.gravity_forces(x[:NQ]) if ready and all_finite(x) else _ZEROS
+        out = output.get_mutable_value()
+        _guarded(tau, x, tau_g, ready, last, self._step, self.limits.tau_max, out)
 
+
+_ZEROS = np.zeros(NQ)
+_ZEROS.setflags(write=False)
+
+
+def guarded_torque(tau, x, tau_g, ready, last, step, tau_max) -> np.ndarray:
+    """The torque :class:`TorqueGuard` publishes: zero as the first command
+    (``last[NQ] == 0``); else the target (``τ + τ_g``, or zero when not ``ready`` or when
+    ``τ`` or the state ``x`` is not finite) clipped to ±τ_M and then to within ``step``
+    (τ̇_M·Δt) of the last published ``last[:NQ]``. The readable twin of the compiled
+    :func:`_guarded`."""
+    if last[NQ] == 0:
+        return np.zeros(NQ)
+    finite = np.isfinite(tau).all() and np.isfinite(x).all()
+    target = np.asarray(tau) + tau_g if ready and finite else np.zeros(NQ)
+    target = np.clip(target, -tau_max, tau_max)
+    return np.clip(target, last[:NQ] - step, last[:NQ] + step)
+
+
+@njit(cache=True)
+def _guarded(tau, x, tau_g, ready, last, step, tau_max, out):
+    """:func:`guarded_torque` into ``out``, in one compiled pass."""
+    n = out.shape[0]
+    if last[n] == 0:
+        out[:] = 0.0
+        return
+    go = ready and all_finite(tau) and all_finite(x)
+    for i in range(n):
+        v = tau[i] + tau_g[i] if go else 0.0
+        v = min(max(v, -tau_max[i]), tau_max[i])
+        out[i] = min(max(v, last[i] - step[i]), last[i] + step[i])
 
 
 class TorqueCommandSender(LeafSystem):

@@ -7,15 +7,24 @@
    the status that has just arrived, and the command they give is published at once
    (``ForcedPublish``) and recorded as published (the guard's rate reference); the time
    from the status message's arrival to here is the cycle's latency;
-2. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
+2. then the MPC re-plans, at the periods its own period falls on (the controller's MPC
+   has no periodic event of its own on this station): the torque just published followed
+   the last plan, and the new one is followed from the next period on, as in-process, so
+   its solve is off the status-to-command path; rows are recorded and the next inputs
+   written;
+3. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
    takes the command, steps its plant at its next period of the wall clock (paced) and
    publishes the next status;
-3. the loop handles the status channel until a new status arrives (at most one period
-   past the tick's deadline, so that a driver that stops sending leaves the watchdog to
-   act); the next period of the controller then computes from it.
+4. the loop handles the status channel until a new status arrives (with a driver
+   elsewhere, at most two periods after the last one, so that a driver that stops
+   sending leaves the watchdog to act); the next period of the controller then computes
+   from it. To a driver elsewhere, only a period that follows a new status publishes
+   (or, while the station is not ready, the ramp to zero): one command per status.
 
-A deadline miss is a driver period that began before its command was out (with a driver
-elsewhere: a command published more than a period after its status arrived).
+A deadline miss is a driver period that began before its command was out. With a driver
+elsewhere it is a command published more than a period after its status was stamped
+(``utime``, the driver's wall clock), or a status that arrived while the loop was still
+busy with the one before (the loop then skips to the newest).
 
 Of Python's own causes of a late cycle, the garbage collector is stopped while the loop
 runs (``gc.freeze`` first, a collection after) and rows are recorded after the command is
@@ -31,7 +40,7 @@ import time
 
 import numpy as np
 
-from .lcm import LcmStationConfig, guard, publisher
+from .lcm import LcmStationConfig, guard, publisher, status_header
 
 __all__ = ["LcmBridge"]
 
@@ -46,20 +55,42 @@ class LcmBridge:
     the loop to the wall clock (False: as fast as the two can go, for tests)."""
 
     def __init__(self, diagram, lcm, config: LcmStationConfig | None = None, *,
-                 driver=None, paced: bool = True, clock=time.perf_counter):  # fmt: skip
+                 driver=None, paced: bool = True, clock=time.perf_counter,
+                 wall_clock=time.time):  # fmt: skip
         self.diagram, self.lcm, self.driver, self.paced = diagram, lcm, driver, paced
+        self.wall_clock = wall_clock  # the clock of the status's utime (the driver's)
         self.config = config if config is not None else LcmStationConfig()
         self.period = self.config.control_period
         self.clock = clock
         station = diagram.GetSubsystemByName("station")
         self._publisher = publisher(station)
         self._guard = guard(station)
+        self._mpc = diagram.GetSubsystemByName("controller").GetSubsystemByName(
+            "TangentSpaceMPC"
+        )
+        every = self._mpc.period / self.period
+        if self._mpc.periodic or abs(every - round(every)) > 1e-9 or round(every) < 1:
+            raise ValueError(
+                "LcmBridge: the controller's MPC must have no periodic event of its own "
+                "(build_lcm_cascade) and a period that is a multiple of the control period, "
+                f"got periodic={self._mpc.periodic}, period {self._mpc.period} s"
+            )
+        self._plan_every = int(round(every))
+        self._cycles = 0  # periods run (cycle calls)
         self._latency: list[float] = []
         self._arrival = None
         self._start = None
         self._seen = 0
         self.deadline_misses = 0
         self.status_timeouts = 0
+        self.skipped_statuses = 0
+        self.held_commands = 0  # periods that published nothing (_publishes)
+        self._late = False  # this period's command was out after the robot's next period
+        self._status_utime = 0  # the utime of the last status (µs, the driver's wall clock)
+        self._rates: list[float] = []  # the control_command_success_rate of each status
+        self._watchdog = station.GetSubsystemByName("StatusWatchdog")
+        self._ready = self._watchdog.GetOutputPort("ready")
+        self._last_arrival = None
         self._count = 0
         self._closed = False
         lcm.Subscribe(self.config.status_channel, self._on_status)
@@ -70,11 +101,17 @@ class LcmBridge:
         if self._closed:  # (pydrake's DrakeLcm cannot unsubscribe)
             return
         self._count += 1
-        self._arrival = self.clock()
+        self._arrival = self._last_arrival = self.clock()
+        header = status_header(data)
+        self._status_utime = header.utime
+        if self._start is not None and math.isfinite(header.success_rate):
+            self._rates.append(header.success_rate)
 
     def _wait_for_status(self, deadline: float | None) -> bool:
         """Handle the status channel until a new message arrived (True) or ``deadline``
-        (a ``clock`` time; None: one period from now) passed (False)."""
+        (a ``clock`` time; None: one period from now) passed (False). Messages that
+        queued up behind it are handled too, so that the next period computes from the
+        newest status; each one skipped counts in ``skipped_statuses``."""
         seen = self._count
         end = self.clock() + self.period if deadline is None else deadline
         while self._count == seen:
@@ -82,6 +119,9 @@ class LcmBridge:
             if left <= 0:
                 return False
             self.lcm.HandleSubscriptions(max(int(left * 1e3), 0))
+        while self.lcm.HandleSubscriptions(0) > 0:
+            pass
+        self.skipped_statuses += self._count - seen - 1
         return True
 
     # ------------------------------------------------------------------ the loop
@@ -112,29 +152,59 @@ class LcmBridge:
         self._driver_next = self._start + self.period  # the in-process driver's next period
 
     def cycle(self, t: float, simulator, after_publish=None) -> None:
-        """After the controller has advanced to ``t``: its events at ``t``, publish,
+        """After the controller has advanced to ``t``: its events at ``t``, publish, re-plan,
         ``after_publish(context)`` (a recorder), wait, step the driver, take the next
         status (the module doc)."""
         simulator.AdvancePendingEvents()
         context = simulator.get_context()
-        guard_context = self._guard.GetMyContextFromRoot(context)
-        torque = self._guard.get_output_port().Eval(guard_context).copy()
-        self._publisher.ForcedPublish(self._publisher.GetMyContextFromRoot(context))
-        self._guard.record_published(
-            self._guard.GetMyMutableContextFromRoot(simulator.get_mutable_context()), torque
-        )
+        if self._publishes(context):
+            guard_context = self._guard.GetMyContextFromRoot(context)
+            torque = self._guard.get_output_port().Eval(guard_context).copy()
+            self._publisher.ForcedPublish(self._publisher.GetMyContextFromRoot(context))
+            self._guard.record_published(
+                self._guard.GetMyMutableContextFromRoot(simulator.get_mutable_context()), torque
+            )
+        else:
+            self.held_commands += 1
         now = self.clock()
         if self._arrival is not None:
             self._latency.append(now - self._arrival)
             self._arrival = None
+        if self._cycles % self._plan_every == 0:
+            self._mpc.plan(simulator.get_mutable_context())
+        self._cycles += 1
         if after_publish is not None:
             after_publish(context)
         if self.driver is not None:
             self._step_driver(now)
-        elif not self._wait_for_status(self._start + t + self.period if self.paced else None):
+            return
+        late = self._late
+        self._late = False
+        skipped = self.skipped_statuses
+        # a driver elsewhere paces the loop: its next status is due a period after the last
+        # one; waiting a period more leaves a silent driver to the watchdog
+        end = self.clock() + self.period
+        if self._last_arrival is not None:
+            end = max(end, self._last_arrival + 2 * self.period)
+        if not self._wait_for_status(end):
             self.status_timeouts += 1
-        elif self._latency and self._latency[-1] > self.period:
-            self.deadline_misses += 1  # too late for the driver's next period
+        self.deadline_misses += bool(late) or self.skipped_statuses > skipped
+
+    def _publishes(self, context) -> bool:
+        """Whether this period's command goes out: always to the in-process driver (it
+        takes one per period); to a driver elsewhere, one command per status, or while the
+        station is not ready (the ramp to zero), but not for a period that only timed out
+        waiting. The guard bounds the change per command, the robot's rate rule is per
+        period of its own: each command more than one per period is a step more at once.
+        A command older than a period by its status's stamp is a deadline miss."""
+        if self.driver is not None:
+            return True
+        if self._arrival is not None:
+            # the status's age by its own stamp: a status that queued up while the loop was
+            # busy arrived (was handled) late, but its period began when it was stamped
+            self._late = self.wall_clock() - self._status_utime * 1e-6 > self.period
+            return True
+        return self._ready.Eval(self._watchdog.GetMyContextFromRoot(context))[0] < 0.5
 
     def _step_driver(self, published: float) -> None:
         """The in-process driver's next period, with the command just published (memq
@@ -176,6 +246,8 @@ class LcmBridge:
             "cycles": int(lat.size),
             "deadline_misses": int(self.deadline_misses),
             "status_timeouts": int(self.status_timeouts),
+            "skipped_statuses": int(self.skipped_statuses),
+            "held_commands": int(self.held_commands),
             "paced": self.paced,
         }
         if self.driver is not None:
@@ -189,5 +261,12 @@ class LcmBridge:
                 driver=d,
             )
         else:
-            out.update(command_success_rate=None, reflexes=None)
+            # the driver's own figure, over its last 100 periods in each status: averaged
+            # over the run, the share of its periods with a fresh command
+            rates = np.array(self._rates)
+            out.update(
+                command_success_rate=float(rates.mean()) if rates.size else None,
+                reported_success_rate_min=float(rates.min()) if rates.size else None,
+                reflexes=None,
+            )
         return out

@@ -12,9 +12,10 @@ Inputs
 
 The constraints use the inputs' values at the time they are computed (a sensor sample is
 used in the tick it arrives: a value held from the previous step would let a plan follow a
-bound that has fallen since). Every update (at initialisation and each simulator step)
-also latches the valid inputs into discrete state, which is what an input that is not
-finite, or unconnected, is replaced by: a human position or factor that is not finite is
+bound that has fallen since). Every update (at initialisation, then every
+``latch_period`` seconds, or at each simulator step if it is None) also latches the
+valid inputs into discrete state, which is what an input that is not finite, or
+unconnected, is replaced by: a human position or factor that is not finite is
 rejected (the last valid value is used and the rejection counted); a factor outside
 [0, 1] is clipped into it and counted. The factors start as those given to the
 constructor. Where the humans are is *unknown* until a valid position has arrived, and
@@ -86,6 +87,7 @@ class WorkspaceAnalyzer(LeafSystem):
         R_q: float = 1.0,
         R_qd: float = 1.0,
         max_human_age: float = 0.1,
+        latch_period: float | None = None,
     ):
         super().__init__()
         self.sources = tuple(sources)
@@ -112,7 +114,16 @@ class WorkspaceAnalyzer(LeafSystem):
         self._factors = self.DeclareDiscreteState(defaults)
         self._counts = self.DeclareDiscreteState(3)  # the first three status fields
         self.DeclareInitializationDiscreteUpdateEvent(self._latch)
-        self.DeclarePerStepDiscreteUpdateEvent(self._latch)
+        if latch_period is None:
+            self.DeclarePerStepDiscreteUpdateEvent(self._latch)
+        elif isinstance(latch_period, (int, float)) and math.isfinite(latch_period) and (
+            latch_period > 0
+        ):
+            self.DeclarePeriodicDiscreteUpdateEvent(float(latch_period), 0.0, self._latch)
+        else:
+            raise ValueError(
+                f"latch_period must be None or finite and > 0 seconds, got {latch_period!r}"
+            )
         self.DeclareAbstractOutputPort(
             "constraints", lambda: AbstractValue.Make(ConstraintSet()), self._calc_constraints
         )
