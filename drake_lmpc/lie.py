@@ -203,6 +203,37 @@ def _pose_entry(X):
     return _POSE_OK, out
 
 
+def _orthonormality_error_np(R) -> float:
+    """``max |RᵀR − I|`` of the 3×3 ``R`` in numpy: the readable twin of the compiled
+    :func:`_orthonormality_error`."""
+    R = np.asarray(R, dtype=float)
+    return float(np.abs(R.T @ R - _I3).max())
+
+
+def _pose_entry_np(X):
+    """The checks of :func:`checked_pose` in numpy, the clean-up as the polar factor
+    ``U Vᵀ`` of R's SVD (the limit of the Newton–Schulz steps): the readable twin of the
+    compiled :func:`_pose_entry`, returning the same ``(code, pose)``."""
+    X = np.asarray(X, dtype=float)
+    if not np.isfinite(X).all():
+        return _NOT_FINITE, X
+    row = float(np.abs(X[3] - [0.0, 0.0, 0.0, 1.0]).max())
+    if row > ORTHONORMAL_TOL:
+        return _LAST_ROW, X
+    R = X[:3, :3]
+    err = _orthonormality_error_np(R)
+    if err > ORTHONORMAL_TOL:
+        return _NOT_ORTHONORMAL, X
+    if np.linalg.det(R) <= 0.0:
+        return _REFLECTION, X
+    if row == 0.0 and err <= _EXACT_TOL:
+        return _POSE_OK, X
+    U, _, Vt = np.linalg.svd(R)
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = U @ Vt, X[:3, 3]
+    return _POSE_OK, out
+
+
 def _pose_problem(code: int, X: np.ndarray, name: str, rotation_only: bool = False) -> str:
     tol = f"(allowed {ORTHONORMAL_TOL:g})"
     if code == _NOT_FINITE:
@@ -246,6 +277,17 @@ def _inv(X: np.ndarray) -> np.ndarray:
         out[i, 3] = -(X[0, i] * X[0, 3] + X[1, i] * X[1, 3] + X[2, i] * X[2, 3])
     out[3, 3] = 1.0
     return out
+
+
+def _inv_np(X) -> np.ndarray:
+    """``[Rᵀ, −Rᵀp; 0, 1]`` in numpy blocks: the readable twin of the compiled :func:`_inv`."""
+    R, p = X[:3, :3], X[:3, 3]
+    return np.block([[R.T, -(R.T @ p)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+
+
+def _between_np(A, B) -> np.ndarray:
+    """``A⁻¹B`` as a product: the readable twin of the compiled :func:`_between`."""
+    return _inv_np(A) @ B
 
 
 @njit(cache=True)
@@ -311,6 +353,24 @@ def _c_theta(theta: float) -> float:
     return (theta - math.sin(theta)) / theta**3
 
 
+def _so3_coeffs_np(theta):
+    """``a = sin θ/θ = sinc(θ/π)`` and ``b = (1 − cos θ)/θ² = ½ sinc²(θ/2π)`` (half-angle
+    form: 1 − cos θ = 2 sin²(θ/2)), free of cancellation at every θ, for an array of θ:
+    the readable twin of the compiled :func:`_so3_coeffs`."""
+    theta = np.asarray(theta, dtype=float)
+    return np.sinc(theta / math.pi), 0.5 * np.sinc(theta / (2.0 * math.pi)) ** 2
+
+
+def _c_theta_np(theta):
+    """``c = (θ − sin θ)/θ³ = Σ_k (−1)^k θ^{2k}/(2k + 3)!``, the power series summed to
+    double precision for θ in [0, 2π], for an array of θ: the readable twin of the
+    compiled :func:`_c_theta`."""
+    theta = np.asarray(theta, dtype=float)
+    k = np.arange(30)
+    inv_fact = 1.0 / np.cumprod(np.arange(1.0, 64.0))[2 * k + 2]  # 1/(2k + 3)!
+    return ((-1.0) ** k * inv_fact * theta[..., None] ** (2 * k)).sum(axis=-1)
+
+
 def _so3_exp(phi: np.ndarray) -> np.ndarray:
     theta = math.sqrt(phi @ phi)
     a, b = _so3_coeffs(theta)
@@ -365,6 +425,14 @@ def _so3_log_v(R) -> np.ndarray:
     return out
 
 
+def _so3_log_v_np(R) -> np.ndarray:
+    """``log(R)^∨`` of the top-left 3×3 block of ``R`` as scipy's rotation vector (‖φ‖ in
+    [0, π]): the readable twin of the compiled :func:`_so3_log_v`."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.asarray(R, dtype=float)[:3, :3]).as_rotvec()
+
+
 def so3_log(R, checked: bool = True) -> np.ndarray:
     """``log(R)^∨`` with ‖φ‖ ∈ [0, π]; exact as θ → 0 and as θ → π. ``checked=False``
     skips :func:`as_rotation`'s check and clean-up, for products of rotations that were
@@ -394,6 +462,19 @@ def _so3_jr_inv_coeff(theta: float) -> float:
         return 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0
     half = 0.5 * theta
     return 1.0 / (theta * theta) - math.cos(half) / (2.0 * theta * math.sin(half))
+
+
+def _so3_jr_inv_coeff_np(theta):
+    """``1/θ² − (1 + cos θ)/(2θ sin θ) = (1 − (θ/2) cot(θ/2))/θ²`` as its power series
+    ``Σ_{n≥1} 2ζ(2n) θ^{2n−2}/(2π)^{2n}`` (the cotangent's series, |B_2n|/(2n)! =
+    2ζ(2n)/(2π)^{2n}), summed to double precision for θ up to 1.2π, for an array of θ:
+    the readable twin of the compiled :func:`_so3_jr_inv_coeff`."""
+    from scipy.special import zeta
+
+    theta = np.asarray(theta, dtype=float)
+    n = np.arange(1, 80)
+    x = (theta / (2.0 * math.pi))[..., None]
+    return (2.0 * zeta(2 * n) * x ** (2 * n - 2)).sum(axis=-1) / (4.0 * math.pi**2)
 
 
 def _so3_jr_inv(phi: np.ndarray) -> np.ndarray:
@@ -441,6 +522,14 @@ def _se3_exp(xi: np.ndarray) -> np.ndarray:
     return out
 
 
+def _se3_exp_np(xi) -> np.ndarray:
+    """``exp(ξ^)``, the matrix exponential of the 4×4 twist (scipy's ``expm``): the readable
+    twin of the compiled :func:`_se3_exp`."""
+    from scipy.linalg import expm
+
+    return expm(hat(xi))
+
+
 @njit(cache=True)
 def _times_exp(X: np.ndarray, xi: np.ndarray, s: float) -> np.ndarray:
     """``X exp(s ξ^)`` (a pose moved along a scaled tangent vector) in one call."""
@@ -452,6 +541,11 @@ def _times_exp(X: np.ndarray, xi: np.ndarray, s: float) -> np.ndarray:
         out[i, 3] += X[i, 3]
     out[3, 3] = 1.0
     return out
+
+
+def _times_exp_np(X, xi, s: float) -> np.ndarray:
+    """``X exp(s ξ^)`` as a product: the readable twin of the compiled :func:`_times_exp`."""
+    return np.asarray(X, dtype=float) @ _se3_exp_np(s * np.asarray(xi, dtype=float))
 
 
 def se3_exp_batch(xis) -> np.ndarray:
@@ -497,6 +591,17 @@ def _se3_log(X: np.ndarray) -> np.ndarray:
     out[2] = (x02 + 0.5 * w1) * p0 + (x12 - 0.5 * w0) * p1 + (1.0 + k * (w2 * w2 - t2)) * p2
     out[3], out[4], out[5] = w0, w1, w2
     return out
+
+
+def _se3_log_np(X) -> np.ndarray:
+    """``[J_l(φ)⁻¹ p; φ]`` with ``φ = log(R)^∨`` and ``J_l = I + b φ^ + c φ^²`` solved, not
+    inverted in closed form: the readable twin of the compiled :func:`_se3_log`."""
+    phi = _so3_log_v_np(X)
+    theta = np.linalg.norm(phi)
+    _, b = _so3_coeffs_np(theta)
+    K = _skew(phi)
+    V = _I3 + b * K + _c_theta_np(theta) * (K @ K)
+    return np.concatenate((np.linalg.solve(V, np.asarray(X, dtype=float)[:3, 3]), phi))
 
 
 def se3_log_near(X, phi_hint=None, max_angle: float = math.pi + 0.3) -> np.ndarray:
@@ -569,6 +674,13 @@ def _Ad(X: np.ndarray) -> np.ndarray:  # noqa: N802
         out[1, j + 3] = p2 * r0 - p0 * r2
         out[2, j + 3] = p0 * r1 - p1 * r0
     return out
+
+
+def _Ad_np(X) -> np.ndarray:  # noqa: N802
+    """``Ad_X = [R, p^R; 0, R]`` (3.21–3.22) in numpy blocks: the readable twin of the
+    compiled :func:`_Ad`."""
+    R, p = X[:3, :3], X[:3, 3]
+    return np.block([[R, _skew(p) @ R], [np.zeros((3, 3)), R]])
 
 
 def _Q_left(rho: np.ndarray, phi: np.ndarray) -> np.ndarray:  # noqa: N802

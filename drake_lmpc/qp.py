@@ -364,6 +364,12 @@ def _working_set(lam):
     return W
 
 
+def working_set(lam) -> np.ndarray:
+    """+1 where λ > 0, −1 where λ < 0, else 0 (NaN included), as int8: the readable twin of
+    the compiled :func:`_working_set`."""
+    return (np.greater(lam, 0.0).astype(np.int8) - np.less(lam, 0.0)).astype(np.int8)
+
+
 @njit(cache=True)
 def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
     """``(ok, u)``: the minimiser of ½uᵀHu + fᵀu with the rows that ``W`` marks held at
@@ -454,6 +460,35 @@ def _verified_optimum(H, Ri, f, G, lo, hi, W, tol):
     return True, u
 
 
+def verified_optimum(H, f, G, lo, hi, W, tol):
+    """``(ok, u)`` of :func:`_verified_optimum` from the KKT system itself: with the rows
+    ``A`` that ``W`` marks at their bounds ``b``, ``[H, Aᵀ; A, 0] [u; λ] = [−f; b]``; ok when
+    H is positive definite, A has full row rank, every λ has its side's sign (either for
+    ``lo = hi``; relative 1e-9) and ``lo <= G u <= hi`` within ``tol·max(1, |bound|)``. The
+    readable twin of the compiled kernel (which works in H's Cholesky coordinates, given
+    or factored there: a speed device, so not an argument here); ``u`` means nothing when
+    not ok."""
+    n, active = f.shape[0], np.flatnonzero(W)
+    A, b = G[active], np.where(W > 0, hi, lo)[active]
+    k = active.size
+    if not (np.isfinite(H).all() and np.isfinite(A).all()) or np.linalg.eigvalsh(H)[0] <= 0:
+        return False, np.zeros(n)
+    if k and np.linalg.matrix_rank(A) < k:
+        return False, np.zeros(n)
+    K = np.block([[H, A.T], [A, np.zeros((k, k))]])
+    with np.errstate(invalid="ignore"):
+        sol = np.linalg.solve(K, np.concatenate((-f, b)))
+        u, lam = sol[:n], sol[n:]
+        scale = max(1.0, float(np.abs(lam).max(initial=0.0)))
+        wrong_sign = (W[active] * lam < -1e-9 * scale) & (lo[active] != hi[active])
+        Gu = G @ u
+        inside = (Gu <= hi + tol * np.maximum(1.0, np.abs(hi))) & (
+            Gu >= lo - tol * np.maximum(1.0, np.abs(lo))
+        )
+    ok = np.isfinite(sol).all() and not wrong_sign.any() and inside.all()
+    return bool(ok), u
+
+
 @njit(cache=True)
 def _clamped_rows(lo, hi):
     """``[lo; hi]`` (2, m), each copied within ±_INF (an infinite bound becomes ±1e20):
@@ -468,6 +503,12 @@ def _clamped_rows(lo, hi):
         elif v > _INF:
             out.flat[i] = _INF
     return out
+
+
+def clamped_rows(lo, hi) -> np.ndarray:
+    """``[lo; hi]`` clipped to ±_INF (NaN kept): the readable twin of the compiled
+    :func:`_clamped_rows`."""
+    return np.clip(np.stack((lo, hi)).astype(float), -_INF, _INF)
 
 
 def _clamped(lo, hi):
@@ -610,7 +651,8 @@ def make_backend(n: int, settings: SolverSettings):
 
 def solve_checked(backends, H, f, G, lo, hi, guess, tol: float):
     """Solve with each backend in turn until one returns a finite solution within
-    ``lo - tol·max(1, |lo|) <= G u <= hi + tol·max(1, |hi|)``.
+    ``lo − s <= G u <= hi + s``, ``s = tol·max(1, the row's finite |lo|, |hi|)``
+    (:func:`within`).
 
     Returns ``(x or None, status, total solve time)``.
     """
@@ -640,10 +682,17 @@ def _ordered(lo, hi) -> bool:
     return True
 
 
+def ordered(lo, hi) -> bool:
+    """Whether ``lo <= hi`` everywhere (NaN is not): the readable twin of the compiled
+    :func:`_ordered`."""
+    return bool(np.all(np.less_equal(lo, hi)))
+
+
 @njit(cache=True)
 def _within(G, x, lo, hi, tol):
-    """Whether ``lo − tol·max(1, |lo|, |hi|) <= G x <= hi + tol·max(1, |lo|, |hi|)`` row by
-    row; None when ``x`` is not finite."""
+    """Whether ``lo − s <= G x <= hi + s`` row by row, ``s = tol·max(1, the row's finite
+    |lo|, |hi|)`` (an infinite side bounds nothing, and scales nothing); None when ``x``
+    is not finite."""
     for j in range(x.shape[0]):
         if not math.isfinite(x[j]):
             return None
@@ -651,7 +700,26 @@ def _within(G, x, lo, hi, tol):
         gx = 0.0
         for j in range(G.shape[1]):
             gx += G[i, j] * x[j]
-        slack = tol * max(1.0, max(abs(hi[i]), abs(lo[i])))
+        scale = 1.0
+        if math.isfinite(lo[i]):
+            scale = max(scale, abs(lo[i]))
+        if math.isfinite(hi[i]):
+            scale = max(scale, abs(hi[i]))
+        slack = tol * scale
         if not (gx - hi[i] <= slack and lo[i] - gx <= slack):
             return False
     return True
+
+
+def within(G, x, lo, hi, tol):
+    """``lo − s <= G x <= hi + s`` with ``s = tol·max(1, finite |lo|, |hi|)`` per row, None
+    for a non-finite ``x``: the readable twin of the compiled :func:`_within`."""
+    if not np.isfinite(x).all():
+        return None
+    Gx = G @ x
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    size = np.maximum(np.where(np.isfinite(lo), np.abs(lo), 0.0),
+                      np.where(np.isfinite(hi), np.abs(hi), 0.0))  # fmt: skip
+    slack = tol * np.maximum(1.0, size)
+    with np.errstate(invalid="ignore"):  # a NaN bound compares False, as there
+        return bool(((Gx - hi <= slack) & (lo - Gx <= slack)).all())

@@ -530,6 +530,16 @@ def _snapshot_terms(J, qd, bias_drake, Cv, tau_g, damping):
     return out
 
 
+def snapshot_terms(J, qd, bias_drake, Cv, tau_g, damping) -> np.ndarray:
+    """``[v; bias; b; q̇]`` in numpy: ``v = J q̇``, Drake's ``J̇q̇`` reordered to
+    ``[linear; angular]`` less ``ω × v`` on its linear part, ``b = C q̇ − τ_g + D q̇`` and a
+    copy of ``q̇``. The readable twin of the compiled :func:`_snapshot_terms`."""
+    v = J @ qd
+    bias = drake_to_thesis(bias_drake)
+    bias[:3] -= np.cross(v[3:], v[:3])
+    return np.concatenate((v, bias, Cv - tau_g + damping * qd, qd))
+
+
 # --------------------------------------------------------------------------- Jacobian algebra
 # shared by the tracker (control) and the workspace sets, which do not import each other
 

@@ -267,6 +267,12 @@ def _pose_enclosure(reach, half_tau0, x0):
     return W
 
 
+def pose_enclosure(reach, half_tau0: float, x0) -> np.ndarray:
+    """``reach + (τ_0/2)|v_0|`` with ``v_0 = x0[6:]`` broadcast over the rows: the readable
+    twin of the compiled :func:`_pose_enclosure`."""
+    return reach + half_tau0 * np.abs(x0[6:])
+
+
 @njit(cache=True)
 def _jerk_enclosure(stacked, abar, u_prev, dt0):
     """``stacked`` with its first row ``(ā + |u_prev|)/dt_0`` (the first jerk step)."""
@@ -274,6 +280,12 @@ def _jerk_enclosure(stacked, abar, u_prev, dt0):
     for i in range(W.shape[1]):
         W[0, i] = (abar[i] + abs(u_prev[i])) / dt0
     return W
+
+
+def jerk_enclosure(stacked, abar, u_prev, dt0: float) -> np.ndarray:
+    """``stacked`` with its first row replaced by ``(ā + |u_prev|)/dt_0``: the readable twin
+    of the compiled :func:`_jerk_enclosure`."""
+    return np.vstack(((abar + np.abs(u_prev)) / dt0, stacked[1:]))
 
 
 @njit(cache=True)
@@ -286,6 +298,12 @@ def _lifted_problem(v, xi_t, h):
         for k in range(h):
             out[12 * (k + 1) + i] = xi_t[i]
     return out[:12], out[12:]
+
+
+def lifted_problem(v, xi_t, h: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x0 = [0; v]`` and ``X_goal = [ξ_t; 0]`` tiled over the ``h`` knots: the readable
+    twin of the compiled :func:`_lifted_problem`."""
+    return np.concatenate((np.zeros(6), v)), np.tile(np.concatenate((xi_t, np.zeros(6))), h)
 
 
 def _knot_views(packed: np.ndarray, nx: int):

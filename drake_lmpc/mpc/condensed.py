@@ -645,3 +645,9 @@ def _binding_rows(C, d, pairs, M, c, u, lo, box, W):
     """:func:`_mapped_rows` of the rows :func:`_binding_mask` keeps, in one call."""
     keep, _ = _binding_mask(C, d, u, lo, box, W)
     return _mapped_rows(C, d, pairs, M, c, keep)
+
+
+def binding_rows(C, d, pairs: int, M, c, u, lo, box: int, W) -> np.ndarray:
+    """:func:`mapped_rows` of the rows :func:`binding_mask` keeps: the readable twin of the
+    compiled :func:`_binding_rows`."""
+    return mapped_rows(C, d, pairs, M, c, binding_mask(C, d, u, lo, box, W)[0])

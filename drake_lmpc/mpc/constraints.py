@@ -198,6 +198,17 @@ def _stacked(Cs, ds, pairs):
     return C, d, p_all
 
 
+def stacked(Cs, ds, pairs) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(C, d, Σ pairs)`` of the parts ``C_i y <= d_i`` with ``pairs_i`` pairs each, rows
+    ``[every part's first pair rows; their negations; every part's other rows]``: the
+    readable twin of the compiled :func:`_stacked`."""
+    parts = list(zip(Cs, ds, pairs, strict=True))
+    order = ([(M[:p], e[:p]) for M, e, p in parts] + [(M[p : 2 * p], e[p : 2 * p])
+             for M, e, p in parts] + [(M[2 * p :], e[2 * p :]) for M, e, p in parts])  # fmt: skip
+    return (np.concatenate([M for M, _ in order]), np.concatenate([e for _, e in order]),
+            int(sum(pairs)))  # fmt: skip
+
+
 @cache
 def _pair_order(shapes: tuple[tuple[int, int], ...]) -> np.ndarray:
     """The row order that stacks parts of ``(rows, pairs)`` as [pairs; negated pairs; rest]."""

@@ -35,6 +35,12 @@ def _lerp_rows(A, k, alpha):
     return out
 
 
+def lerp_rows(A, k: int, alpha: float) -> np.ndarray:
+    """``A[k] + α (A[k+1] − A[k])`` on whole rows: the readable twin of the compiled
+    :func:`_lerp_rows`."""
+    return A[k] + alpha * (A[k + 1] - A[k])
+
+
 class Horizon:
     """A pose trajectory planned over ``h`` steps of duration ``T``.
 
