@@ -725,7 +725,8 @@ def _add_driver_sim(commands) -> None:
         description="Run a simulated Panda (MultibodyPlant) that speaks what Drake's Franka "
         "driver speaks in torque mode: lcmt_panda_command in, lcmt_panda_status out at 1 kHz "
         "in real time; it adds gravity itself, drops commands older than --expire-sec, "
-        "low-passes the torque, and goes into reflex on a torque-rate excess.",
+        "low-passes the torque, limits its rate as libfranka does (or, with "
+        "--no-limit-rate, goes into reflex on a torque-rate excess).",
     )
     p.add_argument("--lcm-url", default=None, metavar="URL", help="LCM URL (default: LCM's)")
     p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
