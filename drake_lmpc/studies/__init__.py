@@ -1,7 +1,11 @@
 """Numerical studies that reproduce the thesis's tables and figures.
 
 - :mod:`drake_lmpc.studies.me2`: linear pose propagation in a horizon with the ME2
-  truncation of dlog (chapter 2, section 2.5, Table 2.1, Figs 2.9–2.11).
+  truncation of dlog (chapter 2, section 2.5, Table 2.1, Figs 2.9–2.11);
+- :mod:`drake_lmpc.studies.time_optimality`: the re-planning MPCs against ruckig's
+  time-optimal profiles, 1-DoF (Fig 3.7) and on 6-DoF pose targets;
+- :mod:`drake_lmpc.studies.position_polytopes`: one position-MPC horizon under zonotope
+  and polyhedral constraints (Figs 5.5–5.7).
 
 Each study is a plain function that computes, writes its files (``metrics.json``, a
 markdown table, figures) and returns the metrics; ``drake-lmpc study NAME`` runs it.
