@@ -346,3 +346,20 @@ def test_a_one_sided_row_is_checked_on_its_finite_side(check):
     # the slack scales with the row's finite bound
     assert check(G, np.array([100.0 + 5e-5]), np.array([-np.inf]), np.array([100.0]), 1e-6)
     assert not check(G, np.array([100.0 + 2e-4]), np.array([-np.inf]), np.array([100.0]), 1e-6)
+
+
+def test_box_offsets_match_their_numpy_twin():
+    from drake_lmpc.workspace import polytopes
+
+    rng = np.random.default_rng(RNG_SEED)
+    for f, n in ((12, 6), (1, 7), (0, 3)):
+        FA = rng.normal(size=(f, n))
+        half, mid = rng.uniform(0.0, 2.0, n), rng.normal(size=n)
+        np.testing.assert_allclose(
+            polytopes._box_offsets(FA, np.abs(FA), half, mid),
+            polytopes.box_offsets(FA, half, mid), rtol=1e-14, atol=1e-14,
+        )  # fmt: skip
+        np.testing.assert_allclose(
+            polytopes._box_offsets(FA, np.abs(FA), half, polytopes._NO_MID),
+            polytopes.box_offsets(FA, half), rtol=1e-14, atol=1e-14,
+        )  # fmt: skip

@@ -758,6 +758,14 @@ def _box_offsets(FA, absFA, half, mid):
     return d
 
 
+def box_offsets(FA, half, mid=None) -> np.ndarray:
+    """``[F A mid + |F A| half; |F A| half − F A mid]`` for the box ``mid ± half``
+    (``mid`` None: the origin): the readable twin of the compiled :func:`_box_offsets`."""
+    width = np.abs(FA) @ half
+    centre = FA @ mid if mid is not None else np.zeros_like(width)
+    return np.concatenate((centre + width, width - centre))
+
+
 def zonotope_support(A, lo, hi, u, b=None) -> np.ndarray | float:
     """Support function h_Z(u) = max_{y ∈ Z} u·y = u·c + Σ_i |u·g_i| of Z = {A x + b}.
 
