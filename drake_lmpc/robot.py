@@ -264,17 +264,20 @@ def add_panda(
     finger_position: float = 0.04,
     name: str = "panda",
     limits: FrankaLimits = FRANKA_LIMITS,
+    urdf_text: str | None = None,
 ) -> PandaModel:
     """Parse the Panda into an unfinalized ``plant`` and weld ``panda_link0`` at ``X_WB``.
 
     Works for continuous (``time_step=0``) and discrete plants, with or without a
     SceneGraph (visual meshes are registered only with one). The caller finalizes the
     plant. The joints' acceleration limits are set to ``limits.qdd_max`` (Drake stores
-    them; no solver enforces them).
+    them; no solver enforces them). ``urdf_text``: the model to parse instead of
+    :func:`panda_urdf_text` (a simulated robot that departs from it, e.g. in its masses).
     """
     parser = Parser(plant)
     parser.package_map().Add(PACKAGE_NAME, str(panda_description_path()))
-    (instance,) = parser.AddModelsFromString(panda_urdf_text(finger_position, name), "urdf")
+    text = urdf_text if urdf_text is not None else panda_urdf_text(finger_position, name)
+    (instance,) = parser.AddModelsFromString(text, "urdf")
     base = plant.GetFrameByName(BASE_FRAME_NAME, instance)
     plant.WeldFrames(plant.world_frame(), base, X_WB if X_WB is not None else RigidTransform())
     actuators = []
