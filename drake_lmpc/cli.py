@@ -60,6 +60,7 @@ __all__ = ["EXIT_CODES", "build_parser", "main"]
 EXIT_CODES = {"ok": 0, "aims_missed": 1, "usage": 2, "interrupted": 130}
 
 _LIMIT_CHOICES = ("collaborative", "franka")
+REALISM_CHOICES = ("ideal", "lab")  # station.realism.REALISM_PRESETS (not imported: --help)
 
 
 def _positive_int(text: str) -> int:
@@ -377,6 +378,9 @@ def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     options = {k: getattr(args, k) for k in spec.options if getattr(args, k, None) is not None}
     if options.get("station") != "lcm" and ("lcm_url" in options or "driver_sim" in options):
         parser.error("--lcm-url and --driver-sim need --station lcm")
+    if options.get("station") == "lcm" and "realism" in options and "driver_sim" not in options:
+        parser.error("--realism is the simulated robot's: with --station lcm it needs "
+                     "--driver-sim")  # fmt: skip
     meshcat = None
     if args.meshcat or name == "interactive":
         from drake_lmpc.viz import make_meshcat
@@ -521,6 +525,14 @@ def _add_run(commands) -> None:
                 default=None,
                 help="with --station lcm: run the simulated Panda driver in this process, on "
                 "an in-process memq:// bus (the scenario's push reaches its plant)",
+            )
+        if "realism" in spec.options:
+            sub.add_argument(
+                "--realism",
+                choices=REALISM_CHOICES,
+                default=None,
+                help="the simulated robot: ideal (the nominal Panda, default) or lab "
+                "(friction, an unknown payload, mass spread, actuation lag, sensor noise)",
             )
         module, function = spec.entry_point
         sub.set_defaults(handler=_run_scenario, experiment_module=module, function=function)

@@ -286,11 +286,13 @@ def connect_controller(builder, controller, station, c, meshcat=None) -> None:
         )
 
 
-def build_cascade(config: CascadeConfig | None = None, meshcat=None) -> Diagram:
-    """The ch. 4–5 cascade: :func:`build_controller` on :func:`build_sim_station`, 1 kHz."""
+def build_cascade(config: CascadeConfig | None = None, meshcat=None, realism=None) -> Diagram:
+    """The ch. 4–5 cascade: :func:`build_controller` on :func:`build_sim_station`, 1 kHz;
+    ``realism`` (a :class:`~drake_lmpc.station.realism.Realism`, None: ideal) is the
+    station's, never the controller's."""
     c = config if config is not None else CascadeConfig()
     builder = DiagramBuilder()
-    station = build_sim_station(c.time_step, c.q0, meshcat)
+    station = build_sim_station(c.time_step, c.q0, meshcat, realism=realism)
     connect_controller(builder, build_controller(c), station, c, meshcat)
     diagram = builder.Build()
     diagram.set_name("chapter4_cascade")
@@ -351,13 +353,17 @@ class StationOptions:
     ``"lcm"`` (a driver on ``lcm_url``: the real one on a lab network, LCM's default URL,
     or with ``driver_sim`` the simulated driver in this process on ``memq://``).
     ``paced``: the LCM loop keeps to the wall clock (False: as fast as it can, with the
-    in-process driver only, for tests); ``driver``: the simulated driver's options."""
+    in-process driver only, for tests); ``driver``: the simulated driver's options;
+    ``realism``: how the simulated robot (the in-process plant, or the simulated driver's)
+    departs from the nominal Panda (a :class:`~drake_lmpc.station.realism.Realism`,
+    None: ideal)."""
 
     kind: str = "sim"
     lcm_url: str | None = None
     driver_sim: bool = False
     paced: bool = True
     driver: object = None  # DriverSimConfig; None: its defaults
+    realism: object = None  # Realism; None: ideal
 
     def __post_init__(self):
         check_fields(self, "station.")
@@ -375,6 +381,17 @@ class StationOptions:
                     f"station.driver must be a DriverSimConfig or None, got "
                     f"{type(self.driver).__name__}"
                 )
+        if self.realism is not None:
+            from .station.realism import Realism
+
+            if not isinstance(self.realism, Realism):
+                raise TypeError(
+                    f"station.realism must be a Realism or None, got "
+                    f"{type(self.realism).__name__}"
+                )
+            if self.kind == "lcm" and not self.driver_sim:
+                raise ValueError("station.realism is the simulated robot's: it needs kind "
+                                 "'sim' or driver_sim")  # fmt: skip
 
     @property
     def url(self) -> str:
@@ -395,7 +412,7 @@ def build_run(config=None, station: StationOptions | None = None, meshcat=None):
     velocity = isinstance(c, VelocityCascadeConfig)
     if st.kind == "sim":
         build = build_velocity_cascade if velocity else build_cascade
-        return build(c, meshcat=meshcat), None
+        return build(c, meshcat=meshcat, realism=st.realism), None
     from pydrake.lcm import DrakeLcm
 
     from .station.driver_sim import DriverSim
@@ -405,15 +422,22 @@ def build_run(config=None, station: StationOptions | None = None, meshcat=None):
     diagram = build_lcm_cascade(c, lcm, meshcat=meshcat)
     driver = None
     if st.driver_sim:
-        driver = DriverSim(lcm, st.driver, q0=c.q0, meshcat=meshcat)
+        realism = st.realism
+        if realism is not None:  # the driver's own rules are its actuation (delay, 30 Hz,
+            # limit_rate: DriverSimConfig); the station keeps the robot's other terms
+            realism = replace(realism, delay_periods=0, low_pass_hz=None, rate_limit=False)
+        driver = DriverSim(lcm, st.driver, q0=c.q0, meshcat=meshcat, realism=realism)
     return diagram, LcmBridge(diagram, lcm, driver=driver, paced=st.paced)
 
 
-def build_velocity_cascade(config: VelocityCascadeConfig | None = None, meshcat=None) -> Diagram:
-    """The ch. 3 cascade: :func:`build_velocity_controller` on :func:`build_sim_station`."""
+def build_velocity_cascade(
+    config: VelocityCascadeConfig | None = None, meshcat=None, realism=None
+) -> Diagram:
+    """The ch. 3 cascade: :func:`build_velocity_controller` on :func:`build_sim_station`
+    (``realism`` as in :func:`build_cascade`)."""
     c = config if config is not None else VelocityCascadeConfig()
     builder = DiagramBuilder()
-    station = build_sim_station(c.time_step, c.q0, meshcat)
+    station = build_sim_station(c.time_step, c.q0, meshcat, realism=realism)
     connect_controller(builder, build_velocity_controller(c), station, c, meshcat)
     diagram = builder.Build()
     diagram.set_name("chapter3_cascade")

@@ -112,7 +112,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "§4.4, Fig 4.5",
             "drake_lmpc.scenarios.moving_target",
             "MovingTargetScenario",
-            options=("seed", "hold", "station", "lcm_url", "driver_sim"),
+            options=("seed", "hold", "station", "lcm_url", "driver_sim", "realism"),
             entry="run_moving_target",
         ),
         ScenarioSpec(

@@ -301,3 +301,64 @@ def test_presets():
         realism_preset("real")
     with pytest.raises(ValueError, match="realism"):
         build_sim_station(realism="lab")
+
+
+# ------------------------------------------------------------------ reaching a run
+
+
+def test_a_run_names_the_robot_it_ran_on(tmp_path):
+    """``drake-lmpc run moving-target --realism lab``: the cascade on the lab station, and
+    metrics.json records every realism value and the preset (the controller is the same)."""
+    import json
+
+    from drake_lmpc.cli import main
+
+    out = tmp_path / "lab"
+    status = main(["run", "moving-target", "--realism", "lab", "--duration", "0.3",
+                   "--out", str(out)])  # fmt: skip
+    assert status in (0, 1)  # a 0.3 s run may miss the scenario's aims; it ran
+    rec = json.loads((out / "metrics.json").read_text())["station"]["realism"]
+    assert rec["preset"] == "lab" and rec["payload_kg"] == 0.8 and rec["seed"] == 0
+    assert rec["delay_periods"] == 1 and rec["friction_scale"] == 1.0
+
+
+def test_realism_reaches_the_cascade_and_the_simulated_driver_only():
+    from pydrake.lcm import DrakeLcm
+
+    from drake_lmpc.cli import REALISM_CHOICES
+    from drake_lmpc.diagram import StationOptions, build_cascade, build_run
+    from drake_lmpc.station.driver_sim import DriverSim
+    from drake_lmpc.station.realism import realism_record
+
+    assert REALISM_CHOICES == tuple(sorted(REALISM_PRESETS))
+    lab = realism_preset("lab")
+    station = build_cascade(realism=lab).GetSubsystemByName("station")
+    for name in ("JointFriction", "ActuationLag", "StateSensor"):
+        assert station.HasSubsystemNamed(name)
+    assert not build_cascade().GetSubsystemByName("station").HasSubsystemNamed("StateSensor")
+    diagram, bridge = build_run(None, StationOptions(realism=lab))
+    assert bridge is None
+    assert diagram.GetSubsystemByName("station").HasSubsystemNamed("JointFriction")
+    driver = DriverSim(DrakeLcm("memq://"), realism=Realism(friction_scale=1.0))
+    assert driver.station.HasSubsystemNamed("JointFriction")
+    # the simulated driver's own rules are its actuation: its station has no second lag
+    _, bridge = build_run(None, StationOptions(kind="lcm", driver_sim=True, realism=lab))
+    assert bridge.driver.station.HasSubsystemNamed("StateSensor")
+    assert not bridge.driver.station.HasSubsystemNamed("ActuationLag")
+    with pytest.raises(ValueError, match="driver_sim"):
+        StationOptions(kind="lcm", realism=lab)  # the real robot is what it is
+    with pytest.raises(TypeError, match="station.realism"):
+        StationOptions(realism="lab")
+    assert realism_record(None)["preset"] == "ideal"
+    assert realism_record(Realism(seed=3))["preset"] is None
+
+
+def test_the_cli_refuses_realism_for_a_robot_it_does_not_simulate(capsys):
+    from drake_lmpc.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["run", "moving-target", "--station", "lcm", "--realism", "lab", "--out", "x"])
+    assert "--realism is the simulated robot's" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "moving-target", "--realism", "space", "--out", "x"])
+    assert "invalid choice: 'space'" in capsys.readouterr().err

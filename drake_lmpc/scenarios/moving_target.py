@@ -439,6 +439,7 @@ def run_moving_target(
     from drake_lmpc.diagram import CascadeConfig, StationOptions, build_run
     from drake_lmpc.robot import HOME_Q, PandaKinematics
     from drake_lmpc.runs import simulate
+    from drake_lmpc.station.realism import realism_record
 
     started = time.perf_counter()
     s = scenario if scenario is not None else MovingTargetScenario()
@@ -494,7 +495,8 @@ def run_moving_target(
         "aims": _aims(per_phase, outside_mm),
         "thesis_hardware": THESIS_HARDWARE,
         "station": {"kind": st.kind, "lcm_url": st.url if st.kind == "lcm" else None,
-                    "driver_sim": st.driver_sim, "paced": st.paced},  # fmt: skip
+                    "driver_sim": st.driver_sim, "paced": st.paced,
+                    "realism": realism_record(st.realism)},  # fmt: skip
         "config": _config_dict(cfg),
         "scenario": asdict(s),
         "poses": {
@@ -518,15 +520,18 @@ def run_moving_target(
 
 def station_options(options: dict):
     """The run's :class:`~drake_lmpc.diagram.StationOptions` from the CLI's ``station``,
-    ``lcm_url`` and ``driver_sim`` options."""
+    ``lcm_url``, ``driver_sim`` and ``realism`` (a preset's name) options."""
     from drake_lmpc.diagram import StationOptions
+    from drake_lmpc.station.realism import realism_preset
 
+    realism = realism_preset(options["realism"]) if options.get("realism") else None
     kind = options.get("station") or "sim"
     if kind == "sim":
-        return StationOptions()
+        return StationOptions(realism=realism)
     return StationOptions(
-        kind="lcm", lcm_url=options.get("lcm_url"), driver_sim=bool(options.get("driver_sim"))
-    )
+        kind="lcm", lcm_url=options.get("lcm_url"), driver_sim=bool(options.get("driver_sim")),
+        realism=realism,
+    )  # fmt: skip
 
 
 def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:

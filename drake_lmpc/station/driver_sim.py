@@ -111,14 +111,14 @@ class DriverSim:
     """The simulated driver and robot of the module doc, on the DrakeLcm ``lcm``.
 
     ``station``: a simulated station diagram (default :func:`build_sim_station` at
-    ``q0``); ``clock``: the wall clock, in seconds."""
+    ``q0``, with ``realism``); ``clock``: the wall clock, in seconds."""
 
     def __init__(self, lcm, config: DriverSimConfig | None = None, *, station=None,
-                 q0=HOME_Q, meshcat=None, clock=time.time):  # fmt: skip
+                 q0=HOME_Q, meshcat=None, clock=time.time, realism=None):  # fmt: skip
         self.config = c = config if config is not None else DriverSimConfig()
         self.lcm, self.clock = lcm, clock
         self.station = station if station is not None else build_sim_station(
-            c.time_step, q0, meshcat)  # fmt: skip
+            c.time_step, q0, meshcat, realism=realism)  # fmt: skip
         self.simulator = Simulator(self.station)
         self.context = self.simulator.get_mutable_context()
         self._torque = self.station.GetInputPort("torque")

@@ -22,6 +22,7 @@ this module: it is the station without realism, number for number.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -48,6 +49,7 @@ __all__ = [
     "GAZ_PHI3",
     "PAYLOAD_RADIUS",
     "REALISM_PRESETS",
+    "realism_record",
     "ActuationLag",
     "JointFriction",
     "Realism",
@@ -226,6 +228,15 @@ def realism_preset(name: str) -> Realism:
     if name not in REALISM_PRESETS:
         raise ValueError(f"realism preset must be one of {sorted(REALISM_PRESETS)}, got {name!r}")
     return REALISM_PRESETS[name]
+
+
+def realism_record(realism: Realism | None) -> dict:
+    """Every field of ``realism`` (None: ideal), and the preset it is, if any: what a
+    run's metrics record of the robot it ran on."""
+    r = realism if realism is not None else Realism()
+    preset = next((name for name, p in REALISM_PRESETS.items() if p == r), None)
+    return {"preset": preset, **{k: (list(v) if isinstance(v, tuple) else v)
+                                 for k, v in dataclasses.asdict(r).items()}}  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the plant
