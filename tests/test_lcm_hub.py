@@ -163,9 +163,12 @@ def test_the_controller_drives_the_driver_sim_program_through_the_hub(tmp_path):
     url = hub.url
     cli = [sys.executable, "-m", "drake_lmpc.cli"]
     report = tmp_path / "driver.json"
-    # the driver flags the README gives for a robot: no low-pass on the commanded torque
+    # the driver flags the README gives for a robot: no low-pass on the commanded torque;
+    # and commands expire after 10 ms, so that a loop this shared machine stalls does not
+    # leave the robot on one command for the default 0.1 s (it holds the arm instead)
     driver = subprocess.Popen(
-        cli + ["driver-sim", "--lcm-url", url, "--json", str(report), "--low-pass-hz", "0"],
+        cli + ["driver-sim", "--lcm-url", url, "--json", str(report), "--low-pass-hz", "0",
+               "--expire-sec", "0.01"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     lcm = diagram = bridge = None

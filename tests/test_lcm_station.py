@@ -343,8 +343,10 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
     # would mean a command the robot refuses, on any machine
     assert r["cycles"] == 301 and r["paced"] is True and r["reflexes"] == 0
     assert 0 <= r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
+    realism = m["station"].pop("realism")
     assert m["station"] == {"kind": "lcm", "lcm_url": "memq://", "driver_sim": True,
                             "paced": True}  # fmt: skip
+    assert realism["preset"] == "ideal"  # the simulated driver's robot: the nominal one
     assert m["run"]["options"]["station"] == "lcm"
 
 
