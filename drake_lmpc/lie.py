@@ -64,7 +64,9 @@ __all__ = [
 ]
 
 # Below this angle the closed-form coefficients switch to their Taylor series; the
-# truncation errors are O(θ^6) ≈ 1e-18 there, well under double precision.
+# truncation errors are O(θ^6) ≈ 1e-18 there, well under double precision. Just above it
+# the closed forms lose about eps/θ² (up to 3e-9 relative) to cancellation, which is
+# harmless: those coefficients multiply terms of size θ², so the matrices keep ~1e-16.
 _SMALL = 1e-3
 # Q's coefficients cancel to O(θ^4)–O(θ^5) in their numerators, so their closed forms lose
 # about eps/θ^4 and switch to series (kept to θ^6, truncation < 1e-16) much earlier.
