@@ -147,7 +147,8 @@ def _line(name, duration, wall, r, record_us, qd_ratio):
         f"{name}: {duration:g} s in {wall:.1f} s wall; latency ms median "
         f"{lat['median']:.3f}, p99 {lat['p99']:.3f}, p99.9 {lat['p999']:.3f}, max "
         f"{lat['max']:.3f}; deadline misses {r['deadline_misses']}, command success rate "
-        f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}; recording "
+        f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}, rate-limited periods "
+        f"{r['rate_limited_cycles']}; recording "
         f"{record_us:.1f} µs per tick; max |qd|/qd_max {qd_ratio:.4f}"
     )
 
@@ -184,7 +185,8 @@ def main(argv=None) -> int:
             if transport == "memq":
                 log = run(config, args.duration, True, args.record_period, args.seed,
                           args.low_pass_hz)  # fmt: skip
-                r = log.realtime
+                limited = log.realtime["driver"]["rate_limited_cycles"]
+                r = dict(log.realtime, rate_limited_cycles=limited)
             else:
                 import tempfile
 
@@ -195,7 +197,8 @@ def main(argv=None) -> int:
                     )
                 r = dict(log.realtime, command_success_rate=driver["session_success_rate"],
                          reflexes=driver["reflexes"], reflex_reasons=driver["reflex_reasons"],
-                         driver_session_cycles=driver["session_cycles"])  # fmt: skip
+                         driver_session_cycles=driver["session_cycles"],
+                         rate_limited_cycles=driver["rate_limited_cycles"])  # fmt: skip
             wall = time.perf_counter() - started
             steps = max(log.summary.steps, 1)
             record_us = 1e6 * log.summary.record_s / steps

@@ -335,13 +335,10 @@ def _with_qd_margin(c, margin: float):
     effector, the tracker keeps the joints: LcmStationConfig.qd_margin)."""
     if margin == 0:
         return c
-    if isinstance(c, VelocityCascadeConfig):
-        lim = c.ik.limits
-        ik = replace(c.ik, limits=replace(lim, qd_max=lim.qd_max * (1.0 - margin)))
-        return replace(c, ik=ik)
-    lim = c.tsid.limits
-    tsid = replace(c.tsid, limits=replace(lim, qd_max=lim.qd_max * (1.0 - margin)))
-    return replace(c, tsid=tsid)
+    name = "ik" if isinstance(c, VelocityCascadeConfig) else "tsid"
+    tracker = getattr(c, name)
+    limits = replace(tracker.limits, qd_max=tracker.limits.qd_max * (1.0 - margin))
+    return replace(c, **{name: replace(tracker, limits=limits)})
 
 
 STATION_KINDS = ("sim", "lcm")

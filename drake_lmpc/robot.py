@@ -72,6 +72,7 @@ __all__ = [
     "model_path",
     "panda_description_path",
     "panda_urdf_text",
+    "readonly_array",
     "shrunk_joint_bounds",
     "spd_solve",
 ]
@@ -89,13 +90,14 @@ PACKAGE_NAME = "example-robot-data"
 _URDF_RELPATH = "robots/panda_description/urdf/panda.urdf"
 
 
-def _readonly(values) -> np.ndarray:
+def readonly_array(values) -> np.ndarray:
+    """``values`` as a float array that cannot be written (constants and limit tables)."""
     a = np.array(values, dtype=float)
     a.setflags(write=False)
     return a
 
 
-HOME_Q = _readonly([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+HOME_Q = readonly_array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 """The Panda's usual neutral configuration (TCP in front of the base, pointing down)."""
 
 
@@ -103,7 +105,7 @@ HOME_Q = _readonly([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi 
 
 
 def _ro_field(values):
-    return field(default_factory=lambda: _readonly(values))
+    return field(default_factory=lambda: readonly_array(values))
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +136,7 @@ class FrankaLimits:
     def __post_init__(self) -> None:
         check_fields(self, "FrankaLimits.")
         for name in ("q_max", "q_min", "qd_max", "qdd_max", "qddd_max", "tau_max", "taud_max"):
-            a = _readonly(getattr(self, name))
+            a = readonly_array(getattr(self, name))
             if a.shape != (NQ,):
                 raise ValueError(f"FrankaLimits.{name} must have shape ({NQ},), got {a.shape}")
             object.__setattr__(self, name, a)

@@ -108,6 +108,7 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
     data = json.loads(out.read_text())
     r = data["default ch. 4, memq"]
     assert r["cycles"] == 301 and r["reflexes"] == 0 and r["paced"] is True
+    assert r["rate_limited_cycles"] == 0
     assert r["latency_ms"]["median"] > 0 and r["record_us_per_step"] > 0
     # the driver as a program of its own, through the hub on 127.0.0.1
     r = data["default ch. 4, tcpq"]

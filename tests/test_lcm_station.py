@@ -91,6 +91,7 @@ def test_moving_target_through_the_lcm_station_meets_its_aims(tmp_path):
         assert start <= t <= end and "joint velocity" in why
     d = r["driver"]
     assert d["fresh_cycles"] >= start / 1e-3 - 1
+    assert d["rate_limited_cycles"] == 0  # no command too fast for the robot (no reflex)
 
 
 def run_with(fault, duration=3.0):
@@ -342,6 +343,7 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
     # paced by the wall clock, latency and success rate depend on the machine; a reflex
     # would mean a command the robot refuses, on any machine
     assert r["cycles"] == 301 and r["paced"] is True and r["reflexes"] == 0
+    assert r["driver"]["rate_limited_cycles"] == 0
     assert 0 <= r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     realism = m["station"].pop("realism")
     assert m["station"] == {"kind": "lcm", "lcm_url": "memq://", "driver_sim": True,

@@ -44,6 +44,7 @@ from pydrake.systems.analysis import Simulator
 
 from ..checks import check_fields
 from ..robot import FRANKA_LIMITS, HOME_Q, NQ, PandaDynamics
+from .realism import low_pass_gain
 from .sim import build_sim_station
 
 __all__ = ["DRIVER_DAMPING", "DriverSim", "DriverSimConfig", "run_driver"]
@@ -136,8 +137,7 @@ class DriverSim:
         self.command: lcmt_panda_command | None = None
         self._fresh = False  # a new command arrived this period
         self._last_fresh = 0  # the cycle of the last fresh command applied
-        self._first_fresh = None  # ... and of the first
-        self._session_fresh = 0  # fresh periods since the first
+        self._first_fresh = None  # ... and of the first (none is fresh before it)
         self._raw_prev = None  # the last commanded torque (the rate rule's reference)
         self._raw_cycle = 0  # ... and the period it arrived in
         self._filtered = np.zeros(NQ)
@@ -264,8 +264,8 @@ class DriverSim:
         if c.low_pass_hz is None:
             self._filtered = tau
         else:
-            a = 2 * math.pi * c.low_pass_hz * c.control_period
-            self._filtered = self._filtered + a / (a + 1) * (tau - self._filtered)
+            gain = low_pass_gain(c.low_pass_hz, c.control_period)
+            self._filtered = self._filtered + gain * (tau - self._filtered)
         return self._filtered
 
     def _brake(self, q, qd) -> np.ndarray:
@@ -286,7 +286,6 @@ class DriverSim:
         self._window.append(fresh)
         self._window_fresh += fresh
         self.counts["fresh_cycles"] += fresh
-        self._session_fresh += fresh and self._first_fresh is not None
         self._applied = tau - self.model.gravity_forces(q)  # + the holding torque −τ_g
         self._torque.FixValue(self.context, self._applied)
         self._wrench.FixValue(self.context, self.wrench)
@@ -316,7 +315,7 @@ class DriverSim:
             "cycles": self.cycle,
             "command_success_rate": self.counts["fresh_cycles"] / max(self.cycle, 1),
             "session_cycles": session,
-            "session_success_rate": self._session_fresh / session if session else None,
+            "session_success_rate": self.counts["fresh_cycles"] / session if session else None,
             "reflex_reasons": list(self.reflex_reasons),
             "dropped_commands": self._commands.dropped,
             "dropped_statuses": self._statuses.dropped,

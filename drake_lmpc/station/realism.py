@@ -41,6 +41,7 @@ from ..robot import (
     PandaModel,
     add_panda,
     panda_urdf_text,
+    readonly_array,
 )
 
 __all__ = [
@@ -57,22 +58,17 @@ __all__ = [
     "add_realistic_panda",
     "gaz_friction",
     "link_mass_factors",
+    "low_pass_gain",
     "realism_preset",
 ]
-
-
-def _readonly(values) -> np.ndarray:
-    a = np.array(values, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 # Gaz, Cognetti, Oliva, Robuffo Giordano, De Luca, "Dynamic identification of the Franka
 # Emika Panda robot with retrieval of feasible parameters using penalty-based
 # optimization", IEEE RA-L 4(4), 2019: the identified friction parameters, joints 1-7.
-GAZ_PHI1 = _readonly([0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489])  # N·m
-GAZ_PHI2 = _readonly([5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336])  # s/rad
-GAZ_PHI3 = _readonly(
+GAZ_PHI1 = readonly_array([0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489])  # N·m
+GAZ_PHI2 = readonly_array([5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336])  # s/rad
+GAZ_PHI3 = readonly_array(
     [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526]
 )  # rad/s
 
@@ -94,6 +90,14 @@ def gaz_friction(qd) -> np.ndarray:
     saturates at about ±φ1/2 (Coulomb-like), smoothly, so an explicit step resolves it."""
     qd = np.asarray(qd, dtype=float)
     return GAZ_PHI1 * (_sigmoid(GAZ_PHI2 * (qd + GAZ_PHI3)) - _sigmoid(GAZ_PHI2 * GAZ_PHI3))
+
+
+def low_pass_gain(hz: float, dt: float) -> float:
+    """``a/(a + 1)``, a = 2π f Δt: the gain of libfranka's first-order low-pass on the
+    commanded torque, ``y ← y + gain·(u − y)`` each period (this station and the simulated
+    driver filter alike)."""
+    a = 2 * math.pi * hz * dt
+    return a / (a + 1)
 
 
 def _vector(obj, name: str, n: int) -> tuple[float, ...]:
@@ -333,9 +337,7 @@ class ActuationLag(LeafSystem):
         self._k = realism.delay_periods
         self._step = np.asarray(FRANKA_LIMITS.taud_max) * time_step if realism.rate_limit else None
         f = realism.low_pass_hz
-        self._alpha = (
-            None if f is None else (2 * math.pi * f * time_step) / (2 * math.pi * f * time_step + 1)
-        )
+        self._alpha = None if f is None else low_pass_gain(f, time_step)
         initial = np.asarray(initial, dtype=float).reshape(NQ)
         # [u_{n−k}, …, u_{n−1}, last rate-limited, last filtered]
         self._state = self.DeclareDiscreteState(BasicVector(np.tile(initial, self._k + 2)))

@@ -80,14 +80,14 @@ class LcmBridge:
         self._latency: list[float] = []
         self._arrival = None
         self._start = None
-        self._seen = 0
         self.deadline_misses = 0
         self.status_timeouts = 0
         self.skipped_statuses = 0
         self.held_commands = 0  # periods that published nothing (_publishes)
         self._late = False  # this period's command was out after the robot's next period
         self._status_utime = 0  # the utime of the last status (µs, the driver's wall clock)
-        self._rates: list[float] = []  # the control_command_success_rate of each status
+        # the statuses' control_command_success_rate: [count, sum, min] (no list per run)
+        self._rates = np.array([0.0, 0.0, np.inf])
         self._watchdog = station.GetSubsystemByName("StatusWatchdog")
         self._ready = self._watchdog.GetOutputPort("ready")
         self._last_arrival = None
@@ -105,7 +105,8 @@ class LcmBridge:
         header = status_header(data)
         self._status_utime = header.utime
         if self._start is not None and math.isfinite(header.success_rate):
-            self._rates.append(header.success_rate)
+            r = self._rates
+            r[0], r[1], r[2] = r[0] + 1, r[1] + header.success_rate, min(r[2], header.success_rate)
 
     def _wait_for_status(self, deadline: float | None) -> bool:
         """Handle the status channel until a new message arrived (True) or ``deadline``
@@ -263,10 +264,10 @@ class LcmBridge:
         else:
             # the driver's own figure, over its last 100 periods in each status: averaged
             # over the run, the share of its periods with a fresh command
-            rates = np.array(self._rates)
+            n, total, low = self._rates
             out.update(
-                command_success_rate=float(rates.mean()) if rates.size else None,
-                reported_success_rate_min=float(rates.min()) if rates.size else None,
+                command_success_rate=float(total / n) if n else None,
+                reported_success_rate_min=float(low) if n else None,
                 reflexes=None,
             )
         return out
