@@ -15,8 +15,16 @@ type hint (``float``, ``int``, ``str``, ``bool``, ``tuple``, ``X | None``). A tu
 field takes a YAML sequence shaped like its default: the same element kinds (numbers,
 strings, nested sequences) and, for fixed-size vectors such as positions, the same
 length; fields listed in ``variable_length`` may have any length. The range checks are
-those of the dataclass's own ``__post_init__``. Every refusal is a :class:`ConfigError`
-that names the file, the key and what is allowed.
+those of the dataclass's own ``__post_init__``. A field whose type is itself a dataclass
+(e.g. ``realism``, a :class:`~drake_lmpc.station.realism.Realism`) takes the name of one
+of its presets (the class's ``preset(name)``), or a mapping of its fields, with an
+optional ``preset`` to start from; a dotted key sets one of its fields on top of
+either::
+
+    realism: lab
+    realism.payload_kg: 1.2
+
+Every refusal is a :class:`ConfigError` that names the file, the key and what is allowed.
 """
 
 from __future__ import annotations
@@ -130,7 +138,43 @@ def _scalar(key: str, value, typ):
     raise ConfigError(f"{key}: fields of type {typ!r} cannot be set from a file")
 
 
+def _preset(key: str, cls, name):
+    if not hasattr(cls, "preset"):
+        raise ConfigError(f"{key}: {cls.__name__} has no presets; give a mapping of its fields")
+    try:
+        return cls.preset(name)
+    except ValueError as e:
+        raise ConfigError(f"{key}: {e}") from None
+
+
+def _nested(key: str, value, cls, base):
+    """``value`` for the dataclass-typed field ``key``: a preset's name, or a mapping of
+    ``cls`` fields (with an optional ``preset``) applied to ``base``."""
+    if isinstance(value, str):
+        return _preset(key, cls, value)
+    if not isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a preset name or a mapping, got {_kind(value)}")
+    value = dict(value)
+    if "preset" in value:
+        base = _preset(f"{key}.preset", cls, value.pop("preset"))
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    hints = typing.get_type_hints(cls)
+    changes = {}
+    for name, item in value.items():
+        if name not in fields:
+            allowed = ", ".join(sorted(fields))
+            raise ConfigError(f"{key}.{name}: unknown key for {cls.__name__}; allowed: {allowed}")
+        changes[name] = _convert(f"{key}.{name}", item, hints[name], getattr(base, name),
+                                 frozenset())  # fmt: skip
+    try:
+        return dataclasses.replace(base, **changes)
+    except (ValueError, TypeError) as e:
+        raise ConfigError(f"{key}: {e}") from None
+
+
 def _convert(key: str, value, hint, default, variable_length: frozenset):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return _nested(key, value, hint, default if default is not None else hint())
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(hint)
@@ -170,7 +214,12 @@ def scenario_from_mapping(cls, data, *, variable_length=(), source: str = "confi
     hints = typing.get_type_hints(cls)
     var = frozenset(variable_length)
     values = {}
+    dotted = {}
     for key, value in data.items():
+        head, dot, rest = str(key).partition(".")
+        if dot and head in fields and dataclasses.is_dataclass(hints[head]):
+            dotted.setdefault(head, {})[rest] = value
+            continue
         if key not in fields:
             allowed = ", ".join(sorted(fields))
             raise ConfigError(
@@ -182,6 +231,15 @@ def scenario_from_mapping(cls, data, *, variable_length=(), source: str = "confi
             default = f.default_factory()  # type: ignore[misc]
         try:
             values[key] = _convert(key, value, hints[key], default, var)
+        except ConfigError as e:
+            raise ConfigError(f"{source}: {e}") from None
+    for head, changes in dotted.items():  # on top of the field's preset or mapping
+        f = fields[head]
+        base = values.get(head)
+        if base is None:
+            base = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        try:
+            values[head] = _nested(head, changes, hints[head], base)
         except ConfigError as e:
             raise ConfigError(f"{source}: {e}") from None
     try:

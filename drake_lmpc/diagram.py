@@ -391,6 +391,13 @@ class StationOptions:
                                  "'sim' or driver_sim")  # fmt: skip
 
     @property
+    def nominal(self) -> bool:
+        """True when the robot is the controller's own nominal model: a simulated one
+        without realism (a real robot on LCM never is)."""
+        simulated = self.kind == "sim" or self.driver_sim
+        return simulated and (self.realism is None or self.realism.is_ideal)
+
+    @property
     def url(self) -> str:
         """The LCM URL: ``lcm_url``, else ``memq://`` with the in-process driver, else
         LCM's default (its multicast group, for a lab network)."""

@@ -210,6 +210,12 @@ def _yaml(tmp_path, text: str) -> Path:
         ("velocity-cascade", "mpc_period_s: 0.5\n", ["mpc_period_s", "[0.001, 0.1]"]),
         ("moving-target", "hold_model: squeeze\n", ["hold_model", "force", "grip"]),
         ("joint-velocity-modulation", "factors: [1.0, 2.0]\n", ["factors", "[0, 1]"]),
+        # the robot: a preset by name, its fields by dotted key, each checked
+        ("moving-target", "realism: space\n", ["realism", "ideal", "lab", "'space'"]),
+        ("moving-target", "realism.payload_kg: 5\n", ["realism.payload_kg", "[0.0, 3.0] kg"]),
+        ("moving-target", "realism.mass: 1\n", ["realism.mass", "unknown key", "payload_kg"]),
+        ("moving-target", "realism: {preset: lab, seed: -1}\n", ["realism.seed", ">= 0"]),
+        ("moving-target", "observer: maybe\n", ["observer", "boolean"]),
         # not a mapping at all
         ("back-and-forth", "- 1\n- 2\n", ["expected a mapping"]),
     ],

@@ -3,6 +3,7 @@ alone in Drake's Simulator, with no controller: open-loop torques, stepped one c
 period at a time."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -362,3 +363,39 @@ def test_the_cli_refuses_realism_for_a_robot_it_does_not_simulate(capsys):
     with pytest.raises(SystemExit):
         main(["run", "moving-target", "--realism", "space", "--out", "x"])
     assert "invalid choice: 'space'" in capsys.readouterr().err
+
+
+def test_a_configuration_file_sets_the_robot_by_preset_and_field(tmp_path):
+    """``realism: lab`` and ``realism.payload_kg: 1.2`` (the module doc of drake_lmpc.config):
+    the preset, then the field on top of it; a mapping with ``preset`` says the same."""
+    from drake_lmpc.runner import scenario_defaults
+
+    a, b = tmp_path / "a.yaml", tmp_path / "b.yaml"
+    a.write_text("realism: lab\nrealism.payload_kg: 1.2\nrealism.payload_com: [0, 0, 0.1]\n")
+    b.write_text("realism:\n  preset: lab\n  payload_kg: 1.2\n  payload_com: [0, 0, 0.1]\n")
+    want = replace(REALISM_PRESETS["lab"], payload_kg=1.2, payload_com=(0.0, 0.0, 0.1))
+    for path in (a, b):
+        assert scenario_defaults("moving-target", path).realism == want
+    c = tmp_path / "c.yaml"
+    c.write_text("realism.delay_periods: 2\n")  # on top of the default: ideal
+    assert scenario_defaults("moving-target", c).realism == Realism(delay_periods=2)
+    assert scenario_defaults("moving-target").realism == Realism()
+
+
+def test_the_cli_preset_replaces_the_files_robot(tmp_path):
+    """``--realism ideal`` over a file's ``realism: lab``: the run's station is ideal, and the
+    observer, on by default only off the nominal robot, stays off."""
+    import json
+
+    from drake_lmpc.cli import main
+
+    cfg = tmp_path / "lab.yaml"
+    cfg.write_text("realism: lab\n")
+    out = tmp_path / "run"
+    main(["run", "moving-target", "--config", str(cfg), "--realism", "ideal", "--duration",
+          "0.05", "--out", str(out)])  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["station"]["realism"]["preset"] == "ideal"
+    assert m["config"]["tsid"]["observer"] is None
+    ran_on = {k: v for k, v in m["station"]["realism"].items() if k != "preset"}
+    assert m["scenario"]["realism"] == ran_on  # the scenario's record is the robot it ran on

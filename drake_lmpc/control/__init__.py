@@ -1,6 +1,7 @@
 """Trackers of the MPC's plan: task-space inverse dynamics (App. D) and velocity IK (App. C)."""
 
 from .diffik import DiffIkConfig, DiffIkSolver
+from .observer import ObserverConfig
 from .systems import (
     DIFFIK_STATUS_FIELDS,
     TSID_STATUS_FIELDS,
@@ -16,6 +17,7 @@ __all__ = [
     "DiffIkConfig",
     "DiffIkSolver",
     "EndEffectorSensor",
+    "ObserverConfig",
     "TSID_STATUS_FIELDS",
     "TSIDController",
     "TsidConfig",

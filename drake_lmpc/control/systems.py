@@ -7,7 +7,9 @@ does; the plant sees each torque one period after the state it was computed from
 QP fails or a reference is refused it applies a braking law (every joint decelerated
 towards rest within the joint, torque and torque-rate limits: ``TsidSolver.safe_torque``)
 and says so on ``status``; it also says when the reference is out of reach because a
-joint sits at its position limit.
+joint sits at its position limit. With ``TsidConfig.observer`` it plans with the model
+plus the disturbance observer's estimate (:mod:`~drake_lmpc.control.observer`), which it
+keeps in its state and outputs on ``disturbance_estimate``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from .. import lie
 from ..arrays import all_finite
 from ..robot import NQ, PandaDynamics
+from .observer import compensated, observer_step
 from .tsid import TsidConfig, TsidSolver
 
 __all__ = [
@@ -60,7 +63,9 @@ class TSIDController(LeafSystem):
     ``desired_acceleration`` (6), and the optional factors ``R_q``, ``R_qd`` (1 each: the
     joint range and velocity limits are shrunk with them, see
     :meth:`TsidSolver.joint_acceleration_bounds`); outputs ``torque`` (7), ``status``
-    (:data:`TSID_STATUS_FIELDS`) and ``desired_spatial_acceleration`` (v̇* of D.16, 6).
+    (:data:`TSID_STATUS_FIELDS`), ``desired_spatial_acceleration`` (v̇* of D.16, 6) and
+    ``disturbance_estimate`` (7, N·m: the observer's clipped estimate the QP used; zero
+    without an observer).
     """
 
     def __init__(self, config: TsidConfig | None = None, dynamics: PandaDynamics | None = None):
@@ -83,11 +88,18 @@ class TSIDController(LeafSystem):
         self._tau = self.DeclareDiscreteState(NQ)
         self._status = self.DeclareDiscreteState(self._n_status)
         self._vdot = self.DeclareDiscreteState(6)
+        self._r = self.DeclareDiscreteState(NQ)
+        obs = self.config.observer
+        if obs is not None:
+            # [r unclipped (7); q̇ of the last update (7); the last d + 1 torques, oldest first]
+            self._obs = self.DeclareDiscreteState(NQ * (3 + obs.delay_periods))
+            self._r_max = obs.max_fraction * self.config.limits.tau_max
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(self.config.control_period, 0.0, self._update)
         self.DeclareStateOutputPort("torque", self._tau)
         self.DeclareStateOutputPort("status", self._status)
         self.DeclareStateOutputPort("desired_spatial_acceleration", self._vdot)
+        self.DeclareStateOutputPort("disturbance_estimate", self._r)
 
     def _initialize(self, context, discrete_state):
         x = np.asarray(self.get_input_port(0).Eval(context), dtype=float)
@@ -98,6 +110,29 @@ class TSIDController(LeafSystem):
         discrete_state.set_value(self._tau, tau)
         discrete_state.set_value(self._status, np.zeros(self._n_status))
         discrete_state.set_value(self._vdot, np.zeros(6))
+        discrete_state.set_value(self._r, np.zeros(NQ))
+        obs = self.config.observer
+        if obs is not None:
+            qd = x[NQ:] if np.isfinite(x).all() else np.zeros(NQ)
+            history = np.tile(tau, obs.delay_periods + 1)
+            discrete_state.set_value(self._obs, np.concatenate([np.zeros(NQ), qd, history]))
+
+    def _observe(self, context, s):
+        """The observer's new unclipped estimate at the snapshot ``s``, and the snapshot the
+        QP plans with (the clipped estimate added to its model)."""
+        obs = self.config.observer
+        x = context.get_discrete_state(self._obs).get_value()
+        r = observer_step(x[:NQ], x[NQ : 2 * NQ], s.qd, s.M, s.b, x[2 * NQ : 3 * NQ],
+                          obs.gain, self.config.control_period)  # fmt: skip
+        return r, compensated(s, np.minimum(np.maximum(r, -self._r_max), self._r_max))
+
+    def _remember(self, context, discrete_state, r, qd, tau):
+        """The observer's state after an update that estimated ``r`` at ``qd`` and output
+        ``tau``; the clipped estimate on its port."""
+        x = context.get_discrete_state(self._obs).get_value()
+        history = np.concatenate([x[3 * NQ :], tau])
+        discrete_state.set_value(self._obs, np.concatenate([r, qd, history]))
+        discrete_state.set_value(self._r, np.minimum(np.maximum(r, -self._r_max), self._r_max))
 
     def _update(self, context, discrete_state):
         # discrete_state starts as a copy of the current values: only what changes is set
@@ -105,11 +140,15 @@ class TSIDController(LeafSystem):
         status = context.get_discrete_state(self._status).get_value().copy()
         state_port, pose_port, twist_port, acc_port = self._inputs
         x = state_port.Eval(context)
+        observer = self.config.observer is not None
         if not all_finite(x):
             # nothing to compute a torque from: hold the last one (it is within limits)
             status[0], status[1] = 0.0, status[1] + 1
             status[4], status[5] = status[4] + 1, status[5] + 1
             discrete_state.set_value(self._status, status)
+            if observer:  # the estimate is held; the held torque acts
+                o = context.get_discrete_state(self._obs).get_value()
+                self._remember(context, discrete_state, o[:NQ], o[NQ : 2 * NQ], tau_prev)
             return
         X_ref = lie.checked_pose(pose_port.Eval(context))
         v_ref = twist_port.Eval(context)
@@ -117,6 +156,8 @@ class TSIDController(LeafSystem):
         R_q = self._factor(context, self._R_q_port)
         R_qd = self._factor(context, self._R_qd_port)
         s = self.dynamics.snapshot(x[:NQ], x[NQ:])
+        if observer:
+            d, s = self._observe(context, s)
         if X_ref is not None and all_finite(v_ref) and all_finite(a_ref):
             r = self.solver._solve(s, X_ref, v_ref, a_ref, tau_prev, R_q, R_qd)
             tau, ok, solve_time, vdot = r.tau, r.ok, r.solve_time, r.vdot_star
@@ -134,6 +175,8 @@ class TSIDController(LeafSystem):
         discrete_state.set_value(self._tau, tau)
         discrete_state.set_value(self._status, status)
         discrete_state.set_value(self._vdot, vdot)
+        if observer:
+            self._remember(context, discrete_state, d, s.qd, tau)
 
     def _blocking_joint(self, s, shortfall: float, R_q: float) -> float:
         """1 + the index of the first joint within ``_AT_LIMIT`` of its (R_q-shrunk)

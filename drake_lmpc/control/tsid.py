@@ -46,6 +46,7 @@ from ..robot import (
     spd_solve,
 )
 from .nullspace import NULLSPACE_DAMPING, nullspace_projector
+from .observer import ObserverConfig
 
 __all__ = ["TsidConfig", "TsidGains", "TsidResult", "TsidSolver", "desired_acceleration",
            "tsid_qp"]  # fmt: skip
@@ -95,7 +96,11 @@ class TsidConfig:
     task Jacobian, ``‖N M⁻¹(τ_reg − τ)‖²`` with ``N = I − J⁺J``. Taken literally, (4.11)
     trades task acceleration against posture torque: near the target, where the planned
     acceleration is small, the posture pull (K_q = 100 N·m/rad towards mid-range) holds the
-    end effector millimetres off its plan. ``False`` gives the thesis's cost."""
+    end effector millimetres off its plan. ``False`` gives the thesis's cost.
+
+    ``observer``: a disturbance observer (:mod:`~drake_lmpc.control.observer`) whose
+    estimate the QP's model adds, for a robot that departs from the nominal model
+    (friction, a payload); None (default): the thesis's TSID, the model taken as exact."""
 
     gains: TsidGains = field(default_factory=TsidGains)
     control_period: float = 1e-3
@@ -103,6 +108,7 @@ class TsidConfig:
     limits: FrankaLimits = FRANKA_LIMITS
     q_reg: object = None
     posture_in_nullspace: bool = True
+    observer: ObserverConfig | None = None
     solver: SolverSettings = field(
         default_factory=lambda: SolverSettings(eps_abs=1e-7, eps_rel=1e-7, fallback="daqp")
     )

@@ -64,7 +64,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +82,7 @@ from drake_lmpc.experiments.protocol import span
 from drake_lmpc.experiments.records import mpc_record, vector
 from drake_lmpc.scenarios.moving_target_figures import plot_fig_4_5
 from drake_lmpc.scenarios.moving_target_signals import BrickTrajectory, OperatorGrip, OperatorPush
+from drake_lmpc.station.realism import Realism
 
 __all__ = [
     "HOLD_MODELS",
@@ -116,6 +117,7 @@ AIMS = {
     "max_torque_ratio": 1.0,
     "static_final_target_error_mm": 2.0,
     "static_final_target_error_rad": 0.01,
+    "mpc_failures_outside_hold": 0,
 }
 
 
@@ -180,6 +182,10 @@ class MovingTargetScenario:
     grip_rot_damping: float = 0.2  # N·m·s/rad
     grip_max_force: float = 20.0  # N
     grip_max_torque: float = 2.0  # N·m
+    # the simulated robot (ideal: the controller's nominal model), and the TSID's
+    # disturbance observer: None turns it on exactly when the robot is not the nominal one
+    realism: Realism = field(default_factory=Realism)
+    observer: bool | None = None
 
     def __post_init__(self):
         require_positive(self, "static_s", "slow_s", "operator_s", "hold_s", "hold_ramp_s")
@@ -389,6 +395,7 @@ def _config_dict(config) -> dict:
             "posture_in_nullspace": config.tsid.posture_in_nullspace,
             "joint_lookahead_s": config.tsid.joint_lookahead,
             "tau_max": vec(config.tsid.limits.tau_max),
+            "observer": None if config.tsid.observer is None else asdict(config.tsid.observer),
         },
     }
 
@@ -405,11 +412,35 @@ def _aims(phases: list[dict], outside: dict) -> dict:
     if static is not None:
         values["static_final_target_error_mm"] = static["final_target_error_mm"]
         values["static_final_target_error_rad"] = static["final_target_error_rad"]
+    values["mpc_failures_outside_hold"] = sum(
+        p["mpc_failures"] - p.get("mpc_failures_during_hold", 0) for p in phases
+    )
     # a planned excess within the MPC's acceptance tolerance is no violation
     return judge(values, AIMS, {"planned_limit_violation": VIOLATION_TOL})
 
 
 # --------------------------------------------------------------------------- the run
+
+
+def _realism(r: Realism) -> Realism | None:
+    """The station's realism: None (the nominal station, number for number) when ideal."""
+    return None if r.is_ideal else r
+
+
+def cascade_config(s: MovingTargetScenario, station, config=None):
+    """The run's :class:`~drake_lmpc.diagram.CascadeConfig`: ``config`` (default: the
+    chapter-4 cascade) with the TSID's disturbance observer on when ``s.observer`` says
+    so, or, when it is None, when ``config`` has one or the ``station``'s robot is not the
+    controller's nominal model (:attr:`~drake_lmpc.diagram.StationOptions.nominal`)."""
+    from drake_lmpc.control import ObserverConfig
+    from drake_lmpc.diagram import CascadeConfig
+
+    cfg = config if config is not None else CascadeConfig()
+    on = s.observer
+    if on is None:
+        on = cfg.tsid.observer is not None or not station.nominal
+    observer = (cfg.tsid.observer or ObserverConfig()) if on else None
+    return replace(cfg, tsid=replace(cfg.tsid, observer=observer))
 
 
 def run_moving_target(
@@ -425,25 +456,27 @@ def run_moving_target(
 ) -> dict:
     """Simulate the §4.4 experiment and write ``metrics.json``, ``fig_4_5.png`` and
     ``fig_4_5_static.png`` to ``out_dir``; return the metrics. ``station``: a
-    :class:`~drake_lmpc.diagram.StationOptions` (default: the in-process plant); on the
-    LCM station the metrics gain the loop's ``"realtime"`` figures.
+    :class:`~drake_lmpc.diagram.StationOptions` (default: the in-process plant with the
+    scenario's ``realism``); on the LCM station the metrics gain the loop's
+    ``"realtime"`` figures.
 
     ``duration`` shortens the run (:func:`phases_for`); ``seed`` draws the operator's
     path; ``config`` is a :class:`~drake_lmpc.diagram.CascadeConfig` (default: the
-    chapter-4 cascade); ``progress`` is called with the simulated time (e.g.
-    ``experiments.progress.text_progress``); ``meshcat`` (a ``pydrake.geometry.Meshcat``)
-    draws the run.
+    chapter-4 cascade), its observer set by :func:`cascade_config`; ``progress`` is called
+    with the simulated time (e.g. ``experiments.progress.text_progress``); ``meshcat`` (a
+    ``pydrake.geometry.Meshcat``) draws the run.
     """
     from pydrake.systems.analysis import Simulator
 
-    from drake_lmpc.diagram import CascadeConfig, StationOptions, build_run
+    from drake_lmpc.diagram import StationOptions, build_run
     from drake_lmpc.robot import HOME_Q, PandaKinematics
     from drake_lmpc.runs import simulate
     from drake_lmpc.station.realism import realism_record
 
     started = time.perf_counter()
     s = scenario if scenario is not None else MovingTargetScenario()
-    cfg = config if config is not None else CascadeConfig()
+    st = station if station is not None else StationOptions(realism=_realism(s.realism))
+    cfg = cascade_config(s, st, config)
     phases = phases_for(duration, s)
     total = phases[-1].end_s
     window = hold_window_for(phases, s)
@@ -453,7 +486,6 @@ def run_moving_target(
     # the target before the switch, and the orientation the brick's are placed from
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     brick = BrickTrajectory(X_home, s, seed)
-    st = station if station is not None else StationOptions()
     diagram, bridge = build_run(cfg, st, meshcat)
     sim = Simulator(diagram)
     if s.hold_model == "grip":
@@ -494,9 +526,13 @@ def run_moving_target(
         "violation_tolerance": VIOLATION_TOL,
         "aims": _aims(per_phase, outside_mm),
         "thesis_hardware": THESIS_HARDWARE,
-        "station": {"kind": st.kind, "lcm_url": st.url if st.kind == "lcm" else None,
-                    "driver_sim": st.driver_sim, "paced": st.paced,
-                    "realism": realism_record(st.realism)},  # fmt: skip
+        "station": {
+            "kind": st.kind,
+            "lcm_url": st.url if st.kind == "lcm" else None,
+            "driver_sim": st.driver_sim,
+            "paced": st.paced,
+            "realism": realism_record(st.realism),
+        },  # fmt: skip
         "config": _config_dict(cfg),
         "scenario": asdict(s),
         "poses": {
@@ -518,13 +554,12 @@ def run_moving_target(
 # --------------------------------------------------------------------------- the protocol
 
 
-def station_options(options: dict):
+def station_options(options: dict, s: MovingTargetScenario):
     """The run's :class:`~drake_lmpc.diagram.StationOptions` from the CLI's ``station``,
-    ``lcm_url``, ``driver_sim`` and ``realism`` (a preset's name) options."""
+    ``lcm_url`` and ``driver_sim`` options, with the scenario's ``realism``."""
     from drake_lmpc.diagram import StationOptions
-    from drake_lmpc.station.realism import realism_preset
 
-    realism = realism_preset(options["realism"]) if options.get("realism") else None
+    realism = _realism(s.realism)
     kind = options.get("station") or "sim"
     if kind == "sim":
         return StationOptions(realism=realism)
@@ -534,10 +569,22 @@ def station_options(options: dict):
     )  # fmt: skip
 
 
-def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-    """:func:`run_moving_target` from the CLI's options (``hold``, ``seed``, the station's)."""
+def with_options(s: MovingTargetScenario, options: dict) -> MovingTargetScenario:
+    """``s`` with the CLI's ``hold`` and ``realism`` (a preset's name, which replaces the
+    configuration file's robot)."""
+    from drake_lmpc.station.realism import realism_preset
+
     if options.get("hold"):
         s = replace(s, hold_model=options["hold"])
+    if options.get("realism"):
+        s = replace(s, realism=realism_preset(options["realism"]))
+    return s
+
+
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_moving_target` from the CLI's options (``hold``, ``seed``, ``realism``, the
+    station's)."""
+    s = with_options(s, options)
     if duration is not None and duration >= s.duration_s:
         duration = None
     return run_moving_target(
@@ -547,20 +594,23 @@ def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> di
         progress=progress,
         scenario=s,
         meshcat=meshcat,
-        station=station_options(options),
+        station=station_options(options, s),
     )
 
 
 def experiment_diagram(s, options):
     """The cascade a run builds, on the simulated station or, with ``station: lcm``, on the
     LCM station (drawn on an in-process bus)."""
-    from drake_lmpc.diagram import CascadeConfig, build_cascade, build_lcm_cascade
+    from drake_lmpc.diagram import build_cascade, build_lcm_cascade
 
-    if station_options(options).kind == "lcm":
+    s = with_options(s, options)
+    st = station_options(options, s)
+    cfg = cascade_config(s, st)
+    if st.kind == "lcm":
         from pydrake.lcm import DrakeLcm
 
-        return build_lcm_cascade(CascadeConfig(), DrakeLcm("memq://"))
-    return build_cascade(CascadeConfig())
+        return build_lcm_cascade(cfg, DrakeLcm("memq://"))
+    return build_cascade(cfg, realism=st.realism)
 
 
 def simulated_seconds(s, duration) -> float:

@@ -179,6 +179,12 @@ class Realism:
         if self.seed < 0:
             raise ValueError(f"realism.seed must be >= 0, got {self.seed}")
 
+    @classmethod
+    def preset(cls, name: str) -> Realism:
+        """The preset ``name`` of :data:`REALISM_PRESETS` (what a configuration file's
+        ``realism: NAME`` means)."""
+        return realism_preset(name)
+
     @property
     def has_friction(self) -> bool:
         return self.friction_scale > 0 or max(self.viscous) > 0
