@@ -193,6 +193,34 @@ def _run_study_position_polytopes(args: argparse.Namespace, parser: argparse.Arg
     return status
 
 
+def _run_study_robustness(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.studies.robustness import PAYLOAD_AIM_KG, run_robustness
+    from drake_lmpc.sweep import default_jobs
+
+    out = _output_dir(args, parser)
+    jobs = args.jobs if args.jobs is not None else default_jobs()
+
+    def progress(done, total):
+        print(f"  {done}/{total} runs done", file=sys.stderr, flush=True)
+
+    with _study_output(out, "robustness") as tmp:
+        m = run_robustness(tmp, runs=args.runs, seed=args.seed, duration=args.duration,
+                           jobs=jobs, progress=progress)  # fmt: skip
+    print(f"robustness study ({args.runs} runs, {jobs} at a time) written to {out}:")
+    for name in ("runs.csv", "metrics.json", "robustness.png"):
+        print(f"  {out / name}")
+    s = m["summary"]
+    light = s["payload_at_most_1kg"]
+    print(f"  aims met in {s['aims_met']}/{args.runs} runs; with payload <= "
+          f"{PAYLOAD_AIM_KG:g} kg: {light['aims_met']}/{light['runs']}")  # fmt: skip
+    print(f"  worst: tracking {s['tracking_max_mm']:.3g} mm, static final "
+          f"{s['static_final_mm']:.3g} mm / {s['static_final_rad']:.3g} rad, q_dot ratio "
+          f"{s['max_qd_ratio_unpushed']:.3f}, torque ratio {s['max_tau_ratio']:.3f}")  # fmt: skip
+    if args.duration is not None:
+        return 0  # shortened runs: aims not judged
+    return 0 if light["aims_met"] == light["runs"] else EXIT_CODES["aims_missed"]
+
+
 def _add_study(commands) -> None:
     study = commands.add_parser(
         "study",
@@ -280,6 +308,29 @@ def _add_study(commands) -> None:
         help="seed of the random velocity polytope of Fig 5.7 (default: 3)",
     )
     poly.set_defaults(handler=_run_study_position_polytopes)
+
+    rob = studies.add_parser(
+        "robustness",
+        help="moving-target over seeded draws of the lab robot (payload, friction, delay, "
+        "noise)",
+        description=(
+            "Run the moving-target experiment once per seeded draw of the simulated lab "
+            "robot (payload 0-1.5 kg, friction x0.7-1.3, delay 0-2 ms, noise on/off), the "
+            "runs side by side on this machine's cores; write runs.csv (a row a run), "
+            "metrics.json, robustness.png and each run's own folder under runs/."
+        ),
+    )
+    _out_option(rob, "robustness")
+    rob.add_argument("--runs", type=_positive_int, default=16, metavar="N",
+                     help="number of draws (default: 16)")  # fmt: skip
+    rob.add_argument("--seed", type=int, default=0, metavar="N",
+                     help="seed of the draws (default: 0)")  # fmt: skip
+    rob.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                     help="simulate only the first S seconds of each run (its aims are "
+                     "then not judged)")  # fmt: skip
+    rob.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+                     help="runs at a time (default: one a core)")  # fmt: skip
+    rob.set_defaults(handler=_run_study_robustness)
 
 
 def _out_option(parser: argparse.ArgumentParser, study: str) -> None:

@@ -542,8 +542,9 @@ def run_moving_target(
             "slow_end": brick.X_slow_end.tolist(),
         },
     }
-    plot_fig_4_5(out / "fig_4_5.png", log, phases, window, cfg.mpc, None, seed)
-    plot_fig_4_5(out / "fig_4_5_static.png", log, phases[:1], None, cfg.mpc, phases[0], seed)
+    plot_fig_4_5(out / "fig_4_5.png", log, phases, window, cfg.mpc, None, seed, THESIS_HARDWARE)
+    plot_fig_4_5(out / "fig_4_5_static.png", log, phases[:1], None, cfg.mpc, phases[0], seed,
+                 THESIS_HARDWARE)  # fmt: skip
     if log.realtime is not None:
         metrics["realtime"] = log.realtime
     metrics["runtime_s"] = time.perf_counter() - started

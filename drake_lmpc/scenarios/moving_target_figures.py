@@ -16,11 +16,13 @@ if TYPE_CHECKING:
 __all__ = ["plot_fig_4_5"]
 
 
-def plot_fig_4_5(path: Path, log, phases, window, c, only: Phase | None, seed: int) -> None:
+def plot_fig_4_5(path: Path, log, phases, window, c, only: Phase | None, seed: int,
+                 hardware: dict | None = None) -> None:  # fmt: skip
     """Fig 4.5 of a run into ``path``: (a) target error, (b) tracking error, (c) planned and
     actual twist, (d) planned acceleration, (e) planned jerk; linear components left and
     angular right, the MPC configuration ``c``'s bounds shaded, the hold window (if any)
-    marked; ``only``: one phase's span."""
+    marked; ``only``: one phase's span. ``hardware``: the thesis's measured tracking errors
+    on the robot (``THESIS_HARDWARE``), drawn in (b) beside this run's."""
     t = log.t
     m = np.ones(t.shape, dtype=bool) if only is None else (t >= only.start_s) & (t < only.end_s)
     if only is not None and m.sum() < 2:
@@ -52,6 +54,14 @@ def plot_fig_4_5(path: Path, log, phases, window, c, only: Phase | None, seed: i
     ax[0, 1].plot(ts, ea[m], color="k", lw=0.8, label="norm")
     ax[1, 0].semilogy(ts, np.maximum(1e3 * tl[m], 1e-6), color="k", lw=0.8)
     ax[1, 1].semilogy(ts, np.maximum(ta[m], 1e-9), color="k", lw=0.8)
+    if hardware is not None:  # the thesis's robot, Fig 4.5(b): max and mean
+        for a, key in ((ax[1, 0], "tracking_error_mm"), (ax[1, 1], "tracking_error_rad")):
+            h = hardware[key]
+            a.axhline(h["max"], color="tab:purple", ls="--", lw=1.0,
+                      label="thesis on the Panda: max")  # fmt: skip
+            a.axhline(h["mean"], color="tab:purple", ls=":", lw=1.0,
+                      label="thesis on the Panda: mean")  # fmt: skip
+            a.legend(loc="lower right", fontsize=7)
     for col, sl in ((0, slice(0, 3)), (1, slice(3, 6))):
         for k in range(3):
             j = sl.start + k
