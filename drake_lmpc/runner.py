@@ -52,6 +52,7 @@ __all__ = [
     "paced",
     "run_scenario",
     "scenario_defaults",
+    "with_robot",
     "write_graph",
 ]
 
@@ -122,7 +123,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "drake_lmpc.scenarios.velocity_modulation",
             "VelocityModulationScenario",
             ("poses", "V_m", "thesis_V_M"),
-            ("cascade",),
+            ("cascade", "realism"),
             "run_velocity_modulation",
         ),
         ScenarioSpec(
@@ -132,6 +133,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "drake_lmpc.scenarios.joint_bounds",
             "JointBoundsScenario",
             ("stage1_targets", "stage2_targets"),
+            ("realism",),
             entry="run_joint_bounds",
         ),
         ScenarioSpec(
@@ -142,6 +144,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "drake_lmpc.scenarios.joint_velocity_modulation",
             "JointVelocityModulationScenario",
             ("factors", "variants"),
+            ("realism",),
             entry="run_joint_velocity_modulation",
         ),
         ScenarioSpec(
@@ -152,6 +155,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "drake_lmpc.scenarios.back_and_forth",
             "BackAndForthScenario",
             ("variants",),
+            ("realism",),
             entry="run_back_and_forth",
         ),
         ScenarioSpec(
@@ -162,6 +166,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "drake_lmpc.scenarios.velocity_cascade",
             "VelocityCascadeScenario",
             ("targets",),
+            ("realism",),
             entry="run_velocity_cascade",
         ),
         ScenarioSpec(
@@ -204,13 +209,32 @@ def scenario_defaults(name: str, config_file=None):
     return load_scenario(cls, config_file, variable_length=spec.variable_length)
 
 
+def with_robot(s, options: dict):
+    """``s`` with the CLI's ``realism`` option (a preset's name), which replaces the robot
+    of its configuration file (:class:`~drake_lmpc.experiments.robot.OnRobot`)."""
+    if not options.get("realism"):
+        return s
+    from drake_lmpc.station.realism import realism_preset
+
+    return dataclasses.replace(s, realism=realism_preset(options["realism"]))
+
+
+def _robot_record(s):
+    """The simulated robot's record (every value, the preset) for a scenario that has one."""
+    if not hasattr(s, "realism"):
+        return None
+    from drake_lmpc.station.realism import realism_record
+
+    return realism_record(s.realism)
+
+
 def build_diagram(name: str, scenario=None, options=None):
     """The Drake ``Diagram`` that scenario ``name`` simulates (for ``position-mpc-polytopes``,
     which solves one horizon outside a Diagram: the ch. 5 cascade whose WorkspaceAnalyzer
     supplies such polytopes to the MPC)."""
     spec = _spec(name)
     s = scenario if scenario is not None else spec.scenario_class()
-    return spec.diagram(s, dict(options or {}))
+    return spec.diagram(with_robot(s, dict(options or {})), dict(options or {}))
 
 
 # --------------------------------------------------------------------------- graphs
@@ -315,6 +339,7 @@ def run_scenario(
     spec = _spec(name)
     opts = dict(options or {})
     s = scenario if scenario is not None else scenario_defaults(name, config_file)
+    s = with_robot(s, opts)
     if duration is not None and not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be finite and > 0 seconds, got {duration!r}")
     if realtime is not None and not (math.isfinite(realtime) and realtime >= 0):
@@ -356,6 +381,7 @@ def run_scenario(
             "thesis_figure": spec.figure,
             "config_file": None if config_file is None else str(Path(config_file).resolve()),
             "scenario_config": dataclasses.asdict(s),
+            "realism": _robot_record(s),
             "duration_arg_s": duration,
             "realtime": realtime,
             "options": opts,

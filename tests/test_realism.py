@@ -376,6 +376,7 @@ def test_a_configuration_file_sets_the_robot_by_preset_and_field(tmp_path):
     want = replace(REALISM_PRESETS["lab"], payload_kg=1.2, payload_com=(0.0, 0.0, 0.1))
     for path in (a, b):
         assert scenario_defaults("moving-target", path).realism == want
+        assert scenario_defaults("joint-bounds", path).realism == want  # every scenario's
     c = tmp_path / "c.yaml"
     c.write_text("realism.delay_periods: 2\n")  # on top of the default: ideal
     assert scenario_defaults("moving-target", c).realism == Realism(delay_periods=2)
@@ -399,3 +400,25 @@ def test_the_cli_preset_replaces_the_files_robot(tmp_path):
     assert m["config"]["tsid"]["observer"] is None
     ran_on = {k: v for k, v in m["station"]["realism"].items() if k != "preset"}
     assert m["scenario"]["realism"] == ran_on  # the scenario's record is the robot it ran on
+
+
+SIMULATED = ("moving-target", "velocity-modulation", "joint-bounds", "joint-velocity-modulation",
+             "back-and-forth", "velocity-cascade")  # fmt: skip
+
+
+@pytest.mark.parametrize("name", SIMULATED)
+def test_every_simulated_scenario_runs_on_the_robot_it_is_given(name):
+    """``--realism lab`` (the ``realism`` option) reaches the station of every scenario that
+    simulates the Panda, and the chapter-4 cascades plan with the observer there; without
+    it the station is the nominal one and the TSID the thesis's."""
+    from drake_lmpc.runner import SCENARIOS, build_diagram
+
+    assert "realism" in SCENARIOS[name].options
+    for options, lab in (({"realism": "lab"}, True), ({}, False)):
+        diagram = build_diagram(name, options=options)
+        station = diagram.GetSubsystemByName("station")
+        assert station.HasSubsystemNamed("JointFriction") is lab
+        assert station.HasSubsystemNamed("StateSensor") is lab
+        if name != "velocity-cascade":  # the ch. 3 cascade has no TSID
+            tsid = diagram.GetSubsystemByName("controller").GetSubsystemByName("TSIDController")
+            assert (tsid.config.observer is not None) is lab

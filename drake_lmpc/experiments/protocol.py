@@ -38,11 +38,14 @@ def plain_run(run):
 
 def cascade_diagram(config, velocity: bool = False):
     """``experiment_diagram`` for a scenario whose runs build ``build_cascade(config(s))``
-    (``velocity``: ``build_velocity_cascade``, the ch. 3 cascade)."""
+    (``velocity``: ``build_velocity_cascade``, the ch. 3 cascade) on its robot
+    (:func:`~drake_lmpc.experiments.robot.on_robot`)."""
 
     def experiment_diagram(s, options):
         from drake_lmpc.diagram import build_cascade, build_velocity_cascade
+        from drake_lmpc.experiments.robot import on_robot
 
-        return (build_velocity_cascade if velocity else build_cascade)(config(s))
+        cfg, realism = on_robot(config(s), s)
+        return (build_velocity_cascade if velocity else build_cascade)(cfg, realism=realism)
 
     return experiment_diagram

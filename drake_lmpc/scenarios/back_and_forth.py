@@ -31,6 +31,7 @@ import numpy as np
 
 from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
+from drake_lmpc.experiments.robot import OnRobot, on_robot
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -48,7 +49,7 @@ LIMITS = ("table_5_3", "table_4_2")
 
 
 @dataclass(frozen=True)
-class BackAndForthScenario:
+class BackAndForthScenario(OnRobot):
     """Two poses, how long each is requested and how often (see the module doc).
 
     ``displacement`` (m) and ``rotation`` (rad, a world rotation vector applied to the
@@ -136,8 +137,8 @@ def _run_variant(s, variant, duration, progress, meshcat):
     from drake_lmpc.runs import simulate
 
     A, B = (RigidTransform(X) for X in poses(s, variant))
-    cfg = cascade_config(s)
-    diagram = build_cascade(cfg, meshcat=meshcat)
+    cfg, realism = on_robot(cascade_config(s), s)
+    diagram = build_cascade(cfg, meshcat=meshcat, realism=realism)
 
     def target(t):
         return B if int(t / s.hold_s) % 2 == 0 else A

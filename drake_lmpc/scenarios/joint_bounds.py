@@ -46,6 +46,7 @@ from drake_lmpc.experiments.metrics import joint_limit_margin, mpc_failures, pla
 from drake_lmpc.experiments.poses import pose
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
 from drake_lmpc.experiments.records import mpc_record, vector
+from drake_lmpc.experiments.robot import OnRobot, on_robot
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.joint_bounds_figures import plot_fig_5_11, plot_fig_5_12
 
@@ -73,7 +74,7 @@ def mid_range_q() -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class JointBoundsScenario:
+class JointBoundsScenario(OnRobot):
     """Durations, configurations and targets of both parts (see the module doc).
 
     Part (b): ``stage1_targets`` with R_q = ``R_q_low``, then ``stage2_targets`` with R_q = 1,
@@ -191,8 +192,8 @@ def _motionless(s: JointBoundsScenario, duration: float, with_reachable: bool):
     from dataclasses import replace
 
     tsid = replace(tsid, q_reg=q0)
-    cfg = CascadeConfig(q0=q0, tsid=tsid, workspace_sources=sources)
-    diagram = build_cascade(cfg)
+    cfg, realism = on_robot(CascadeConfig(q0=q0, tsid=tsid, workspace_sources=sources), s)
+    diagram = build_cascade(cfg, realism=realism)
     sim = Simulator(diagram)
     log = simulate(diagram, duration, RigidTransform(X_t), simulator=sim)
     return log, X_t, cfg
@@ -252,8 +253,8 @@ def _back_and_forth(s: JointBoundsScenario, duration: float, progress=None, mesh
     poses = {k: kin.ee_pose(np.array(q)).GetAsMatrix4() for k, q in (("A", s.q_A), ("B", s.q_B))}
     seq = [*s.stage1_targets, *s.stage2_targets]
     rigid = {k: RigidTransform(X) for k, X in poses.items()}
-    cfg = cascade_config(s)
-    diagram = build_cascade(cfg, meshcat=meshcat)
+    cfg, realism = on_robot(cascade_config(s), s)
+    diagram = build_cascade(cfg, meshcat=meshcat, realism=realism)
     sim = Simulator(diagram)
 
     def target(t):

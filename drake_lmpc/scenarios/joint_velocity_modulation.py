@@ -48,6 +48,7 @@ import numpy as np
 from drake_lmpc.experiments.figures import figure, label_target_errors
 from drake_lmpc.experiments.metrics import mpc_failures
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
+from drake_lmpc.experiments.robot import OnRobot, on_robot
 from drake_lmpc.presets import chapter5_mpc
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.back_and_forth import poses
@@ -68,7 +69,7 @@ AIM_MARGIN = 0.1  # the non-kernel peak may exceed R_q̇ by this much
 
 
 @dataclass(frozen=True)
-class JointVelocityModulationScenario:
+class JointVelocityModulationScenario(OnRobot):
     factors: tuple = (1.0, 0.5, 0.25, 1.0)
     segment_s: float = 3.0
     hold_s: float = 1.5
@@ -166,8 +167,8 @@ def run_variant(
     from drake_lmpc.runs import simulate
 
     A, B = (RigidTransform(X) for X in poses(s, variant))
-    cfg = cascade_config(s, mpc)
-    diagram = build_cascade(cfg, meshcat=meshcat)
+    cfg, realism = on_robot(cascade_config(s, mpc), s)
+    diagram = build_cascade(cfg, meshcat=meshcat, realism=realism)
     sim = Simulator(diagram)
 
     if variant == "moving-target":

@@ -64,7 +64,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -80,9 +80,9 @@ from drake_lmpc.experiments.metrics import (
 )
 from drake_lmpc.experiments.protocol import span
 from drake_lmpc.experiments.records import mpc_record, vector
+from drake_lmpc.experiments.robot import OnRobot, observer_for, station_realism
 from drake_lmpc.scenarios.moving_target_figures import plot_fig_4_5
 from drake_lmpc.scenarios.moving_target_signals import BrickTrajectory, OperatorGrip, OperatorPush
-from drake_lmpc.station.realism import Realism
 
 __all__ = [
     "HOLD_MODELS",
@@ -138,8 +138,9 @@ class Phase:
 
 
 @dataclass(frozen=True)
-class MovingTargetScenario:
-    """Durations, brick poses and motions, and the operator's hold (see the module doc).
+class MovingTargetScenario(OnRobot):
+    """Durations, brick poses and motions, and the operator's hold (see the module doc);
+    the robot (:class:`~drake_lmpc.experiments.robot.OnRobot`).
 
     Positions are in the world (the Panda base frame, on the table top at z = 0), in m.
     Rotations are world rotation vectors applied to the home TCP orientation
@@ -182,10 +183,6 @@ class MovingTargetScenario:
     grip_rot_damping: float = 0.2  # N·m·s/rad
     grip_max_force: float = 20.0  # N
     grip_max_torque: float = 2.0  # N·m
-    # the simulated robot (ideal: the controller's nominal model), and the TSID's
-    # disturbance observer: None turns it on exactly when the robot is not the nominal one
-    realism: Realism = field(default_factory=Realism)
-    observer: bool | None = None
 
     def __post_init__(self):
         require_positive(self, "static_s", "slow_s", "operator_s", "hold_s", "hold_ramp_s")
@@ -422,25 +419,15 @@ def _aims(phases: list[dict], outside: dict) -> dict:
 # --------------------------------------------------------------------------- the run
 
 
-def _realism(r: Realism) -> Realism | None:
-    """The station's realism: None (the nominal station, number for number) when ideal."""
-    return None if r.is_ideal else r
-
-
 def cascade_config(s: MovingTargetScenario, station, config=None):
     """The run's :class:`~drake_lmpc.diagram.CascadeConfig`: ``config`` (default: the
-    chapter-4 cascade) with the TSID's disturbance observer on when ``s.observer`` says
-    so, or, when it is None, when ``config`` has one or the ``station``'s robot is not the
-    controller's nominal model (:attr:`~drake_lmpc.diagram.StationOptions.nominal`)."""
-    from drake_lmpc.control import ObserverConfig
+    chapter-4 cascade) with the TSID's disturbance observer as ``s.observer`` asks
+    (:func:`~drake_lmpc.experiments.robot.observer_for`; None: on when the ``station``'s
+    robot is not the controller's nominal model, :attr:`StationOptions.nominal`)."""
     from drake_lmpc.diagram import CascadeConfig
 
     cfg = config if config is not None else CascadeConfig()
-    on = s.observer
-    if on is None:
-        on = cfg.tsid.observer is not None or not station.nominal
-    observer = (cfg.tsid.observer or ObserverConfig()) if on else None
-    return replace(cfg, tsid=replace(cfg.tsid, observer=observer))
+    return observer_for(cfg, s, station.nominal)
 
 
 def run_moving_target(
@@ -475,7 +462,7 @@ def run_moving_target(
 
     started = time.perf_counter()
     s = scenario if scenario is not None else MovingTargetScenario()
-    st = station if station is not None else StationOptions(realism=_realism(s.realism))
+    st = station if station is not None else StationOptions(realism=station_realism(s))
     cfg = cascade_config(s, st, config)
     phases = phases_for(duration, s)
     total = phases[-1].end_s
@@ -560,7 +547,7 @@ def station_options(options: dict, s: MovingTargetScenario):
     ``lcm_url`` and ``driver_sim`` options, with the scenario's ``realism``."""
     from drake_lmpc.diagram import StationOptions
 
-    realism = _realism(s.realism)
+    realism = station_realism(s)
     kind = options.get("station") or "sim"
     if kind == "sim":
         return StationOptions(realism=realism)
@@ -571,15 +558,12 @@ def station_options(options: dict, s: MovingTargetScenario):
 
 
 def with_options(s: MovingTargetScenario, options: dict) -> MovingTargetScenario:
-    """``s`` with the CLI's ``hold`` and ``realism`` (a preset's name, which replaces the
-    configuration file's robot)."""
-    from drake_lmpc.station.realism import realism_preset
+    """``s`` with the CLI's ``hold`` and ``realism`` (:func:`~drake_lmpc.runner.with_robot`)."""
+    from drake_lmpc.runner import with_robot
 
     if options.get("hold"):
         s = replace(s, hold_model=options["hold"])
-    if options.get("realism"):
-        s = replace(s, realism=realism_preset(options["realism"]))
-    return s
+    return with_robot(s, options)
 
 
 def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:

@@ -28,6 +28,7 @@ import numpy as np
 
 from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
+from drake_lmpc.experiments.robot import OnRobot, on_robot
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -35,7 +36,7 @@ __all__ = ["VelocityCascadeScenario", "cascade_config", "run_velocity_cascade", 
 
 
 @dataclass(frozen=True)
-class VelocityCascadeScenario:
+class VelocityCascadeScenario(OnRobot):
     """Targets, how long each is requested, the MPC period (see the module doc)."""
 
     targets: tuple = (
@@ -128,8 +129,8 @@ def run_velocity_cascade(
     s = scenario if scenario is not None else VelocityCascadeScenario()
     out, total = prepare_run(out_dir, duration, s.duration_s)
 
-    cfg = cascade_config(s)
-    diagram = build_velocity_cascade(cfg, meshcat=meshcat)
+    cfg, realism = on_robot(cascade_config(s), s)
+    diagram = build_velocity_cascade(cfg, meshcat=meshcat, realism=realism)
     rigid = [RigidTransform(X) for X in target_poses(s)]
 
     def target(t):

@@ -69,6 +69,7 @@ from drake_lmpc.experiments.metrics import (
 )
 from drake_lmpc.experiments.poses import pose, smootherstep
 from drake_lmpc.experiments.protocol import span
+from drake_lmpc.experiments.robot import OnRobot, on_robot
 from drake_lmpc.scenarios.velocity_modulation_figures import plot_fig_3_9
 
 __all__ = [
@@ -94,7 +95,7 @@ AIMS = {
 
 
 @dataclass(frozen=True)
-class VelocityModulationScenario:
+class VelocityModulationScenario(OnRobot):
     """Targets, the human's walk and the modulation (see the module doc).
 
     Positions in the world (the Panda base frame) in m; rotations are world rotation
@@ -242,8 +243,9 @@ def human_modulation(s: VelocityModulationScenario, v_max):
     return HumanVelocityModulation(d_m=s.d_m, d_M=s.d_M, V_m=s.V_m, V_M=V_M)
 
 
-def build_for(cascade: str, modulation, meshcat=None):
-    """``(config, diagram)`` of the ``"ch4"`` or ``"ch3"`` cascade with ``modulation``."""
+def build_for(cascade: str, modulation, meshcat=None, robot: OnRobot | None = None):
+    """``(config, diagram)`` of the ``"ch4"`` or ``"ch3"`` cascade with ``modulation``, on
+    the scenario's ``robot`` (default: the nominal one)."""
     from drake_lmpc.diagram import (
         CascadeConfig,
         VelocityCascadeConfig,
@@ -251,11 +253,13 @@ def build_for(cascade: str, modulation, meshcat=None):
         build_velocity_cascade,
     )
 
+    robot = robot if robot is not None else OnRobot()
     if cascade == "ch4":
-        cfg = CascadeConfig(workspace_sources=(modulation,), max_humans=1)
-        return cfg, build_cascade(cfg, meshcat=meshcat)
-    cfg = VelocityCascadeConfig(workspace_sources=(modulation,), max_humans=1)
-    return cfg, build_velocity_cascade(cfg, meshcat=meshcat)
+        cfg, realism = on_robot(CascadeConfig(workspace_sources=(modulation,), max_humans=1), robot)
+        return cfg, build_cascade(cfg, meshcat=meshcat, realism=realism)
+    cfg, realism = on_robot(VelocityCascadeConfig(workspace_sources=(modulation,), max_humans=1),
+                            robot)  # fmt: skip
+    return cfg, build_velocity_cascade(cfg, meshcat=meshcat, realism=realism)
 
 
 # --------------------------------------------------------------------------- metrics
@@ -440,7 +444,7 @@ def run_velocity_modulation(
     out.mkdir(parents=True, exist_ok=True)
 
     modulation = human_modulation(s, MpcConfig().v_max)
-    cfg, diagram = build_for(cascade, modulation, meshcat)
+    cfg, diagram = build_for(cascade, modulation, meshcat, s)
     X_home = PandaKinematics().ee_pose(HOME_Q).GetAsMatrix4()
     targets = TargetCycle(X_home, s)
     sim = Simulator(diagram)
@@ -514,7 +518,8 @@ def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> di
 def experiment_diagram(s, options):
     from drake_lmpc.mpc import MpcConfig
 
-    return build_for(options.get("cascade") or "ch4", human_modulation(s, MpcConfig().v_max))[1]
+    return build_for(options.get("cascade") or "ch4", human_modulation(s, MpcConfig().v_max),
+                     robot=s)[1]  # fmt: skip
 
 
 def simulated_seconds(s, duration) -> float:
