@@ -182,7 +182,7 @@ class RunSummary:
     max_qd_ratio: float = 0.0
     max_qd_ratio_unpushed: float = 0.0
     max_tau_ratio: float = 0.0
-    max_tau_rate: float = 0.0  # N·m/s
+    max_tau_rate: float = 0.0  # N·m/s: the largest torque step over one control period
     settle_s: float = 0.5
     record_s: float = 0.0  # wall seconds spent recording (the cost of the log itself)
 
@@ -251,6 +251,18 @@ class _Buffers:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: a[: self.n].copy() for k, a in self.data.items()}
+
+
+def control_period(diagram, bridge=None) -> float:
+    """The period at which the diagram's torque changes: the LCM bridge's, or the simulated
+    station's plant step (0 when the diagram has neither)."""
+    if bridge is not None:
+        return float(bridge.period)
+    if diagram.HasSubsystemNamed("station"):
+        station = diagram.GetSubsystemByName("station")
+        if station.HasSubsystemNamed("plant"):
+            return float(station.GetSubsystemByName("plant").time_step())
+    return 0.0
 
 
 def simulate(
@@ -362,12 +374,15 @@ def simulate(
 
     # [max qd ratio, max qd ratio unpushed, max tau ratio, max tau rate, non-finite steps]
     extremes = np.zeros(5)
+    tick = control_period(diagram, bridge)
 
     def check(t, x, tau):
         summary.steps += 1
         unpushed = t - pushed["t"] >= summary.settle_s
         prev = last["tau"] if last["tau"] is not None else tau
-        dt = t - last["t"] if last["t"] is not None else 0.0
+        # the torque changes once a control period: a step seen by a call between two
+        # periods (an input written mid-period) is still one period's step
+        dt = max(t - last["t"], tick) if last["t"] is not None else 0.0
         _step_extremes(x, tau, prev, dt, unpushed, qd_max, tau_max, extremes)
 
     def record(context):

@@ -311,6 +311,8 @@ def test_short_run_meets_the_static_aims(short_run):
         assert p["planned_limit_violation"] <= metrics["violation_tolerance"]
         assert p["max_torque_ratio"] <= 1.0
         assert p["mpc_failures"] == 0
+    # the torque moves by at most τ̇_M Δt a period (4.20), as the station's summary reads it
+    assert metrics["limits"]["max_tau_rate"] <= 1000.0 * (1 + 1e-9)
     # the target switched at the start of each phase: the robot had far to go
     assert static["target_error_mm"]["max"] > 250
     assert metrics["phases"][1]["target_error_mm"]["max"] > 200

@@ -152,4 +152,5 @@ def test_on_the_lab_robot_every_limit_holds(lab_run):
     lim = m["limits"]
     assert lim["nonfinite_steps"] == 0
     assert lim["max_tau_ratio"] <= 1.0 and lim["max_qd_ratio_unpushed"] <= 1.0
+    assert lim["max_tau_rate"] <= 1000.0 * (1 + 1e-9)  # N·m/s, Table 5.4
     assert max(p["planned_limit_violation"] for p in m["phases"]) <= m["violation_tolerance"]
