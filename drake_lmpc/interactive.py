@@ -175,8 +175,10 @@ class LiveControls(LeafSystem):
         output.set_value(RigidTransform(RollPitchYaw(v[3:6]), v[:3]))
 
 
-def build_interactive(meshcat: Meshcat, config=None) -> Diagram:
-    """The ch. 4–5 cascade with its scene, driven by :class:`LiveControls` sliders.
+def build_interactive(meshcat: Meshcat, config=None, realism=None) -> Diagram:
+    """The ch. 4–5 cascade with its scene, driven by :class:`LiveControls` sliders, on the
+    simulated robot ``realism`` (a :class:`~drake_lmpc.station.realism.Realism`; None:
+    the nominal one).
 
     ``config``: a :class:`~drake_lmpc.diagram.CascadeConfig` (default: a 10 ms MPC period
     so that the loop keeps up with real time, and the sources TwistCapacity, ReachableSet
@@ -205,7 +207,9 @@ def build_interactive(meshcat: Meshcat, config=None) -> Diagram:
         config, workspace_sources=(*config.workspace_sources, ScaledTwistBox(scale))
     )
     builder = DiagramBuilder()
-    cascade = builder.AddNamedSystem("cascade", build_cascade(config, meshcat=meshcat))
+    cascade = builder.AddNamedSystem(
+        "cascade", build_cascade(config, meshcat=meshcat, realism=realism)
+    )
     X0 = PandaKinematics().ee_pose(config.q0)
     controls = builder.AddNamedSystem(
         "LiveControls", LiveControls(meshcat, X0, velocity_scale=scale)
@@ -229,9 +233,11 @@ def run_interactive(
     realtime: float = 1.0,
     config=None,
     history: list | None = None,
+    realism=None,
 ) -> Simulator:
     """Simulate :func:`build_interactive` for ``duration`` s at ``realtime`` × real time
-    (0 runs as fast as possible). Returns the simulator (its context holds the end).
+    (0 runs as fast as possible), on the robot ``realism`` (:func:`build_interactive`).
+    Returns the simulator (its context holds the end).
 
     ``history``: a list that receives, every 10 ms of simulated time, a row
     ``[t, end-effector xyz (3), target xyz (3), linear speed, R_q, R_q̇]`` (what the
@@ -242,7 +248,7 @@ def run_interactive(
         raise ValueError(f"realtime must be finite and >= 0, got {realtime!r}")
     if history is not None and not isinstance(history, list):
         raise TypeError(f"history must be a list or None, got {type(history).__name__}")
-    diagram = build_interactive(meshcat, config)
+    diagram = build_interactive(meshcat, config, realism)
     simulator = Simulator(diagram)
     note_simulated(diagram)
     simulator.set_target_realtime_rate(float(realtime))

@@ -183,6 +183,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "ch. 4-5 cascade (Figs 5.3-5.4 drawn live)",
             "drake_lmpc.scenarios.interactive",
             "InteractiveScenario",
+            options=("realism",),
             entry="run_session",
         ),
     )

@@ -403,7 +403,7 @@ def test_the_cli_preset_replaces_the_files_robot(tmp_path):
 
 
 SIMULATED = ("moving-target", "velocity-modulation", "joint-bounds", "joint-velocity-modulation",
-             "back-and-forth", "velocity-cascade")  # fmt: skip
+             "back-and-forth", "velocity-cascade", "interactive")  # fmt: skip
 
 
 @pytest.mark.parametrize("name", SIMULATED)
@@ -416,6 +416,8 @@ def test_every_simulated_scenario_runs_on_the_robot_it_is_given(name):
     assert "realism" in SCENARIOS[name].options
     for options, lab in (({"realism": "lab"}, True), ({}, False)):
         diagram = build_diagram(name, options=options)
+        if name == "interactive":  # the cascade under the sliders
+            diagram = diagram.GetSubsystemByName("cascade")
         station = diagram.GetSubsystemByName("station")
         assert station.HasSubsystemNamed("JointFriction") is lab
         assert station.HasSubsystemNamed("StateSensor") is lab

@@ -14,14 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_lmpc.experiments.robot import OnRobot, on_robot
+
 __all__ = ["InteractiveScenario", "build_session", "cascade_config", "run_session"]
 
 
 @dataclass(frozen=True)
-class InteractiveScenario:
+class InteractiveScenario(OnRobot):
     """The live session (:func:`drake_lmpc.interactive.run_interactive`): how long it runs and
     the MPC's re-planning period (10 ms keeps the loop near real time with the default
-    sets: TwistCapacity, ReachableSet, HumanVelocityModulation)."""
+    sets: TwistCapacity, ReachableSet, HumanVelocityModulation); the robot
+    (:class:`~drake_lmpc.experiments.robot.OnRobot`)."""
 
     duration_s: float = 120.0
     mpc_period_s: float = 0.01
@@ -49,7 +52,8 @@ def build_session(s: InteractiveScenario, meshcat):
     """The diagram a session runs (:func:`drake_lmpc.interactive.build_interactive`)."""
     from drake_lmpc import interactive
 
-    return interactive.build_interactive(meshcat, cascade_config(s))
+    cfg, realism = on_robot(cascade_config(s), s)
+    return interactive.build_interactive(meshcat, cfg, realism)
 
 
 def run_session(out, s: InteractiveScenario, *, duration=None, meshcat, realtime=None) -> dict:
@@ -61,6 +65,7 @@ def run_session(out, s: InteractiveScenario, *, duration=None, meshcat, realtime
 
     total = s.duration_s if duration is None else float(duration)
     rate = 1.0 if realtime is None else realtime
+    cfg, realism = on_robot(cascade_config(s), s)
     print(
         f"interactive: {total:g} s at {rate:g}x real time; sliders at {meshcat.web_url()}",
         file=sys.stderr,
@@ -68,7 +73,7 @@ def run_session(out, s: InteractiveScenario, *, duration=None, meshcat, realtime
     wall = time.perf_counter()
     history: list = []
     sim = interactive.run_interactive(
-        meshcat, total, realtime=rate, config=cascade_config(s), history=history
+        meshcat, total, realtime=rate, config=cfg, history=history, realism=realism
     )
     wall = time.perf_counter() - wall
     _plot(Path(out, "fig_interactive.png"), np.array(history))
