@@ -100,6 +100,34 @@ def test_the_observer_takes_out_an_unknown_payload():
     assert sag > 2e-3 and held < 0.1 * sag, (sag, held)
 
 
+def test_on_the_nominal_robot_the_estimate_stays_near_zero_through_a_reach():
+    """The model is the plant: what the observer sees is its own discretisation and the
+    torque's timing (delay_periods = 0 on this station; 1 reads a 0.2 N·m ghost)."""
+    from pydrake.math import RigidTransform
+
+    cfg = CascadeConfig()
+    cfg = replace(cfg, tsid=replace(cfg.tsid, observer=ObserverConfig(max_fraction=1.0)))
+    diagram = build_cascade(cfg)
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    X = PandaKinematics().ee_pose(HOME_Q)
+    far = RigidTransform(X.rotation(), X.translation() + np.array([0.15, 0.1, -0.1]))
+    diagram.GetInputPort("target_pose").FixValue(ctx, far)
+    diagram.GetInputPort("external_wrench").FixValue(ctx, np.zeros(6))
+    tsid = diagram.GetSubsystemByName("controller").GetSubsystemByName("TSIDController")
+    port, peak = tsid.GetOutputPort("disturbance_estimate"), np.zeros(NQ)
+
+    def monitor(root):
+        peak[:] = np.maximum(peak, np.abs(port.Eval(tsid.GetMyContextFromRoot(root))))
+
+    sim.set_monitor(monitor)
+    sim.AdvanceTo(1.0)
+    plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+    moved = PandaKinematics().ee_pose(plant.GetPositions(plant.GetMyContextFromRoot(ctx)))
+    assert np.linalg.norm(moved.translation() - X.translation()) > 0.1  # it reached
+    assert peak.max() < 0.05, peak
+
+
 def test_the_estimate_used_is_clipped_to_its_share_of_the_torque_limits():
     """A 3 kg payload at 0.3 m needs more than 10 % of τ_M on the shoulder: the estimate
     the QP uses stops there (a push beyond a few N·m is not fought by the observer)."""
@@ -137,7 +165,7 @@ def test_on_the_lab_robot_the_cascade_meets_the_aims(lab_run):
     status, m = lab_run
     assert m["station"]["realism"]["preset"] == "lab"
     assert m["config"]["tsid"]["observer"] == {"gain": 20.0, "max_fraction": 0.1,
-                                               "delay_periods": 1}  # fmt: skip
+                                               "delay_periods": 0}  # fmt: skip
     assert status == 0 and m["aims"]["all_met"], m["aims"]
     assert m["aims"]["mpc_failures_outside_hold"]["value"] == 0
     outside = m["tracking_error_mm_outside_hold"]

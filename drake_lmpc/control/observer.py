@@ -11,8 +11,10 @@ so each joint's ``r`` follows ``τ_d`` through a first-order lag of time constan
 (``ṗ − Ṁq̇ = M q̈`` over one period; M and b at the current state, an O(Δt) departure
 from the period's start that vanishes at rest). The velocity is not differentiated on its
 own: its noise reaches r scaled by K_O Δt, not by 1/Δt. ``τ_{k−d−1}`` is the torque that
-acted over the period: the controller's output is applied ``d`` periods after the one it
-was computed for (``delay_periods``: 1 for a zero-order hold at the robot's 1 kHz).
+acted over the period, ``d`` (``delay_periods``) periods after the one it was computed
+for: 0 on the simulated station (on the nominal robot the estimate then stays under
+0.04 N·m through the moving-target experiment's reach, against 0.2 N·m with d = 1); a
+driver that low-passes the torque at 30 Hz lags by about 5 more.
 
 The tracker plans with ``b − r̄`` (:func:`compensated`), ``r̄`` the estimate clipped to
 ``max_fraction·τ_M`` per joint: a friction offset or a sagging payload is taken out, while a
@@ -43,7 +45,7 @@ class ObserverConfig:
 
     gain: float = 20.0
     max_fraction: float = 0.1
-    delay_periods: int = 1
+    delay_periods: int = 0
 
     def __post_init__(self):
         check_fields(self, "observer.")
