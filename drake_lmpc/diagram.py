@@ -269,6 +269,11 @@ def connect_controller(builder, controller, station, c, meshcat=None) -> None:
         for i in range(system.num_output_ports()):
             port = system.get_output_port(i)
             builder.ExportOutput(port, port.get_name())
+    if station.HasOutputPort("true_state"):  # a noisy sensor: the true pose, for the metrics
+        truth = builder.AddNamedSystem("TrueEndEffectorSensor", EndEffectorSensor())
+        builder.Connect(station.GetOutputPort("true_state"), truth.get_input_port())
+        builder.ExportOutput(truth.GetOutputPort("ee_pose"), "true_ee_pose")
+        builder.ExportOutput(truth.GetOutputPort("ee_twist"), "true_ee_twist")
     if meshcat is not None:
         # imported only to draw: viz depends on the mpc types alone, never on this module
         from .viz import add_scene

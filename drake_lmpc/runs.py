@@ -60,14 +60,17 @@ _HORIZON_AGE = STATUS_FIELDS.index("horizon_age")
 
 @dataclass
 class RunLog:
-    """Per-step arrays (index i ↔ ``t[i]``) and the list of planned horizons."""
+    """Per-step arrays (index i ↔ ``t[i]``) and the list of planned horizons. ``q``,
+    ``qd``, ``X`` and ``v`` are the robot's own: the plant's true state where the station
+    measures it with noise (its ``true_state``), else the state the controller sees;
+    ``v_measured`` is the twist the controller saw (``v`` itself without such noise)."""
 
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray
     tau: np.ndarray
-    X: np.ndarray  # (n, 4, 4) measured end-effector poses
-    v: np.ndarray  # (n, 6) measured body twists
+    X: np.ndarray  # (n, 4, 4) end-effector poses
+    v: np.ndarray  # (n, 6) body twists
     X_des: np.ndarray
     v_des: np.ndarray
     a_des: np.ndarray
@@ -78,6 +81,11 @@ class RunLog:
     wall_time: float = 0.0
     summary: RunSummary | None = None
     realtime: dict | None = None  # the LCM bridge's report (LcmBridge.report)
+    v_measured: np.ndarray | None = None  # (n, 6); None: v
+
+    def __post_init__(self):
+        if self.v_measured is None:
+            self.v_measured = self.v
 
     @property
     def duration(self) -> float:
@@ -253,6 +261,9 @@ class _Buffers:
         return {k: a[: self.n].copy() for k, a in self.data.items()}
 
 
+_TRUE = ("state", "ee_pose", "ee_twist")  # recorded from the true_* ports where they exist
+
+
 def control_period(diagram, bridge=None) -> float:
     """The period at which the diagram's torque changes: the LCM bridge's, or the simulated
     station's plant step (0 when the diagram has neither)."""
@@ -346,8 +357,9 @@ def simulate(
         if has_humans:
             ports["human_positions"].FixValue(ctx, np.asarray(humans_fn(t), dtype=float))
 
+    truth = diagram.HasOutputPort("true_state")  # a noisy sensor: judge the plant itself
     out = {
-        n: diagram.GetOutputPort(n)
+        n: diagram.GetOutputPort(f"true_{n}" if truth and n in _TRUE else n)
         for n in (
             "state",
             "torque",
@@ -361,12 +373,16 @@ def simulate(
             "controller_status",
         )
     }
+    if truth:
+        out["measured_twist"] = diagram.GetOutputPort("ee_twist")
     n_mpc, n_ctrl = out["mpc_status"].size(), out["controller_status"].size()
     shapes = {
         "t": (), "q": (NQ,), "qd": (NQ,), "tau": (NQ,), "X": (4, 4), "v": (6,),
         "X_des": (4, 4), "v_des": (6,), "a_des": (6,), "X_target": (4, 4),
         "mpc": (n_mpc,), "ctrl": (n_ctrl,),
     }  # fmt: skip
+    if truth:
+        shapes["v_meas"] = (6,)
     buf = _Buffers(shapes, int(duration / record_period) + 2)
     kept: list = []
     last = {"hz": None, "rec": -np.inf, "tau": None, "t": None, "new": 0}
@@ -417,6 +433,8 @@ def simulate(
         d["tau"][i] = tau
         d["X"][i] = out["ee_pose"].Eval(context).GetAsMatrix4()
         d["v"][i] = out["ee_twist"].Eval(context)
+        if truth:
+            d["v_meas"][i] = out["measured_twist"].Eval(context)
         d["X_des"][i] = out["desired_pose"].Eval(context).GetAsMatrix4()
         d["v_des"][i] = out["desired_twist"].Eval(context)
         d["a_des"][i] = out["desired_acceleration"].Eval(context)
@@ -482,4 +500,5 @@ def simulate(
         wall_time=wall,
         summary=summary,
         realtime=None if bridge is None else bridge.report(),
+        v_measured=stack["v_meas"] if truth else stack["v"],
     )

@@ -90,7 +90,11 @@ def test_lab_keeps_the_station_ports():
         return ins, outs
 
     lab = build_sim_station(realism=REALISM_PRESETS["lab"])
-    assert ports(lab) == ports(build_sim_station())
+    ins, outs = ports(lab)
+    ideal_ins, ideal_outs = ports(build_sim_station())
+    # the same ports, and the plant's own state beside the measured one (for the metrics)
+    assert ins == ideal_ins and dict(outs) == dict(ideal_outs) | {"true_state": 2 * NQ}
+    assert len(outs) == len(ideal_outs) + 1
     names = {s.get_name() for s in lab.GetSystems()}
     assert {"ActuationLag", "JointFriction", "StateSensor"} <= names
 
@@ -424,3 +428,27 @@ def test_every_simulated_scenario_runs_on_the_robot_it_is_given(name):
         if name != "velocity-cascade":  # the ch. 3 cascade has no TSID
             tsid = diagram.GetSubsystemByName("controller").GetSubsystemByName("TSIDController")
             assert (tsid.config.observer is not None) is lab
+
+
+def test_a_noisy_sensor_leaves_the_metrics_to_the_plant_itself():
+    """With noise, the controller sees the measured state while a run's log (and so every
+    metric and limit check) holds the plant's true state and pose; the nominal station
+    has no such port, so the thesis's runs are as before."""
+    from drake_lmpc.diagram import build_cascade
+    from drake_lmpc.robot import PandaKinematics
+    from drake_lmpc.runs import simulate
+
+    assert not build_cascade().HasOutputPort("true_state")
+    diagram = build_cascade(realism=REALISM_PRESETS["lab"])
+    for name in ("true_state", "true_ee_pose", "true_ee_twist"):
+        assert diagram.HasOutputPort(name)
+    sim = Simulator(diagram)
+    log = simulate(diagram, 0.2, PandaKinematics().ee_pose(HOME_Q), simulator=sim)
+    ctx = sim.get_context()
+    plant = diagram.GetSubsystemByName("station").GetSubsystemByName("plant")
+    true_q = plant.GetPositions(plant.GetMyContextFromRoot(ctx))
+    measured = diagram.GetOutputPort("state").Eval(ctx)[:NQ]
+    np.testing.assert_array_equal(log.q[-1], true_q)
+    assert np.abs(measured - true_q).max() > 1e-5  # the controller's view is noisy
+    X_true = PandaKinematics().ee_pose(true_q).GetAsMatrix4()
+    np.testing.assert_allclose(log.X[-1], X_true, atol=1e-12)

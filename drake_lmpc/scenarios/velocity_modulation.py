@@ -31,9 +31,10 @@ Metrics (``metrics.json``):
   solve already broke the new bound, so the plan must return at the acceleration limit,
   :func:`drake_lmpc.mpc.constraints.recoverable`) and the planned twist was not growing;
   ``transient_peak_deceleration_ratio``: how close to ``a_max`` those returns decelerate.
-- ``max_actual_twist_to_bound_ratio``: the same for the measured twist, against the bound
-  at that time (``raw``) and excluding the plan's transients extended by
-  ``tracking_lag_s`` (the measured twist follows the plan with a small lag).
+- ``max_actual_twist_to_bound_ratio``: the same for the robot's twist (the plant's own on
+  a station with a noisy sensor; the relaxation is judged from the twist the controller
+  measured), against the bound at that time (``raw``) and excluding the plan's
+  transients extended by ``tracking_lag_s`` (the twist follows the plan with a small lag).
 - ``max_speed_while_human_within_dm``: largest ‖v‖ (m/s) while d_h ≤ d_m, ``raw`` and
   ``after_braking`` (excluding the first ``braking_s`` = 0.2 s after each entry: the time
   to brake from 0.2 m/s at 2 m/s²).
@@ -291,7 +292,7 @@ def velocity_metrics(log, s: VelocityModulationScenario, modulation, mpc_config)
     age = log.mpc_status[:, STATUS_FIELDS.index("horizon_age")]
     i_solve = np.clip(np.searchsorted(t, t - age - 1e-9), 0, len(t) - 1)
     bound_plan = bound_now[i_solve]
-    v0 = log.v[i_solve]
+    v0 = log.v_measured[i_solve]
     ratio = np.abs(log.v_des) / bound_plan
     over = ratio > 1.0 + VIOLATION_TOL
     relaxed = np.abs(v0) > bound_plan * (1.0 + VIOLATION_TOL)
@@ -302,7 +303,7 @@ def velocity_metrics(log, s: VelocityModulationScenario, modulation, mpc_config)
         float(decel[transient[:, i], i].max()) if transient[:, i].any() else None for i in range(6)
     ]
     excl = np.where(transient, 0.0, ratio)
-    # measured twist: against the bound now; excluding the transients widened by a lag
+    # the robot's twist: against the bound now; excluding the transients widened by a lag
     actual = np.abs(log.v) / bound_now
     lag = max(int(round(s.tracking_lag_s / max(np.median(np.diff(t)), 1e-6))), 0)
     widened = transient.copy()

@@ -70,7 +70,8 @@ def build_sim_station(
     Inputs ``torque`` (7: the joint torques, gravity included, as the controller computes
     them) and ``external_wrench`` (6, see :class:`ExternalWrenchApplier`); outputs
     ``state`` (14: measured q, q̇) and ``external_wrench_status``. The robot-facing ports
-    of every station are ``torque`` in and ``state`` out.
+    of every station are ``torque`` in and ``state`` out. With a noisy sensor it also
+    exports ``true_state`` (the plant's own q, q̇: what a run's metrics judge).
 
     ``realism`` (:class:`~drake_lmpc.station.realism.Realism`; None: ``Realism()``, no
     effect) adds its terms with a system each only when they have an effect: the payload
@@ -116,6 +117,7 @@ def build_sim_station(
     if realism.has_noise:
         sensor = builder.AddNamedSystem("StateSensor", StateSensor(realism, time_step))
         builder.Connect(state_output, sensor.get_input_port())
+        builder.ExportOutput(state_output, "true_state")
         state_output = sensor.get_output_port()
     builder.ExportInput(torque_input, "torque")
     builder.ExportInput(wrench.get_input_port(), "external_wrench")
