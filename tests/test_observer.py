@@ -182,3 +182,27 @@ def test_on_the_lab_robot_every_limit_holds(lab_run):
     assert lim["max_tau_ratio"] <= 1.0 and lim["max_qd_ratio_unpushed"] <= 1.0
     assert lim["max_tau_rate"] <= 1000.0 * (1 + 1e-9)  # N·m/s, Table 5.4
     assert max(p["planned_limit_violation"] for p in m["phases"]) <= m["violation_tolerance"]
+
+
+def test_a_non_finite_estimate_restarts_from_zero_and_never_reaches_the_torque():
+    """Fault injection: the observer's state corrupted to NaN; the next update plans with
+    the thesis's model (estimate 0) and its torque is finite and within the limits."""
+    cfg = CascadeConfig()
+    cfg = replace(cfg, tsid=replace(cfg.tsid, observer=ObserverConfig()))
+    diagram = build_cascade(cfg)
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    diagram.GetInputPort("target_pose").FixValue(ctx, PandaKinematics().ee_pose(HOME_Q))
+    diagram.GetInputPort("external_wrench").FixValue(ctx, np.zeros(6))
+    sim.AdvanceTo(0.01)
+    tsid = diagram.GetSubsystemByName("controller").GetSubsystemByName("TSIDController")
+    tctx = tsid.GetMyMutableContextFromRoot(ctx)
+    # the groups: τ, status, v̇*, the estimate, then the observer's own state
+    group = tctx.get_mutable_discrete_state(tctx.num_discrete_state_groups() - 1)
+    assert group.size() == 3 * NQ  # [r, q̇, the one torque of delay 0]
+    group.SetFromVector(np.full(group.size(), np.nan))
+    sim.AdvanceTo(0.012)
+    tau = tsid.GetOutputPort("torque").Eval(tctx)
+    estimate = tsid.GetOutputPort("disturbance_estimate").Eval(tctx)
+    assert np.isfinite(tau).all() and (np.abs(tau) <= FRANKA_LIMITS.tau_max).all()
+    assert np.isfinite(estimate).all()

@@ -118,13 +118,20 @@ class TSIDController(LeafSystem):
             discrete_state.set_value(self._obs, np.concatenate([np.zeros(NQ), qd, history]))
 
     def _observe(self, context, s):
-        """The observer's new unclipped estimate at the snapshot ``s``, and the snapshot the
-        QP plans with (the clipped estimate added to its model)."""
+        """The observer's new unclipped estimate at the snapshot ``s`` (restarted from 0
+        should it ever not be finite: the thesis's model, never a NaN torque), and the
+        snapshot the QP plans with (the clipped estimate added to its model)."""
         obs = self.config.observer
         x = context.get_discrete_state(self._obs).get_value()
         r = observer_step(x[:NQ], x[NQ : 2 * NQ], s.qd, s.M, s.b, x[2 * NQ : 3 * NQ],
                           obs.gain, self.config.control_period)  # fmt: skip
-        return r, compensated(s, np.minimum(np.maximum(r, -self._r_max), self._r_max))
+        if not all_finite(r):
+            r = np.zeros(NQ)
+        return r, compensated(s, self._clipped(r))
+
+    def _clipped(self, r):
+        """The estimate the QP uses: ``r`` within ±max_fraction·τ_M."""
+        return np.minimum(np.maximum(r, -self._r_max), self._r_max)
 
     def _remember(self, context, discrete_state, r, qd, tau):
         """The observer's state after an update that estimated ``r`` at ``qd`` and output
@@ -132,7 +139,7 @@ class TSIDController(LeafSystem):
         x = context.get_discrete_state(self._obs).get_value()
         history = np.concatenate([x[3 * NQ :], tau])
         discrete_state.set_value(self._obs, np.concatenate([r, qd, history]))
-        discrete_state.set_value(self._r, np.minimum(np.maximum(r, -self._r_max), self._r_max))
+        discrete_state.set_value(self._r, self._clipped(r))
 
     def _update(self, context, discrete_state):
         # discrete_state starts as a copy of the current values: only what changes is set
