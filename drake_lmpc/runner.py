@@ -222,10 +222,11 @@ def with_robot(s, options: dict):
 
 def _robot_record(s):
     """The simulated robot's record (every value, the preset) for a scenario that has one."""
-    if not hasattr(s, "realism"):
-        return None
+    from drake_lmpc.experiments.robot import OnRobot
     from drake_lmpc.station.realism import realism_record
 
+    if not isinstance(s, OnRobot):
+        return None
     return realism_record(s.realism)
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 __all__ = ["SweepError", "default_jobs", "run_dir", "run_sweep"]
@@ -24,8 +24,9 @@ class SweepError(RuntimeError):
 
 def default_jobs() -> int:
     """One worker a core this process may use."""
-    return max(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else
-               (os.cpu_count() or 1), 1)  # fmt: skip
+    if hasattr(os, "sched_getaffinity"):
+        return max(len(os.sched_getaffinity(0)), 1)
+    return os.cpu_count() or 1
 
 
 def run_dir(out: Path, index: int) -> Path:
@@ -53,8 +54,6 @@ def run_sweep(fn: Callable, items: Sequence, out, jobs: int = 1,
     with ProcessPoolExecutor(max_workers=min(jobs, len(items)), mp_context=context) as pool:
         futures = {pool.submit(fn, dirs[i], item): i for i, item in enumerate(items)}
         done = 0
-        from concurrent.futures import as_completed
-
         for future in as_completed(futures):
             i = futures[future]
             try:

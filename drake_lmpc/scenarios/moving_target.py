@@ -513,13 +513,9 @@ def run_moving_target(
         "violation_tolerance": VIOLATION_TOL,
         "aims": _aims(per_phase, outside_mm),
         "thesis_hardware": THESIS_HARDWARE,
-        "station": {
-            "kind": st.kind,
-            "lcm_url": st.url if st.kind == "lcm" else None,
-            "driver_sim": st.driver_sim,
-            "paced": st.paced,
-            "realism": realism_record(st.realism),
-        },  # fmt: skip
+        "station": {"kind": st.kind, "lcm_url": st.url if st.kind == "lcm" else None,
+                    "driver_sim": st.driver_sim, "paced": st.paced,
+                    "realism": realism_record(st.realism)},  # fmt: skip
         "config": _config_dict(cfg),
         "scenario": asdict(s),
         "poses": {
@@ -557,19 +553,11 @@ def station_options(options: dict, s: MovingTargetScenario):
     )  # fmt: skip
 
 
-def with_options(s: MovingTargetScenario, options: dict) -> MovingTargetScenario:
-    """``s`` with the CLI's ``hold`` and ``realism`` (:func:`~drake_lmpc.runner.with_robot`)."""
-    from drake_lmpc.runner import with_robot
-
+def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
+    """:func:`run_moving_target` from the CLI's options (``hold``, ``seed``, the station's;
+    the runner has put ``realism`` into ``s``)."""
     if options.get("hold"):
         s = replace(s, hold_model=options["hold"])
-    return with_robot(s, options)
-
-
-def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-    """:func:`run_moving_target` from the CLI's options (``hold``, ``seed``, ``realism``, the
-    station's)."""
-    s = with_options(s, options)
     if duration is not None and duration >= s.duration_s:
         duration = None
     return run_moving_target(
@@ -588,7 +576,6 @@ def experiment_diagram(s, options):
     LCM station (drawn on an in-process bus)."""
     from drake_lmpc.diagram import build_cascade, build_lcm_cascade
 
-    s = with_options(s, options)
     st = station_options(options, s)
     cfg = cascade_config(s, st)
     if st.kind == "lcm":
