@@ -1,25 +1,32 @@
 """The control loop of a controller on the LCM station: one control period per status.
 
-:class:`LcmBridge` is handed to :func:`drake_lmpc.runs.simulate`, which calls
-:meth:`LcmBridge.cycle` after each control period it advances the controller diagram:
+:class:`LcmBridge` is handed to :func:`drake_lmpc.runs.simulate`, which advances the
+controller diagram's time to each control period (no status is handled while it does)
+and then calls :meth:`LcmBridge.cycle`:
 
-1. the period's events are run at its end time (``AdvancePendingEvents``), so they use
-   the status that has just arrived, and the command they give is published at once
-   (``ForcedPublish``) and recorded as published (the guard's rate reference); the time
-   from the status message's arrival to here is the cycle's latency;
-2. then the MPC re-plans, at the periods its own period falls on (the controller's MPC
+1. while the status is awaited, what the period's events read that does not depend on
+   it is computed: the plan's references at the period's time (the MPC's output ports,
+   then in the cache);
+2. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
+   takes the last command, steps its plant at its next period of the wall clock (paced)
+   and publishes the next status;
+3. the loop handles the status channel until a new status arrives (with a driver
+   elsewhere, at most two periods after the last one, so that a driver that stops
+   sending leaves the watchdog to act) and puts it into the subscribers' state (their
+   forced update);
+4. the period's events run (``AdvancePendingEvents``) on that status, and the command
+   they give is published at once (``ForcedPublish``) and recorded as published (the
+   guard's rate reference); the time from the status message's arrival to here is the
+   cycle's latency. To a driver elsewhere, only a period that follows a new status
+   publishes (or, while the station is not ready, the ramp to zero): one command per
+   status;
+5. then the MPC re-plans, at the periods its own period falls on (the controller's MPC
    has no periodic event of its own on this station): the torque just published followed
    the last plan, and the new one is followed from the next period on, as in-process, so
    its solve is off the status-to-command path; rows are recorded and the next inputs
-   written;
-3. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
-   takes the command, steps its plant at its next period of the wall clock (paced) and
-   publishes the next status;
-4. the loop handles the status channel until a new status arrives (with a driver
-   elsewhere, at most two periods after the last one, so that a driver that stops
-   sending leaves the watchdog to act); the next period of the controller then computes
-   from it. To a driver elsewhere, only a period that follows a new status publishes
-   (or, while the station is not ready, the ramp to zero): one command per status.
+   written; the simulator's advance to the next period follows, before its status is due.
+
+The first period computes from the status :meth:`LcmBridge.start` took (steps 4–5).
 
 A deadline miss is a driver period that began before its command was out. With a driver
 elsewhere it is a command published more than a period after its status was stamped
@@ -76,6 +83,10 @@ class LcmBridge:
                 f"got periodic={self._mpc.periodic}, period {self._mpc.period} s"
             )
         self._plan_every = int(round(every))
+        self._references = [
+            self._mpc.GetOutputPort(n)
+            for n in ("desired_pose", "desired_twist", "desired_acceleration")
+        ]
         self._cycles = 0  # periods run (cycle calls)
         self._latency: list[float] = []
         self._arrival = None
@@ -89,6 +100,10 @@ class LcmBridge:
         # the statuses' control_command_success_rate: [count, sum, min] (no list per run)
         self._rates = np.array([0.0, 0.0, np.inf])
         self._watchdog = station.GetSubsystemByName("StatusWatchdog")
+        self._subscribers = [
+            station.GetSubsystemByName(n) for n in ("StatusSubscriber", "StatusHeaderSubscriber")
+        ]
+        self._published = None
         self._ready = self._watchdog.GetOutputPort("ready")
         self._last_arrival = None
         self._count = 0
@@ -153,9 +168,10 @@ class LcmBridge:
         self._driver_next = self._start + self.period  # the in-process driver's next period
 
     def cycle(self, t: float, simulator, after_publish=None) -> None:
-        """After the controller has advanced to ``t``: its events at ``t``, publish, re-plan,
-        ``after_publish(context)`` (a recorder), wait, step the driver, take the next
-        status (the module doc)."""
+        """The period at ``t``, to which the controller has advanced: the module doc's steps
+        1–5, ``after_publish(context)`` the recorder of step 5."""
+        if self._cycles:
+            self._next_status(simulator)
         simulator.AdvancePendingEvents()
         context = simulator.get_context()
         if self._publishes(context):
@@ -167,7 +183,7 @@ class LcmBridge:
             )
         else:
             self.held_commands += 1
-        now = self.clock()
+        now = self._published = self.clock()
         if self._arrival is not None:
             self._latency.append(now - self._arrival)
             self._arrival = None
@@ -176,20 +192,34 @@ class LcmBridge:
         self._cycles += 1
         if after_publish is not None:
             after_publish(context)
+
+    def _next_status(self, simulator) -> None:
+        """Steps 1–3 of the module doc: the references, the in-process driver's period, the
+        wait, the status into the subscribers' state."""
+        # the plan's references at this period's time do not depend on the status: computed
+        # while it is awaited, they are in the cache when the tracker's event reads them
+        mpc_context = self._mpc.GetMyContextFromRoot(simulator.get_context())
+        for port in self._references:
+            port.Eval(mpc_context)
         if self.driver is not None:
-            self._step_driver(now)
-            return
-        late = self._late
-        self._late = False
-        skipped = self.skipped_statuses
-        # a driver elsewhere paces the loop: its next status is due a period after the last
-        # one; waiting a period more leaves a silent driver to the watchdog
-        end = self.clock() + self.period
-        if self._last_arrival is not None:
-            end = max(end, self._last_arrival + 2 * self.period)
-        if not self._wait_for_status(end):
-            self.status_timeouts += 1
-        self.deadline_misses += bool(late) or self.skipped_statuses > skipped
+            self._step_driver(self._published)
+        else:
+            late = self._late
+            self._late = False
+            skipped = self.skipped_statuses
+            # a driver elsewhere paces the loop: its next status is due a period after the
+            # last one; waiting a period more leaves a silent driver to the watchdog
+            end = self.clock() + self.period
+            if self._last_arrival is not None:
+                end = max(end, self._last_arrival + 2 * self.period)
+            if not self._wait_for_status(end):
+                self.status_timeouts += 1
+            self.deadline_misses += bool(late) or self.skipped_statuses > skipped
+        context = simulator.get_mutable_context()
+        for subscriber in self._subscribers:
+            subscriber.ExecuteForcedEvents(
+                subscriber.GetMyMutableContextFromRoot(context), publish=False
+            )
 
     def _publishes(self, context) -> bool:
         """Whether this period's command goes out: always to the in-process driver (it
