@@ -55,12 +55,12 @@ def configs():
 
 
 def run(config, duration: float, paced: bool, record_period: float, seed: int,
-        low_pass_hz: float = 0.0):  # fmt: skip
+        low_pass_hz: float = 0.0, expire_sec: float = 0.1):  # fmt: skip
     from drake_lmpc.diagram import StationOptions, build_run
     from drake_lmpc.runs import simulate
     from drake_lmpc.station.driver_sim import DriverSimConfig
 
-    driver = DriverSimConfig(low_pass_hz=low_pass_hz or None)
+    driver = DriverSimConfig(low_pass_hz=low_pass_hz or None, expire_sec=expire_sec)
     st = StationOptions(kind="lcm", driver_sim=True, paced=paced, driver=driver)
     diagram, bridge = build_run(config, st)
     poses = targets(seed, int(duration / 2.0) + 2)
@@ -98,7 +98,7 @@ def _wait_for_status(url: str, timeout: float) -> None:
 
 
 def run_two_process(config, duration: float, record_period: float, seed: int, tmp: Path,
-                    low_pass_hz: float = 0.0):  # fmt: skip
+                    low_pass_hz: float = 0.0, expire_sec: float = 0.1):  # fmt: skip
     """``(log, driver report)`` of a paced run against ``drake-lmpc driver-sim`` in its own
     process, both on ``drake-lmpc lcm-hub`` (127.0.0.1)."""
     import signal
@@ -116,7 +116,7 @@ def run_two_process(config, duration: float, record_period: float, seed: int, tm
     report = tmp / "driver.json"
     driver = subprocess.Popen(
         cli + ["driver-sim", "--lcm-url", url, "--json", str(report),
-               "--low-pass-hz", str(low_pass_hz)],
+               "--low-pass-hz", str(low_pass_hz), "--expire-sec", str(expire_sec)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
@@ -166,6 +166,11 @@ def main(argv=None) -> int:
         "sets the real driver; the real driver's own default is 30)",
     )  # fmt: skip
     parser.add_argument(
+        "--expire-sec", type=float, default=0.1,
+        help="the driver's command expiry (default 0.1 s, the real driver's own; the README "
+        "advises 0.01 or less on a robot)",
+    )  # fmt: skip
+    parser.add_argument(
         "--transport", choices=("memq", "tcpq", "both"), default="both",
         help="the driver in this process (memq), in its own (tcpq), or both",
     )  # fmt: skip
@@ -179,12 +184,13 @@ def main(argv=None) -> int:
     for name, config in configs().items():
         if args.only_default and name != "default ch. 4":
             continue
-        run(config, 1.0, False, args.record_period, args.seed, args.low_pass_hz)
+        driver_args = (args.low_pass_hz, args.expire_sec)
+        run(config, 1.0, False, args.record_period, args.seed, *driver_args)
         for transport in transports:
             started = time.perf_counter()
             if transport == "memq":
                 log = run(config, args.duration, True, args.record_period, args.seed,
-                          args.low_pass_hz)  # fmt: skip
+                          *driver_args)  # fmt: skip
                 limited = log.realtime["driver"]["rate_limited_cycles"]
                 r = dict(log.realtime, rate_limited_cycles=limited)
             else:
@@ -193,7 +199,7 @@ def main(argv=None) -> int:
                 with tempfile.TemporaryDirectory() as tmp:
                     log, driver = run_two_process(
                         config, args.duration, args.record_period, args.seed, Path(tmp),
-                        args.low_pass_hz,
+                        *driver_args,
                     )
                 r = dict(log.realtime, command_success_rate=driver["session_success_rate"],
                          reflexes=driver["reflexes"], reflex_reasons=driver["reflex_reasons"],
