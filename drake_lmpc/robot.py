@@ -52,6 +52,7 @@ from pydrake.multibody.tree import (
 from scipy.linalg.lapack import dposv
 
 from drake_lmpc.arrays import equal
+from drake_lmpc.chain import SerialChain, _chain_terms
 from drake_lmpc.checks import check_fields
 from drake_lmpc.lie import drake_to_thesis
 
@@ -403,7 +404,10 @@ class DynamicsSnapshot:
 
 
 class PandaDynamics:
-    """M(q), bias forces, EE pose, body twist, body Jacobian and its bias, from one context.
+    """M(q), bias forces, EE pose, body twist, body Jacobian and its bias of the Panda in
+    ``plant``, computed by its serial chain (:mod:`drake_lmpc.chain`: one compiled call of
+    about 10 µs, where Drake's calls through pydrake take about 60; the tests compare the
+    two to 1e-12).
 
     The body-twist derivative the MPC plans (d/dt of ``X⁻¹Ẋ``) is not Drake's spatial
     acceleration ``A_WE`` (which differentiates ``ω`` and ``ṗ`` in the world): expressed in
@@ -420,11 +424,10 @@ class PandaDynamics:
             raise ValueError("PandaDynamics needs a plant holding only the Panda (7 dofs)")
         self.plant = plant
         self.model = model
-        self._context = plant.CreateDefaultContext()
-        self._world = plant.world_frame()
-        self._ee = model.ee_frame
-        self._zero = np.zeros(3)
+        self.chain = SerialChain.from_plant(plant, model.joint_names, model.ee_frame)
+        self._chain_args = self.chain.args()
         self._q = np.full(NQ, np.nan)
+        self._terms_qd = None  # the q̇ of the chain's terms at _q
         self._qd = None
         self._snap = None
         # viscous joint damping of the model (URDF <dynamics damping>), part of the bias
@@ -435,26 +438,23 @@ class PandaDynamics:
             ]
         )
 
-    def _kinematics(self, q: np.ndarray) -> None:
-        """Positions into the context and the EE pose/Jacobian, unless ``q`` is unchanged
-        (several blocks of one tick ask about the same state)."""
-        if not equal(q, self._q):  # compiled: cheaper than np.array_equal, same answer
-            self.plant.SetPositions(self._context, q)
+    def _kinematics(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
+        """The chain's terms at ``q`` (and ``qd``; at rest if None and ``q`` is new), unless
+        they are those already (several blocks of one tick ask about the same state)."""
+        same_q = equal(q, self._q)  # compiled: cheaper than np.array_equal, same answer
+        if same_q and (qd is None or equal(qd, self._terms_qd)):
+            return
+        if qd is None:
+            qd = np.zeros(NQ)
+        self._X, self._J, self._M, self._Cv, self._tau_g, self._bias = _chain_terms(
+            q, qd, *self._chain_args
+        )
+        self._terms_qd = qd.copy()
+        self._snap = None
+        if not same_q:
             self._q = q.copy()
             self._q.setflags(write=False)  # shared with the snapshots at q
             self._qd = None
-            self._snap = None
-            self._X = self._ee.CalcPoseInWorld(self._context).GetAsMatrix4()
-            self._J = drake_to_thesis(
-                self.plant.CalcJacobianSpatialVelocity(
-                    self._context,
-                    JacobianWrtVariable.kV,
-                    self._ee,
-                    self._zero,
-                    self._world,
-                    self._ee,
-                )
-            )
 
     def ee_pose_and_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
         """``(X_WE as 4×4, body Jacobian [v; ω])`` at ``q`` (kinematics only)."""
@@ -473,15 +473,12 @@ class PandaDynamics:
         return X, J, J @ np.asarray(qd, dtype=float)
 
     def gravity_forces(self, q) -> np.ndarray:
-        """τ_g(q), the generalized gravity forces (the holding torque is −τ_g); the
-        snapshot's when one was taken at ``q``."""
+        """τ_g(q), the generalized gravity forces (the holding torque is −τ_g)."""
         q = np.asarray(q, dtype=float)
         if q.shape != (NQ,):
             raise ValueError(f"q must have shape ({NQ},), got {q.shape}")
         self._kinematics(q)
-        if self._snap is not None:
-            return self._snap.tau_g
-        return self.plant.CalcGravityGeneralizedForces(self._context)
+        return self._tau_g
 
     def snapshot(self, q, qd) -> DynamicsSnapshot:
         """The :class:`DynamicsSnapshot` at ``(q, q̇)`` (the last one again if unchanged)."""
@@ -489,25 +486,17 @@ class PandaDynamics:
         qd = np.asarray(qd, dtype=float)
         if q.shape != (NQ,) or qd.shape != (NQ,):
             raise ValueError(f"q and qd must have shape ({NQ},), got {q.shape}, {qd.shape}")
-        self._kinematics(q)
-        if self._snap is not None and equal(qd, self._qd):
+        if self._snap is not None and equal(q, self._q) and equal(qd, self._qd):
             return self._snap
-        plant, ctx = self.plant, self._context
-        plant.SetVelocities(ctx, qd)
-        M = plant.CalcMassMatrix(ctx)
-        tau_g = plant.CalcGravityGeneralizedForces(ctx)
-        bias_drake = plant.CalcBiasSpatialAcceleration(
-            ctx, JacobianWrtVariable.kV, self._ee, self._zero, self._world, self._ee
-        ).get_coeffs()
-        terms = _snapshot_terms(
-            self._J, qd, bias_drake, plant.CalcBiasTerm(ctx), tau_g, self.damping
-        )
+        self._kinematics(q, qd)
+        terms = _snapshot_terms(self._J, qd, self._bias, self._Cv, self._tau_g, self.damping)
         terms.setflags(write=False)  # v, bias and b are views of it, shared with the snapshot
         qd = terms[19:]
         self._qd = qd
         self._snap = DynamicsSnapshot(
-            self._q, qd, M, terms[12:19], tau_g, self._X, terms[:6], self._J, terms[6:12]
-        )
+            self._q, qd, self._M, terms[12:19], self._tau_g, self._X, terms[:6], self._J,
+            terms[6:12],
+        )  # fmt: skip
         return self._snap
 
 
