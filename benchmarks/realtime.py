@@ -45,23 +45,27 @@ def targets(seed: int, count: int):
     ]
 
 
-def configs():
+def configs(mpc_period: float = 1e-3):
+    """The two cascades, with the MPC re-planned every ``mpc_period`` (the default's 1 ms)."""
     from closed_loop import chapter5_sources  # the closed-loop benchmark's ch. 5 sets
 
     from drake_lmpc.diagram import CascadeConfig
 
-    return {"default ch. 4": CascadeConfig(),
-            "ch. 5, every set": CascadeConfig(workspace_sources=chapter5_sources())}  # fmt: skip
+    return {"default ch. 4": CascadeConfig(mpc_period=mpc_period),
+            "ch. 5, every set": CascadeConfig(mpc_period=mpc_period,
+                                              workspace_sources=chapter5_sources())}  # fmt: skip
 
 
 def run(config, duration: float, paced: bool, record_period: float, seed: int,
-        low_pass_hz: float = 0.0, expire_sec: float = 0.1):  # fmt: skip
+        low_pass_hz: float = 0.0, expire_sec: float = 0.1, qd_margin: float = 0.02):  # fmt: skip
     from drake_lmpc.diagram import StationOptions, build_run
     from drake_lmpc.runs import simulate
     from drake_lmpc.station.driver_sim import DriverSimConfig
+    from drake_lmpc.station.lcm import LcmStationConfig
 
     driver = DriverSimConfig(low_pass_hz=low_pass_hz or None, expire_sec=expire_sec)
-    st = StationOptions(kind="lcm", driver_sim=True, paced=paced, driver=driver)
+    st = StationOptions(kind="lcm", driver_sim=True, paced=paced, driver=driver,
+                        lcm=LcmStationConfig(qd_margin=qd_margin))  # fmt: skip
     diagram, bridge = build_run(config, st)
     poses = targets(seed, int(duration / 2.0) + 2)
     humans = np.array([2.0, 0.0, 0.5])  # nobody within d_M: the bound is V_M
@@ -98,7 +102,8 @@ def _wait_for_status(url: str, timeout: float) -> None:
 
 
 def run_two_process(config, duration: float, record_period: float, seed: int, tmp: Path,
-                    low_pass_hz: float = 0.0, expire_sec: float = 0.1):  # fmt: skip
+                    low_pass_hz: float = 0.0, expire_sec: float = 0.1,
+                    qd_margin: float = 0.02):  # fmt: skip
     """``(log, driver report)`` of a paced run against ``drake-lmpc driver-sim`` in its own
     process, both on ``drake-lmpc lcm-hub`` (127.0.0.1)."""
     import signal
@@ -121,7 +126,10 @@ def run_two_process(config, duration: float, record_period: float, seed: int, tm
     )  # fmt: skip
     try:
         _wait_for_status(url, 120.0)
-        diagram, bridge = build_run(config, StationOptions(kind="lcm", lcm_url=url))
+        from drake_lmpc.station.lcm import LcmStationConfig
+
+        st = StationOptions(kind="lcm", lcm_url=url, lcm=LcmStationConfig(qd_margin=qd_margin))
+        diagram, bridge = build_run(config, st)
         poses = targets(seed, int(duration / 2.0) + 2)
         log = simulate(
             diagram, duration, lambda t: poses[int(t / 2.0)], bridge=bridge,
@@ -171,6 +179,15 @@ def main(argv=None) -> int:
         "advises 0.01 or less on a robot)",
     )  # fmt: skip
     parser.add_argument(
+        "--qd-margin", type=float, default=0.02,
+        help="the share of q̇_M the tracker keeps off on the LCM station (default 0.02)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--mpc-period", type=float, default=1e-3,
+        help="seconds between re-plans (default 0.001, the default cascade's; a multiple of "
+        "the 1 ms control period)",
+    )  # fmt: skip
+    parser.add_argument(
         "--transport", choices=("memq", "tcpq", "both"), default="both",
         help="the driver in this process (memq), in its own (tcpq), or both",
     )  # fmt: skip
@@ -181,10 +198,10 @@ def main(argv=None) -> int:
           f"({'shared' if shared else 'static'} libpython), {sys.executable}")  # fmt: skip
     results = {}
     transports = ("memq", "tcpq") if args.transport == "both" else (args.transport,)
-    for name, config in configs().items():
+    for name, config in configs(args.mpc_period).items():
         if args.only_default and name != "default ch. 4":
             continue
-        driver_args = (args.low_pass_hz, args.expire_sec)
+        driver_args = (args.low_pass_hz, args.expire_sec, args.qd_margin)
         run(config, 1.0, False, args.record_period, args.seed, *driver_args)
         for transport in transports:
             started = time.perf_counter()
@@ -208,7 +225,8 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - started
             steps = max(log.summary.steps, 1)
             record_us = 1e6 * log.summary.record_s / steps
-            key = f"{name}, {transport}"
+            replans = "" if args.mpc_period == 1e-3 else f", MPC every {args.mpc_period * 1e3:g} ms"
+            key = f"{name}{replans}, {transport}"
             results[key] = {**{k: v for k, v in r.items() if k != "driver"},
                             "record_us_per_step": record_us, "wall_s": wall,
                             "max_qd_ratio": log.summary.max_qd_ratio}  # fmt: skip

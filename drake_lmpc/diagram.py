@@ -358,7 +358,8 @@ class StationOptions:
     in-process driver only, for tests); ``driver``: the simulated driver's options;
     ``realism``: how the simulated robot (the in-process plant, or the simulated driver's)
     departs from the nominal Panda (a :class:`~drake_lmpc.station.realism.Realism`,
-    None: ideal)."""
+    None: ideal); ``lcm``: the LCM station's channels, watchdog and q̇ margin (a
+    :class:`~drake_lmpc.station.lcm.LcmStationConfig`, None: its defaults)."""
 
     kind: str = "sim"
     lcm_url: str | None = None
@@ -366,6 +367,7 @@ class StationOptions:
     paced: bool = True
     driver: object = None  # DriverSimConfig; None: its defaults
     realism: object = None  # Realism; None: ideal
+    lcm: object = None  # LcmStationConfig; None: its defaults
 
     def __post_init__(self):
         check_fields(self, "station.")
@@ -383,6 +385,28 @@ class StationOptions:
                     f"station.driver must be a DriverSimConfig or None, got "
                     f"{type(self.driver).__name__}"
                 )
+        if self.lcm is not None:
+            from .station.lcm import LcmStationConfig
+
+            if not isinstance(self.lcm, LcmStationConfig):
+                raise TypeError(
+                    f"station.lcm must be an LcmStationConfig or None, got "
+                    f"{type(self.lcm).__name__}"
+                )
+            if self.kind != "lcm":
+                raise ValueError("station.lcm configures the LCM station: it needs kind 'lcm'")
+        if self.driver_sim:  # the in-process driver and the station speak the same channels
+            from .station.driver_sim import DriverSimConfig
+            from .station.lcm import LcmStationConfig
+
+            d = self.driver if self.driver is not None else DriverSimConfig()
+            st = self.lcm if self.lcm is not None else LcmStationConfig()
+            for name in ("status_channel", "command_channel", "control_period"):
+                if getattr(d, name) != getattr(st, name):
+                    raise ValueError(
+                        f"station.lcm.{name} ({getattr(st, name)!r}) must be the simulated "
+                        f"driver's ({getattr(d, name)!r})"
+                    )
         if self.realism is not None:
             from .station.realism import Realism
 
@@ -428,7 +452,7 @@ def build_run(config=None, station: StationOptions | None = None, meshcat=None):
     from .station.realtime import LcmBridge
 
     lcm = DrakeLcm(st.url)
-    diagram = build_lcm_cascade(c, lcm, meshcat=meshcat)
+    diagram = build_lcm_cascade(c, lcm, station=st.lcm, meshcat=meshcat)
     driver = None
     if st.driver_sim:
         realism = st.realism
@@ -436,7 +460,7 @@ def build_run(config=None, station: StationOptions | None = None, meshcat=None):
             # limit_rate: DriverSimConfig); the station keeps the robot's other terms
             realism = replace(realism, delay_periods=0, low_pass_hz=None, rate_limit=False)
         driver = DriverSim(lcm, st.driver, q0=c.q0, meshcat=meshcat, realism=realism)
-    return diagram, LcmBridge(diagram, lcm, driver=driver, paced=st.paced)
+    return diagram, LcmBridge(diagram, lcm, st.lcm, driver=driver, paced=st.paced)
 
 
 def build_velocity_cascade(

@@ -423,3 +423,26 @@ def test_the_compiled_guard_is_its_numpy_twin():
         assert np.isfinite(out).all() and np.all(np.abs(out) <= LIM.tau_max)
         if last[7]:
             assert np.all(np.abs(out - last[:7]) <= step + 1e-12)
+
+
+def test_station_options_carry_the_lcm_station_config():
+    """``StationOptions.lcm`` reaches the station (its watchdog), the tracker's q̇ margin and
+    the loop; what does not fit is refused by name."""
+    from drake_lmpc.diagram import build_run
+
+    lcm_config = LcmStationConfig(stale_after=0.01, qd_margin=0.05)
+    diagram, bridge = build_run(
+        None, StationOptions(kind="lcm", driver_sim=True, paced=False, lcm=lcm_config)
+    )
+    assert bridge.config is lcm_config
+    station = diagram.GetSubsystemByName("station")
+    assert station.GetSubsystemByName("StatusWatchdog").config is lcm_config
+    tsid = diagram.GetSubsystemByName("controller").GetSubsystemByName("TSIDController")
+    np.testing.assert_allclose(tsid.config.limits.qd_max, 0.95 * LIM.qd_max, rtol=1e-15)
+    bridge.stop()
+    with pytest.raises(ValueError, match="station.lcm configures the LCM station"):
+        StationOptions(lcm=lcm_config)
+    with pytest.raises(TypeError, match="station.lcm must be an LcmStationConfig"):
+        StationOptions(kind="lcm", lcm={"qd_margin": 0.05})
+    with pytest.raises(ValueError, match="station.lcm.status_channel"):
+        StationOptions(kind="lcm", driver_sim=True, lcm=LcmStationConfig(status_channel="X"))
