@@ -154,7 +154,9 @@ def _line(name, duration, wall, r, record_us, qd_ratio):
     return (
         f"{name}: {duration:g} s in {wall:.1f} s wall; latency ms median "
         f"{lat['median']:.3f}, p99 {lat['p99']:.3f}, p99.9 {lat['p999']:.3f}, max "
-        f"{lat['max']:.3f}; deadline misses {r['deadline_misses']}, command success rate "
+        f"{lat['max']:.3f}; controller's work per period ms median "
+        f"{r['busy_ms']['median']:.3f}, p99 {r['busy_ms']['p99']:.3f}; "
+        f"deadline misses {r['deadline_misses']}, command success rate "
         f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}, rate-limited periods "
         f"{r['rate_limited_cycles']}; recording "
         f"{record_us:.1f} µs per tick; max |qd|/qd_max {qd_ratio:.4f}"

@@ -105,12 +105,15 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
     out = tmp_path / "rt.json"
     proc = run_benchmark("realtime", "--duration", "0.3", "--only-default", "--json", str(out))
     assert "latency ms median" in proc.stdout and "Aims" in proc.stdout
+    assert "controller's work per period ms median" in proc.stdout
     data = json.loads(out.read_text())
     r = data["default ch. 4, memq"]
     assert r["cycles"] == 301 and r["reflexes"] == 0 and r["paced"] is True
     assert r["rate_limited_cycles"] == 0
     assert r["latency_ms"]["median"] > 0 and r["record_us_per_step"] > 0
+    assert r["busy_ms"]["median"] > 0
     # the driver as a program of its own, through the hub on 127.0.0.1
     r = data["default ch. 4, tcpq"]
     assert r["cycles"] > 100 and r["driver_session_cycles"] > 100
     assert 0 < r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
+    assert r["busy_ms"]["median"] > 0

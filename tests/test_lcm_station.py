@@ -62,6 +62,9 @@ def test_the_lcm_path_reaches_the_target_with_gravity_off_the_wire(low_pass_hz):
     assert lin[-1] < 1e-3 and ang[-1] < 1e-2
     r = log.realtime
     assert r["reflexes"] == 0 and r["deadline_misses"] == 0
+    busy = r["busy_ms"]  # the controller's own work, the driver's periods taken out
+    assert 0 < busy["median"] <= busy["p99"] <= busy["max"]
+    assert len(bridge._busy) == r["cycles"] - 1
     assert r["driver"]["rate_limited_cycles"] == 0  # no command was too fast for the robot
     assert r["command_success_rate"] > 0.999
     tau = wire.check()

@@ -33,6 +33,9 @@ elsewhere it is a command published more than a period after its status was stam
 (``utime``, the driver's wall clock), or a status that arrived while the loop was still
 busy with the one before (the loop then skips to the newest).
 
+``busy_ms`` in the report is the controller's own work per period, the waiting (and the
+in-process driver's period) taken out: what a robot's machine must fit into one period.
+
 Of Python's own causes of a late cycle, the garbage collector is stopped while the loop
 runs (``gc.freeze`` first, a collection after) and rows are recorded after the command is
 out; first-call compilation is the caller's to take out of the loop
@@ -89,6 +92,11 @@ class LcmBridge:
         ]
         self._cycles = 0  # periods run (cycle calls)
         self._latency: list[float] = []
+        # the controller's own work per period: from one period's end to the next, less the
+        # waiting (and the in-process driver's period) in between
+        self._busy: list[float] = []
+        self._ended = None  # when the last period's cycle returned
+        self._waited = 0.0
         self._arrival = None
         self._start = None
         self.deadline_misses = 0
@@ -192,6 +200,10 @@ class LcmBridge:
         self._cycles += 1
         if after_publish is not None:
             after_publish(context)
+        ended = self.clock()
+        if self._ended is not None:
+            self._busy.append(ended - self._ended - self._waited)
+        self._ended, self._waited = ended, 0.0
 
     def _next_status(self, simulator) -> None:
         """Steps 1–3 of the module doc: the references, the in-process driver's period, the
@@ -201,6 +213,7 @@ class LcmBridge:
         mpc_context = self._mpc.GetMyContextFromRoot(simulator.get_context())
         for port in self._references:
             port.Eval(mpc_context)
+        waiting = self.clock()
         if self.driver is not None:
             self._step_driver(self._published)
         else:
@@ -215,6 +228,7 @@ class LcmBridge:
             if not self._wait_for_status(end):
                 self.status_timeouts += 1
             self.deadline_misses += bool(late) or self.skipped_statuses > skipped
+        self._waited = self.clock() - waiting
         context = simulator.get_mutable_context()
         for subscriber in self._subscribers:
             subscriber.ExecuteForcedEvents(
@@ -271,9 +285,14 @@ class LcmBridge:
         """The ``"realtime"`` entry of a run's metrics (milliseconds)."""
         lat = np.array(self._latency) * 1e3
         q = (lambda p: float(np.percentile(lat, p))) if lat.size else (lambda p: None)
+        busy = np.array(self._busy) * 1e3
+        b = (lambda p: float(np.percentile(busy, p))) if busy.size else (lambda p: None)
         out = {
             "latency_ms": {"median": q(50), "p99": q(99), "p999": q(99.9),
                            "max": float(lat.max()) if lat.size else None},  # fmt: skip
+            # the controller's own work per period (tracker, MPC, recording, the simulator's
+            # advance), without waiting for the status or the in-process driver's period
+            "busy_ms": {"median": b(50), "p99": b(99), "max": b(100)},
             "cycles": int(lat.size),
             "deadline_misses": int(self.deadline_misses),
             "status_timeouts": int(self.status_timeouts),
