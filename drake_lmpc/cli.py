@@ -16,10 +16,10 @@ Commands:
   dataclass's fields; ``--realtime R`` paces the simulation at R × real time. Scenario
   options: ``moving-target --seed N --hold {force,grip}``, ``velocity-modulation
   --cascade {ch4,ch3}``.
-- ``run moving-target --station lcm [--lcm-url URL] [--driver-sim]``: the scenario's
-  controller on the LCM station, against a Panda driver (the real one, or the simulated
-  one in-process with ``--driver-sim``), paced by the wall clock; ``metrics.json`` gains
-  the loop's ``"realtime"`` figures.
+- ``run moving-target --station lcm [--lcm-url URL] [--driver-sim] [--qd-margin S]``: the
+  scenario's controller on the LCM station, against a Panda driver (the real one, or the
+  simulated one in-process with ``--driver-sim``), paced by the wall clock;
+  ``metrics.json`` gains the loop's ``"realtime"`` figures.
 - ``driver-sim [--lcm-url URL] [--duration S] [--expire-sec S] [--low-pass-hz HZ]
   [--delay-ms MS] [--drop-rate P] [--seed N] [--no-limit-rate] [--json FILE]``: the
   simulated Panda driver as a program.
@@ -427,8 +427,16 @@ def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         print(f"drake-lmpc run {name}: --config {e}", file=sys.stderr)
         return 2
     options = {k: getattr(args, k) for k in spec.options if getattr(args, k, None) is not None}
-    if options.get("station") != "lcm" and ("lcm_url" in options or "driver_sim" in options):
-        parser.error("--lcm-url and --driver-sim need --station lcm")
+    lcm_only = ("lcm_url", "driver_sim", "qd_margin")
+    if options.get("station") != "lcm" and any(k in options for k in lcm_only):
+        parser.error("--lcm-url, --driver-sim and --qd-margin need --station lcm")
+    if "qd_margin" in options:
+        from drake_lmpc.station.lcm import LcmStationConfig
+
+        try:
+            LcmStationConfig(qd_margin=options["qd_margin"])
+        except ValueError as e:
+            parser.error(f"--qd-margin: {e}")
     if options.get("station") == "lcm" and "realism" in options and "driver_sim" not in options:
         parser.error("--realism is the simulated robot's: with --station lcm it needs "
                      "--driver-sim")  # fmt: skip
@@ -576,6 +584,14 @@ def _add_run(commands) -> None:
                 default=None,
                 help="with --station lcm: run the simulated Panda driver in this process, on "
                 "an in-process memq:// bus (the scenario's push reaches its plant)",
+            )
+            sub.add_argument(
+                "--qd-margin",
+                type=float,
+                default=None,
+                metavar="SHARE",
+                help="with --station lcm: the share of q̇_max the tracker keeps off, in "
+                "[0, 0.5) (default 0.02; LcmStationConfig.qd_margin)",
             )
         if "realism" in spec.options:
             sub.add_argument(

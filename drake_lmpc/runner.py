@@ -113,7 +113,8 @@ SCENARIOS: dict[str, ScenarioSpec] = {
             "§4.4, Fig 4.5",
             "drake_lmpc.scenarios.moving_target",
             "MovingTargetScenario",
-            options=("seed", "hold", "station", "lcm_url", "driver_sim", "realism"),
+            options=("seed", "hold", "station", "lcm_url", "driver_sim", "qd_margin",
+                     "realism"),
             entry="run_moving_target",
         ),
         ScenarioSpec(

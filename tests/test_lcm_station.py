@@ -349,10 +349,39 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
     assert r["driver"]["rate_limited_cycles"] == 0
     assert 0 <= r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     realism = m["station"].pop("realism")
+    lcm_record = m["station"].pop("lcm")
     assert m["station"] == {"kind": "lcm", "lcm_url": "memq://", "driver_sim": True,
                             "paced": True}  # fmt: skip
+    assert lcm_record["qd_margin"] == 0.02 and lcm_record["status_channel"] == "PANDA_STATUS"
     assert realism["preset"] == "ideal"  # the simulated driver's robot: the nominal one
     assert m["run"]["options"]["station"] == "lcm"
+
+
+def test_run_takes_the_lcm_stations_qd_margin(tmp_path, capsys):
+    """``--qd-margin`` reaches the run's station options and its record; out of range or
+    without --station lcm, it is refused by name."""
+    import json
+
+    from drake_lmpc.cli import main
+
+    out = tmp_path / "lcm"
+    args = ["run", "moving-target", "--station", "lcm", "--driver-sim", "--duration", "0.3"]
+    assert main([*args, "--qd-margin", "0.1", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["station"]["lcm"]["qd_margin"] == 0.1
+    assert m["run"]["options"]["qd_margin"] == 0.1
+    from drake_lmpc.scenarios.moving_target import MovingTargetScenario, station_options
+
+    st = station_options(m["run"]["options"], MovingTargetScenario())
+    assert st.lcm.qd_margin == 0.1  # build_run takes it to the tracker (test above)
+    for bad, why in ((["--qd-margin", "0.6"], "station.qd_margin must be in [0, 0.5)"),
+                     (["--qd-margin", "nan"], "station.qd_margin must be in [0, 0.5)")):
+        with pytest.raises(SystemExit):
+            main([*args, *bad, "--out", str(tmp_path / "x")])
+        assert why in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "moving-target", "--qd-margin", "0.1", "--out", str(tmp_path / "y")])
+    assert "need --station lcm" in capsys.readouterr().err
 
 
 def test_lcm_options_need_the_lcm_station(capsys):
@@ -360,7 +389,7 @@ def test_lcm_options_need_the_lcm_station(capsys):
 
     with pytest.raises(SystemExit):
         main(["run", "moving-target", "--driver-sim", "--out", "x"])
-    assert "--station lcm" in capsys.readouterr().err
+    assert "need --station lcm" in capsys.readouterr().err
 
 
 def test_the_driver_sim_program_runs_and_reports(tmp_path):

@@ -515,7 +515,7 @@ def run_moving_target(
         "thesis_hardware": THESIS_HARDWARE,
         "station": {"kind": st.kind, "lcm_url": st.url if st.kind == "lcm" else None,
                     "driver_sim": st.driver_sim, "paced": st.paced,
-                    "realism": realism_record(st.realism)},  # fmt: skip
+                    "lcm": _lcm_record(st), "realism": realism_record(st.realism)},  # fmt: skip
         "config": _config_dict(cfg),
         "scenario": asdict(s),
         "poses": {
@@ -538,18 +538,31 @@ def run_moving_target(
 # --------------------------------------------------------------------------- the protocol
 
 
+def _lcm_record(st) -> dict | None:
+    """The LCM station's config a run used (None on the simulated station)."""
+    if st.kind != "lcm":
+        return None
+    from drake_lmpc.station.lcm import LcmStationConfig
+
+    return asdict(st.lcm if st.lcm is not None else LcmStationConfig())
+
+
 def station_options(options: dict, s: MovingTargetScenario):
     """The run's :class:`~drake_lmpc.diagram.StationOptions` from the CLI's ``station``,
-    ``lcm_url`` and ``driver_sim`` options, with the scenario's ``realism``."""
+    ``lcm_url``, ``driver_sim`` and ``qd_margin`` options, with the scenario's ``realism``."""
     from drake_lmpc.diagram import StationOptions
+    from drake_lmpc.station.lcm import LcmStationConfig
 
     realism = station_realism(s)
     kind = options.get("station") or "sim"
     if kind == "sim":
         return StationOptions(realism=realism)
+    lcm = None
+    if options.get("qd_margin") is not None:
+        lcm = LcmStationConfig(qd_margin=options["qd_margin"])
     return StationOptions(
         kind="lcm", lcm_url=options.get("lcm_url"), driver_sim=bool(options.get("driver_sim")),
-        realism=realism,
+        realism=realism, lcm=lcm,
     )  # fmt: skip
 
 
