@@ -500,5 +500,5 @@ def simulate(
         wall_time=wall,
         summary=summary,
         realtime=None if bridge is None else bridge.report(),
-        v_measured=stack["v_meas"] if truth else stack["v"],
+        v_measured=stack.get("v_meas"),  # None: the recorded twist is the measured one
     )

@@ -358,7 +358,8 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
 
 
 def test_run_takes_the_lcm_stations_qd_margin(tmp_path, capsys):
-    """``--qd-margin`` reaches the run's station options and its record; out of range or
+    """``--qd-margin`` reaches the station the run used (its record; build_run takes it to
+    the tracker: test_station_options_carry_the_lcm_station_config); out of range or
     without --station lcm, it is refused by name."""
     import json
 
@@ -370,10 +371,6 @@ def test_run_takes_the_lcm_stations_qd_margin(tmp_path, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert m["station"]["lcm"]["qd_margin"] == 0.1
     assert m["run"]["options"]["qd_margin"] == 0.1
-    from drake_lmpc.scenarios.moving_target import MovingTargetScenario, station_options
-
-    st = station_options(m["run"]["options"], MovingTargetScenario())
-    assert st.lcm.qd_margin == 0.1  # build_run takes it to the tracker (test above)
     for bad, why in ((["--qd-margin", "0.6"], "station.qd_margin must be in [0, 0.5)"),
                      (["--qd-margin", "nan"], "station.qd_margin must be in [0, 0.5)")):
         with pytest.raises(SystemExit):

@@ -168,7 +168,15 @@ class LcmBridge:
         # initialisation events run together: the subscribers take the message in theirs
         # while the MPC reads the state they held before (none yet). Run once here, they
         # hold it when the simulator's own initialisation runs the MPC's again.
-        simulator.get_system().ExecuteInitializationEvents(simulator.get_mutable_context())
+        root = simulator.get_mutable_context()
+        simulator.get_system().ExecuteInitializationEvents(root)
+        # the subsystems' contexts within the simulator's, looked up once for the loop
+        self._at = {name: system.GetMyMutableContextFromRoot(root) for name, system in (
+            ("guard", self._guard), ("publisher", self._publisher), ("mpc", self._mpc),
+            ("watchdog", self._watchdog))}  # fmt: skip
+        self._subscriber_contexts = [
+            s.GetMyMutableContextFromRoot(root) for s in self._subscribers
+        ]
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -179,16 +187,14 @@ class LcmBridge:
         """The period at ``t``, to which the controller has advanced: the module doc's steps
         1–5, ``after_publish(context)`` the recorder of step 5."""
         if self._cycles:
-            self._next_status(simulator)
+            self._next_status()
         simulator.AdvancePendingEvents()
         context = simulator.get_context()
-        if self._publishes(context):
-            guard_context = self._guard.GetMyContextFromRoot(context)
+        if self._publishes():
+            guard_context = self._at["guard"]
             torque = self._guard.get_output_port().Eval(guard_context).copy()
-            self._publisher.ForcedPublish(self._publisher.GetMyContextFromRoot(context))
-            self._guard.record_published(
-                self._guard.GetMyMutableContextFromRoot(simulator.get_mutable_context()), torque
-            )
+            self._publisher.ForcedPublish(self._at["publisher"])
+            self._guard.record_published(guard_context, torque)
         else:
             self.held_commands += 1
         now = self._published = self.clock()
@@ -205,14 +211,13 @@ class LcmBridge:
             self._busy.append(ended - self._ended - self._waited)
         self._ended, self._waited = ended, 0.0
 
-    def _next_status(self, simulator) -> None:
+    def _next_status(self) -> None:
         """Steps 1–3 of the module doc: the references, the in-process driver's period, the
         wait, the status into the subscribers' state."""
         # the plan's references at this period's time do not depend on the status: computed
         # while it is awaited, they are in the cache when the tracker's event reads them
-        mpc_context = self._mpc.GetMyContextFromRoot(simulator.get_context())
         for port in self._references:
-            port.Eval(mpc_context)
+            port.Eval(self._at["mpc"])
         waiting = self.clock()
         if self.driver is not None:
             self._step_driver(self._published)
@@ -229,13 +234,10 @@ class LcmBridge:
                 self.status_timeouts += 1
             self.deadline_misses += bool(late) or self.skipped_statuses > skipped
         self._waited = self.clock() - waiting
-        context = simulator.get_mutable_context()
-        for subscriber in self._subscribers:
-            subscriber.ExecuteForcedEvents(
-                subscriber.GetMyMutableContextFromRoot(context), publish=False
-            )
+        for subscriber, sub in zip(self._subscribers, self._subscriber_contexts, strict=True):
+            subscriber.ExecuteForcedEvents(sub, publish=False)
 
-    def _publishes(self, context) -> bool:
+    def _publishes(self) -> bool:
         """Whether this period's command goes out: always to the in-process driver (it
         takes one per period); to a driver elsewhere, one command per status, or while the
         station is not ready (the ramp to zero), but not for a period that only timed out
@@ -249,7 +251,7 @@ class LcmBridge:
             # busy arrived (was handled) late, but its period began when it was stamped
             self._late = self.wall_clock() - self._status_utime * 1e-6 > self.period
             return True
-        return self._ready.Eval(self._watchdog.GetMyContextFromRoot(context))[0] < 0.5
+        return self._ready.Eval(self._at["watchdog"])[0] < 0.5
 
     def _step_driver(self, published: float) -> None:
         """The in-process driver's next period, with the command just published (memq
