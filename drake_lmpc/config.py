@@ -24,6 +24,16 @@ either::
     realism: lab
     realism.payload_kg: 1.2
 
+A field typed :class:`Changes` (e.g. ``mpc`` and ``tsid`` of a scenario on the robot)
+holds changes to a configuration the scenario builds itself: a mapping of its fields,
+nested or dotted, down to the value to set, which the run applies on top of the
+scenario's own MPC or TSID::
+
+    mpc.horizon_steps: 10
+    mpc.weights.pose: 2.0
+    tsid:
+      gains.kp: 200.0
+
 Every refusal is a :class:`ConfigError` that names the file, the key and what is allowed.
 """
 
@@ -36,7 +46,14 @@ import types
 import typing
 from pathlib import Path
 
-__all__ = ["ConfigError", "load_scenario", "require_positive", "scenario_from_mapping"]
+__all__ = [
+    "Changes",
+    "ConfigError",
+    "load_mapping",
+    "load_scenario",
+    "require_positive",
+    "scenario_from_mapping",
+]
 
 
 def require_positive(obj, *names: str) -> None:
@@ -51,6 +68,45 @@ def require_positive(obj, *names: str) -> None:
 
 class ConfigError(ValueError):
     """A configuration file or value that cannot become the scenario dataclass."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Changes:
+    """Changes to a configuration that a scenario builds itself: ``items`` are ``(dotted
+    field, value)`` pairs, e.g. ``(("horizon_steps", 10), ("weights.pose", 2.0))``, set in
+    order by :meth:`apply` on top of whatever the scenario would use. A subclass gives the
+    configuration class (:meth:`target`, imported when first asked) and the prefix of its
+    messages (``name``)."""
+
+    items: tuple = ()
+    name: typing.ClassVar[str] = "changes"
+
+    @staticmethod
+    def target() -> type:
+        raise NotImplementedError("a subclass of Changes names its configuration class")
+
+    def __post_init__(self):
+        items = self.items.items() if isinstance(self.items, dict) else self.items
+        pairs = tuple((str(k), v) for k, v in items)
+        object.__setattr__(self, "items", pairs)
+
+    def __bool__(self) -> bool:
+        return bool(self.items)
+
+    def apply(self, base):
+        """``base`` with every change set (a ``ValueError`` names the field)."""
+        for path, value in self.items:
+            try:
+                base = _set_path(base, path.split("."), value)
+            except (ValueError, TypeError) as e:
+                raise ValueError(f"{self.name}.{path}: {e}") from None
+        return base
+
+
+def _set_path(obj, path: list, value):
+    head, *rest = path
+    return dataclasses.replace(obj, **{head: _set_path(getattr(obj, head), rest, value)
+                                       if rest else value})  # fmt: skip
 
 
 def _kind(value) -> str:
@@ -172,7 +228,60 @@ def _nested(key: str, value, cls, base):
         raise ConfigError(f"{key}: {e}") from None
 
 
+def _changes(key: str, value, cls) -> Changes:
+    """``value`` (a mapping of ``cls.target``'s fields, nested or dotted) as ``cls``,
+    checked on the target's defaults."""
+    if not isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a mapping of {cls.target().__name__} fields, "
+                          f"got {_kind(value)}")  # fmt: skip
+    items: list = []
+    _change_items(key, "", value, cls.target(), items)
+    changes = cls(tuple(items))
+    try:
+        changes.apply(cls.target()())
+    except ValueError as e:  # names the field already
+        raise ConfigError(str(e)) from None
+    return changes
+
+
+def _change_items(key: str, prefix: str, value: dict, target, items: list) -> None:
+    """Append ``(dotted field, converted value)`` of ``value`` (fields of ``target``)."""
+    fields = {f.name: f for f in dataclasses.fields(target) if f.init}
+    hints = typing.get_type_hints(target)
+    for name, item in value.items():
+        head, dot, rest = str(name).partition(".")
+        where = f"{key}.{prefix}{head}"
+        if head not in fields:
+            allowed = ", ".join(sorted(fields))
+            raise ConfigError(f"{where}: unknown key for {target.__name__}; allowed: {allowed}")
+        hint = hints[head]
+        nested = isinstance(hint, type) and dataclasses.is_dataclass(hint)
+        if dot or (nested and isinstance(item, dict)):
+            if not nested:
+                raise ConfigError(f"{where}: {target.__name__}.{head} has no fields")
+            _change_items(key, f"{prefix}{head}.", {rest: item} if dot else item, hint, items)
+            continue
+        if hint is object:  # a scalar or a vector, checked by the dataclass itself
+            converted = _vector(where, item)
+        else:
+            f = fields[head]
+            default = f.default if f.default is not dataclasses.MISSING else None
+            converted = _convert(where, item, hint, default, frozenset())
+        items.append((f"{prefix}{head}", converted))
+
+
+def _vector(key: str, value):
+    """A number, a sequence of numbers or null, for a field the dataclass checks itself."""
+    if value is None:
+        return None
+    if isinstance(value, (list, tuple)):
+        return tuple(_scalar(f"{key}[{i}]", v, float) for i, v in enumerate(value))
+    return _scalar(key, value, float)
+
+
 def _convert(key: str, value, hint, default, variable_length: frozenset):
+    if isinstance(hint, type) and issubclass(hint, Changes):
+        return _changes(key, value, hint)
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return _nested(key, value, hint, default if default is not None else hint())
     origin = typing.get_origin(hint)
@@ -235,6 +344,14 @@ def scenario_from_mapping(cls, data, *, variable_length=(), source: str = "confi
             raise ConfigError(f"{source}: {e}") from None
     for head, changes in dotted.items():  # on top of the field's preset or mapping
         f = fields[head]
+        if issubclass(hints[head], Changes):
+            given = values.get(head) or hints[head]()
+            merged = {**dict(given.items), **changes}
+            try:
+                values[head] = _changes(head, merged, hints[head])
+            except ConfigError as e:
+                raise ConfigError(f"{source}: {e}") from None
+            continue
         base = values.get(head)
         if base is None:
             base = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
@@ -272,9 +389,9 @@ def _strict_yaml(text: str, source: str):
     return yaml.load(text, Loader=Loader)  # noqa: S506 (a SafeLoader)
 
 
-def load_scenario(cls, path, *, variable_length=()):
-    """Load the YAML file ``path`` into the scenario dataclass ``cls`` (see the module doc).
-    An empty file, or one that sets a key twice, is refused."""
+def load_mapping(path, what: str = "scenario") -> dict:
+    """The YAML mapping of the file ``path`` (not yet a dataclass); an empty file, or one
+    that sets a key twice, is refused."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{path}: no such configuration file")
@@ -286,7 +403,16 @@ def load_scenario(cls, path, *, variable_length=()):
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
     if data is None:
         raise ConfigError(
-            f"{path}: the file is empty; give at least one {cls.__name__} field, or leave "
-            "--config out for the defaults"
+            f"{path}: the file is empty; give at least one {what} field, or leave --config "
+            "out for the defaults"
         )
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of {what} fields, got {_kind(data)}")
+    return data
+
+
+def load_scenario(cls, path, *, variable_length=()):
+    """Load the YAML file ``path`` into the scenario dataclass ``cls`` (see the module doc).
+    An empty file, or one that sets a key twice, is refused."""
+    data = load_mapping(path, cls.__name__)
     return scenario_from_mapping(cls, data, variable_length=variable_length, source=str(path))

@@ -327,6 +327,7 @@ def run_scenario(
     realtime: float | None = None,
     options: dict | None = None,
     progress_stream=None,
+    artefacts: bool = True,
 ) -> RunResult:
     """Run scenario ``name`` into ``out`` with the plumbing of the module doc; ``out`` is
     checked first and gets the run's files only once it is complete
@@ -334,13 +335,17 @@ def run_scenario(
 
     ``scenario``: the dataclass (default: from ``config_file``, else the defaults);
     ``meshcat``: a live Meshcat to draw into (default: a headless one, for the replay);
-    ``options``: the scenario-specific CLI options (``seed``, ``hold``, ``cascade``)."""
+    ``options``: the scenario-specific CLI options (``seed``, ``hold``, ``cascade``);
+    ``artefacts``: False writes ``metrics.json`` only (no replay, graphs or figures: a
+    sweep's runs)."""
     from drake_lmpc import viz
     from drake_lmpc.experiments.progress import text_progress
     from drake_lmpc.runs import simulated_diagrams
 
     spec = _spec(name)
     opts = dict(options or {})
+    if not artefacts:
+        opts["figures"] = False
     s = scenario if scenario is not None else scenario_defaults(name, config_file)
     s = with_robot(s, opts)
     if duration is not None and not (math.isfinite(duration) and duration > 0):
@@ -351,8 +356,9 @@ def run_scenario(
     stream = sys.stderr if progress_stream is None else progress_stream
 
     with staged_output(out, name) as tmp:
-        m = meshcat if meshcat is not None else viz.make_meshcat()
-        viz.start_recording(m)
+        m = meshcat if meshcat is not None or not artefacts else viz.make_meshcat()
+        if m is not None:
+            viz.start_recording(m)
         total = spec.simulated(s, duration)
         bar = _after(text_progress(total, stream), total) if total > 0 else None
         paced_here = name != "interactive" and opts.get("station", "sim") != "lcm"
@@ -365,9 +371,10 @@ def run_scenario(
             raise TypeError(f"scenario {name!r} returned {type(metrics).__name__}, not metrics")
 
         warnings = []
-        viz.write_replay(m, tmp / "replay.html")
+        if m is not None:
+            viz.write_replay(m, tmp / "replay.html")
         graphs, no_dot = [], None
-        for k, diagram in enumerate(diagrams):  # the diagrams that ran, in order
+        for k, diagram in enumerate(diagrams if artefacts else ()):  # in order
             stem = "diagram" if k == 0 else f"diagram_{k + 1}"
             try:
                 path = write_graph(diagram, tmp / f"{stem}.svg", "svg")

@@ -216,6 +216,13 @@ def _yaml(tmp_path, text: str) -> Path:
         ("moving-target", "realism.mass: 1\n", ["realism.mass", "unknown key", "payload_kg"]),
         ("moving-target", "realism: {preset: lab, seed: -1}\n", ["realism.seed", ">= 0"]),
         ("moving-target", "observer: maybe\n", ["observer", "boolean"]),
+        # the controller's tuning: keys of its MpcConfig / TsidConfig, checked by them
+        ("moving-target", "mpc.horizon: 3\n", ["mpc.horizon", "unknown key", "horizon_steps"]),
+        ("moving-target", "mpc.horizon_steps: 0\n", ["mpc.horizon_steps", "integer >= 1"]),
+        ("moving-target", "mpc: {weights: {pose: [1, 2]}}\n", ["mpc.weights.pose", "6-vector"]),
+        ("moving-target", "tsid.gains.kp: fast\n", ["tsid.gains.kp", "expected a number"]),
+        ("moving-target", "tsid: 3\n", ["tsid", "mapping of TsidConfig fields"]),
+        ("velocity-cascade", "tsid.gains.kp: 100\n", ["tsid", "chapter-3 cascade has no TSID"]),
         # not a mapping at all
         ("back-and-forth", "- 1\n- 2\n", ["expected a mapping"]),
     ],
@@ -263,6 +270,20 @@ def test_a_valid_config_changes_the_run(tmp_path):
     assert m["duration_s"] == pytest.approx(0.4)  # 2 targets x 0.2 s
     assert [r["target"] for r in m["requests"]] == ["0", "1"]
     assert m["run"]["config_file"] == str(cfg.resolve())
+
+
+def test_the_controllers_tuning_reaches_the_run_and_its_record(tmp_path):
+    cfg = _yaml(tmp_path, "mpc.horizon_steps: 3\nmpc:\n  v_max: 0.1\ntsid:\n  gains.kp: 120.0\n")
+    out = tmp_path / "tuned"
+    assert main(["run", "moving-target", "--duration", "0.2", "--config", str(cfg),
+                 "--out", str(out)]) == 0  # fmt: skip
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["config"]["mpc"]["horizon_steps"] == 3
+    assert m["config"]["mpc"]["v_max"] == [0.1] * 6
+    assert m["config"]["tsid"]["kp"] == [120.0] * 6
+    assert m["config"]["mpc"]["limits_source"] == "Table 4.2, v_max changed by the configuration"
+    assert m["config"]["tsid"]["gains_source"] == "Table 4.1, gains.kp changed by the configuration"
+    assert m["run"]["scenario_config"]["mpc"]["items"] == [["v_max", 0.1], ["horizon_steps", 3]]
 
 
 # --------------------------------------------------------------------------- results

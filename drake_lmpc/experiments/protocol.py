@@ -6,7 +6,8 @@ serves ``drake-lmpc list``, ``run`` and ``graph`` and the ``diagrams/`` scripts:
   simulate ``s`` into the folder ``out`` (``metrics.json`` and the figures) and return the
   metrics; ``duration`` (s, or None for all of it) shortens the run, ``progress`` takes
   the simulated time, ``meshcat`` is drawn into, ``options`` holds the scenario's own CLI
-  options (``seed``, ``hold``, ``cascade``, ``station``, ...);
+  options (``seed``, ``hold``, ``cascade``, ``station``, ...) and ``figures`` (False: write
+  no figure, as a sweep's runs do);
 - ``experiment_diagram(s, options) -> Diagram``: the diagram ``drake-lmpc graph`` draws,
   built from the same configuration functions the run uses;
 - ``simulated_seconds(s, duration) -> float``: how many seconds a run simulates (the
@@ -28,10 +29,11 @@ def span(full: float, duration: float | None) -> float:
 
 def plain_run(run):
     """``run_experiment`` for a scenario whose ``run(out, *, duration, progress, scenario,
-    meshcat)`` takes no CLI options of its own."""
+    meshcat, figures)`` takes no CLI options of its own."""
 
     def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> dict:
-        return run(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat)
+        return run(out, duration=duration, progress=progress, scenario=s, meshcat=meshcat,
+                   figures=options.get("figures", True))  # fmt: skip
 
     return run_experiment
 

@@ -31,7 +31,7 @@ import numpy as np
 
 from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
-from drake_lmpc.experiments.robot import OnRobot, on_robot
+from drake_lmpc.experiments.robot import OnRobot, on_robot, source
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -154,6 +154,7 @@ def run_back_and_forth(
     progress: Callable[[float], None] | None = None,
     scenario: BackAndForthScenario | None = None,
     meshcat=None,
+    figures: bool = True,
 ) -> dict:
     """Run each variant for ``duration`` s (default: ``hold_s · moves``), write
     ``metrics.json`` and one figure per variant to ``out_dir``; return the metrics.
@@ -183,14 +184,15 @@ def run_back_and_forth(
             "mpc_failures": int(fails[-1]) if fails.size else 0,
             "realtime_factor": float(log.realtime_factor),
         }
-        plot_requests(
-            out / f"fig_5_13_back_and_forth_{variant}.png",
-            log,
-            requests,
-            cfg.mpc.v_max,
-            f"Back and forth ({variant}), §5.4.7 (Fig 5.13): every {s.hold_s:g} s, "
-            f"limits {s.limits.replace('_', ' ')}",
-        )
+        if figures:
+            plot_requests(
+                out / f"fig_5_13_back_and_forth_{variant}.png",
+                log,
+                requests,
+                cfg.mpc.v_max,
+                f"Back and forth ({variant}), §5.4.7 (Fig 5.13): every {s.hold_s:g} s, "
+                f"limits {s.limits.replace('_', ' ')}",
+            )
     c = cfg.mpc
     metrics["config"] = {
         "mpc": {
@@ -199,7 +201,8 @@ def run_back_and_forth(
             "v_max": [float(v) for v in np.asarray(c.v_max)],
             "a_max": [float(v) for v in np.asarray(c.a_max)],
             "j_max": None if c.j_max is None else [float(v) for v in np.asarray(c.j_max)],
-            "limits_source": "Table 5.3" if s.limits == "table_5_3" else "Table 4.2",
+            "limits_source": source("Table 5.3" if s.limits == "table_5_3" else "Table 4.2",
+                                    s.mpc, "v_max", "a_max", "j_max"),  # fmt: skip
         },
         "workspace_sources": [type(x).__name__ for x in cfg.workspace_sources],
     }

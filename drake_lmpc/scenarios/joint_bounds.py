@@ -286,6 +286,7 @@ def run_joint_bounds(
     progress: Callable[[float], None] | None = None,
     scenario: JointBoundsScenario | None = None,
     meshcat=None,
+    figures: bool = True,
 ) -> dict:
     """Run parts (a) and (b) of §5.4.6, write ``metrics.json`` and the two figures to
     ``out_dir``; return the metrics. ``duration`` shortens part (b) (and part (a) to at
@@ -343,8 +344,9 @@ def run_joint_bounds(
         k: {"value": v, "aim": AIMS[k], "met": None if v is None else bool(v <= AIMS[k])}
         for k, v in values.items()
     }
-    plot_fig_5_11(out / "fig_5_11_motionless.png", runs_a, FRANKA_LIMITS)
-    plot_fig_5_12(out / "fig_5_12_joint_bounds.png", log, s, R_q, el, ea, FRANKA_LIMITS)
+    if figures:
+        plot_fig_5_11(out / "fig_5_11_motionless.png", runs_a, FRANKA_LIMITS)
+        plot_fig_5_12(out / "fig_5_12_joint_bounds.png", log, s, R_q, el, ea, FRANKA_LIMITS)
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

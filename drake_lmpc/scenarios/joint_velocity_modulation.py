@@ -48,7 +48,7 @@ import numpy as np
 from drake_lmpc.experiments.figures import figure, label_target_errors
 from drake_lmpc.experiments.metrics import mpc_failures
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
-from drake_lmpc.experiments.robot import OnRobot, on_robot
+from drake_lmpc.experiments.robot import OnRobot, on_robot, source
 from drake_lmpc.presets import chapter5_mpc
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.back_and_forth import poses
@@ -245,6 +245,7 @@ def run_joint_velocity_modulation(
     progress: Callable[[float], None] | None = None,
     scenario: JointVelocityModulationScenario | None = None,
     meshcat=None,
+    figures: bool = True,
 ) -> dict:
     """Run each variant, write ``metrics.json`` and one figure per variant to ``out_dir``;
     return the metrics. ``duration`` shortens each variant; ``progress`` gets the
@@ -278,7 +279,8 @@ def run_joint_velocity_modulation(
             "target_error_rad_end": float(ea[-1]),
             "all_within_aim": all(x["within_aim"] is not False for x in segs),
         }
-        _plot(out / names[variant], log, s, variant)
+        if figures:
+            _plot(out / names[variant], log, s, variant)
     metrics["segments"] = metrics["variants"][s.variants[0]]["segments"]
     c = cfg.mpc
     metrics["config"] = {
@@ -288,7 +290,7 @@ def run_joint_velocity_modulation(
             "v_max": [float(v) for v in c.v_max],
             "a_max": [float(v) for v in c.a_max],
             "j_max": [float(v) for v in c.j_max],
-            "limits_source": "Table 5.3",
+            "limits_source": source("Table 5.3", s.mpc, "v_max", "a_max", "j_max"),
         },
         "workspace_sources": [type(x).__name__ for x in cfg.workspace_sources],
         "tsid_joint_velocity_limits": "R_qd times Table 5.4 (the TSID receives R_qd)",

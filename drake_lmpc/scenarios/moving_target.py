@@ -80,7 +80,7 @@ from drake_lmpc.experiments.metrics import (
 )
 from drake_lmpc.experiments.protocol import span
 from drake_lmpc.experiments.records import mpc_record, vector
-from drake_lmpc.experiments.robot import OnRobot, observer_for, station_realism
+from drake_lmpc.experiments.robot import OnRobot, observer_for, source, station_realism
 from drake_lmpc.scenarios.moving_target_figures import plot_fig_4_5
 from drake_lmpc.scenarios.moving_target_signals import BrickTrajectory, OperatorGrip, OperatorPush
 
@@ -374,20 +374,23 @@ def _outside_hold(log, hold_window) -> np.ndarray:
     return ~((log.t >= a) & (log.t <= b))
 
 
-def _config_dict(config) -> dict:
+def _config_dict(config, s: MovingTargetScenario) -> dict:
     c, g, vec = config.mpc, config.tsid.gains, vector
     return {
         "time_step_s": config.time_step,
         "mpc_period_s": config.mpc_period,
         "q0": vec(config.q0),
-        "mpc": {**mpc_record(c), "limits_source": "Table 4.2"},
+        "mpc": {
+            **mpc_record(c),
+            "limits_source": source("Table 4.2", s.mpc, "v_max", "a_max", "j_max"),
+        },
         "tsid": {
             "kp": vec(g.kp),
             "kd": vec(g.kd),
             "kq": vec(g.kq),
             "kqd": vec(g.kqd),
             "w_reg": g.w_reg,
-            "gains_source": "Table 4.1",
+            "gains_source": source("Table 4.1", s.tsid, "gains"),
             "q_reg": vec(config.tsid.q_reg),
             "posture_in_nullspace": config.tsid.posture_in_nullspace,
             "joint_lookahead_s": config.tsid.joint_lookahead,
@@ -440,6 +443,7 @@ def run_moving_target(
     scenario: MovingTargetScenario | None = None,
     meshcat=None,
     station=None,
+    figures: bool = True,
 ) -> dict:
     """Simulate the §4.4 experiment and write ``metrics.json``, ``fig_4_5.png`` and
     ``fig_4_5_static.png`` to ``out_dir``; return the metrics. ``station``: a
@@ -516,7 +520,7 @@ def run_moving_target(
         "station": {"kind": st.kind, "lcm_url": st.url if st.kind == "lcm" else None,
                     "driver_sim": st.driver_sim, "paced": st.paced,
                     "lcm": _lcm_record(st), "realism": realism_record(st.realism)},  # fmt: skip
-        "config": _config_dict(cfg),
+        "config": _config_dict(cfg, s),
         "scenario": asdict(s),
         "poses": {
             "home": X_home.tolist(),
@@ -525,9 +529,11 @@ def run_moving_target(
             "slow_end": brick.X_slow_end.tolist(),
         },
     }
-    plot_fig_4_5(out / "fig_4_5.png", log, phases, window, cfg.mpc, None, seed, THESIS_HARDWARE)
-    plot_fig_4_5(out / "fig_4_5_static.png", log, phases[:1], None, cfg.mpc, phases[0], seed,
-                 THESIS_HARDWARE)  # fmt: skip
+    if figures:
+        plot_fig_4_5(out / "fig_4_5.png", log, phases, window, cfg.mpc, None, seed,
+                     THESIS_HARDWARE)  # fmt: skip
+        plot_fig_4_5(out / "fig_4_5_static.png", log, phases[:1], None, cfg.mpc, phases[0],
+                     seed, THESIS_HARDWARE)  # fmt: skip
     if log.realtime is not None:
         metrics["realtime"] = log.realtime
     metrics["runtime_s"] = time.perf_counter() - started
@@ -581,6 +587,7 @@ def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> di
         scenario=s,
         meshcat=meshcat,
         station=station_options(options, s),
+        figures=options.get("figures", True),
     )
 
 

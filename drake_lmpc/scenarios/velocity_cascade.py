@@ -28,7 +28,7 @@ import numpy as np
 
 from drake_lmpc.config import require_positive
 from drake_lmpc.experiments.protocol import cascade_diagram, plain_run, span
-from drake_lmpc.experiments.robot import OnRobot, on_robot
+from drake_lmpc.experiments.robot import OnRobot, on_robot, source
 from drake_lmpc.runs import prepare_run
 from drake_lmpc.scenarios.target_sequence import Request, plot_requests, request_metrics, summary
 
@@ -52,6 +52,9 @@ class VelocityCascadeScenario(OnRobot):
 
     def __post_init__(self):
         require_positive(self, "hold_s", "reach_tol_m", "reach_tol_rad")
+        if self.tsid:
+            raise ValueError("tsid: the chapter-3 cascade has no TSID (its IK follows the "
+                             "velocity MPC); leave tsid out")  # fmt: skip
         if not (isinstance(self.mpc_period_s, (int, float)) and 1e-3 <= self.mpc_period_s <= 0.1):
             raise ValueError(
                 "mpc_period_s must be in [0.001, 0.1] s (1 kHz to 10 Hz), got "
@@ -115,6 +118,7 @@ def run_velocity_cascade(
     progress: Callable[[float], None] | None = None,
     scenario: VelocityCascadeScenario | None = None,
     meshcat=None,
+    figures: bool = True,
 ) -> dict:
     """Simulate the target sequence, write ``metrics.json`` and
     ``fig_3_velocity_cascade.png`` to ``out_dir``; return the metrics."""
@@ -160,7 +164,7 @@ def run_velocity_cascade(
                 "step_duration_s": c.step_duration,
                 "v_max": [float(v) for v in np.asarray(c.v_max)],
                 "a_max": [float(v) for v in np.asarray(c.a_max)],
-                "limits_source": "Table 4.2",
+                "limits_source": source("Table 4.2", s.mpc, "v_max", "a_max", "j_max"),
             },
             "joint_kp": cfg.joint_kp,
             "joint_kd": cfg.joint_kd,
@@ -168,14 +172,15 @@ def run_velocity_cascade(
         "scenario": asdict(s),
         "poses": [X.tolist() for X in target_poses(s)],
     }
-    plot_requests(
-        out / "fig_3_velocity_cascade.png",
-        log,
-        requests,
-        c.v_max,
-        f"Chapter-3 cascade (§3.4): velocity MPC at {1 / cfg.mpc_period:g} Hz + IK at "
-        f"{1 / cfg.ik.control_period:g} Hz, a target every {s.hold_s:g} s",
-    )
+    if figures:
+        plot_requests(
+            out / "fig_3_velocity_cascade.png",
+            log,
+            requests,
+            c.v_max,
+            f"Chapter-3 cascade (§3.4): velocity MPC at {1 / cfg.mpc_period:g} Hz + IK at "
+            f"{1 / cfg.ik.control_period:g} Hz, a target every {s.hold_s:g} s",
+        )
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

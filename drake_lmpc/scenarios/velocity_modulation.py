@@ -414,6 +414,7 @@ def run_velocity_modulation(
     progress: Callable[[float], None] | None = None,
     scenario: VelocityModulationScenario | None = None,
     meshcat=None,
+    figures: bool = True,
 ) -> dict:
     """Simulate the §3.4 experiment and write ``metrics.json`` and ``fig_3_9.png`` to
     ``out_dir``; return the metrics.
@@ -495,7 +496,8 @@ def run_velocity_modulation(
         },
         "scenario": asdict(s),
     }
-    plot_fig_3_9(out / "fig_3_9.png", log, arrays, s, cascade)
+    if figures:
+        plot_fig_3_9(out / "fig_3_9.png", log, arrays, s, cascade)
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
@@ -513,6 +515,7 @@ def run_experiment(out, s, duration, progress, meshcat, realtime, options) -> di
         progress=progress,
         scenario=s,
         meshcat=meshcat,
+        figures=options.get("figures", True),
     )
 
 
