@@ -20,6 +20,12 @@ Commands:
   scenario's controller on the LCM station, against a Panda driver (the real one, or the
   simulated one in-process with ``--driver-sim``), paced by the wall clock;
   ``metrics.json`` gains the loop's ``"realtime"`` figures.
+- ``sweep SCENARIO [--config BASE] --grid KEY=V1,V2,... [--grid ...] [--seeds N]
+  [--workers K] [--ray [ADDRESS]] [--duration S] [--timeout S] [--artefacts] [--out DIR]``:
+  many runs of a scenario, the product of the grids times the seeds
+  (:mod:`drake_lmpc.sweep`), on local worker processes or Ray; ``runs.csv``,
+  ``summary.md`` and a figure per axis into ``DIR`` (default ``results/sweep/SCENARIO``);
+  the same command again resumes.
 - ``driver-sim [--lcm-url URL] [--duration S] [--expire-sec S] [--low-pass-hz HZ]
   [--delay-ms MS] [--drop-rate P] [--seed N] [--no-limit-rate] [--json FILE]``: the
   simulated Panda driver as a program.
@@ -42,8 +48,9 @@ receives the run's files only when the run is complete (:mod:`drake_lmpc.results
 holds either the previous complete run or the new one.
 
 Exit status (:data:`EXIT_CODES`): 0 the run is complete and met its aims (or has none, or
-``--duration`` cut it short, when they are not judged), 1 it is complete and missed an
-aim, 2 a usage, configuration or ``--out`` error (nothing ran), 130 interrupted (Ctrl-C;
+``--duration`` cut it short, when they are not judged; a sweep: every run finished), 1 it
+is complete and missed an aim (a sweep: a run failed), 2 a usage, configuration or
+``--out`` error (nothing ran), 130 interrupted (Ctrl-C;
 ``--out`` keeps what it had).
 """
 
@@ -200,22 +207,30 @@ def _run_study_robustness(args: argparse.Namespace, parser: argparse.ArgumentPar
     out = _output_dir(args, parser)
     jobs = args.jobs if args.jobs is not None else default_jobs()
 
-    def progress(done, total):
-        print(f"  {done}/{total} runs done", file=sys.stderr, flush=True)
+    def progress(done, failed, remaining, eta):
+        print(f"  {done}/{done + remaining} runs done ({failed} failed), ETA {eta:.0f} s",
+              file=sys.stderr, flush=True)  # fmt: skip
 
     with _study_output(out, "robustness") as tmp:
         m = run_robustness(tmp, runs=args.runs, seed=args.seed, duration=args.duration,
                            jobs=jobs, progress=progress)  # fmt: skip
     print(f"robustness study ({args.runs} runs, {jobs} at a time) written to {out}:")
-    for name in ("runs.csv", "metrics.json", "robustness.png"):
+    for name in ("runs.csv", "summary.md", "metrics.json", "robustness.png"):
         print(f"  {out / name}")
     s = m["summary"]
     light = s["payload_at_most_1kg"]
-    print(f"  aims met in {s['aims_met']}/{args.runs} runs; with payload <= "
-          f"{PAYLOAD_AIM_KG:g} kg: {light['aims_met']}/{light['runs']}")  # fmt: skip
-    print(f"  worst: tracking {s['tracking_max_mm']:.3g} mm, static final "
-          f"{s['static_final_mm']:.3g} mm / {s['static_final_rad']:.3g} rad, q_dot ratio "
-          f"{s['max_qd_ratio_unpushed']:.3f}, torque ratio {s['max_tau_ratio']:.3f}")  # fmt: skip
+
+    def g(v, spec=".3g"):
+        return "-" if v is None else format(v, spec)
+
+    print(f"  aims met in {s['aims_met']}/{args.runs} runs ({s['failed']} failed); with "
+          f"payload <= {PAYLOAD_AIM_KG:g} kg: {light['aims_met']}/{light['runs']}")  # fmt: skip
+    print(f"  worst: tracking {g(s['tracking_max_mm'])} mm, static final "
+          f"{g(s['static_final_mm'])} mm / {g(s['static_final_rad'])} rad, q_dot ratio "
+          f"{g(s['max_qd_ratio_unpushed'], '.3f')}, torque ratio "
+          f"{g(s['max_tau_ratio'], '.3f')}")  # fmt: skip
+    if s["failed"]:
+        return EXIT_CODES["aims_missed"]
     if args.duration is not None:
         return 0  # shortened runs: aims not judged
     return 0 if light["aims_met"] == light["runs"] else EXIT_CODES["aims_missed"]
@@ -316,8 +331,9 @@ def _add_study(commands) -> None:
         description=(
             "Run the moving-target experiment once per seeded draw of the simulated lab "
             "robot (payload 0-1.5 kg, friction x0.7-1.3, delay 0-2 ms, noise on/off), the "
-            "runs side by side on this machine's cores; write runs.csv (a row a run), "
-            "metrics.json, robustness.png and each run's own folder under runs/."
+            "runs side by side on this machine's cores (a sweep); write runs.csv (a row a "
+            "run), summary.md, metrics.json, robustness.png and each run's own folder under "
+            "runs/."
         ),
     )
     _out_option(rob, "robustness")
@@ -683,6 +699,7 @@ BENCHMARKS = {
     "polytopes": ["--calls", "300"],
     "soak": ["--minutes", "0.5"],
     "realtime": ["--duration", "5", "--only-default"],
+    "sweep": ["--repeats", "1", "--runs-seconds", "0.5"],
 }
 
 
@@ -743,6 +760,104 @@ def _add_bench(commands) -> None:
     p.add_argument("--full", action="store_true", help="the benchmark's full default run")
     p.add_argument("extra", nargs=argparse.REMAINDER, help="arguments for the benchmark")
     p.set_defaults(handler=_bench)
+
+
+# --------------------------------------------------------------------------- sweep
+
+
+def _sweep(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.config import ConfigError, load_mapping
+    from drake_lmpc.sweep import LocalEngine, RayEngine, SweepError, SweepPlan, parse_axis, sweep
+
+    name = args.scenario
+    out = Path(args.out if args.out is not None else Path("results/sweep") / name).resolve()
+    try:
+        axes = tuple(parse_axis(g) for g in args.grid)
+        base = load_mapping(args.config) if args.config is not None else {}
+        plan = SweepPlan(name, axes, seeds=args.seeds, base=base,
+                         config_file=None if args.config is None else str(args.config),
+                         duration=args.duration, artefacts=args.artefacts,
+                         timeout=args.timeout)  # fmt: skip
+        points = plan.validate()
+    except ConfigError as e:
+        print(f"drake-lmpc sweep {name}: {e}", file=sys.stderr)
+        return EXIT_CODES["usage"]
+    except ValueError as e:
+        parser.error(str(e))
+    if args.ray is not None:
+        engine = RayEngine(address=args.ray or None, workers=args.workers)
+        where = f"Ray ({args.ray or 'a local instance'})"
+    else:
+        engine = LocalEngine(args.workers)
+        where = f"{engine.workers} local worker(s)"
+    shape = " x ".join(str(len(a.values)) for a in axes) or "1"
+    print(f"sweep {name}: {len(points)} runs ({shape} x {args.seeds} seed(s)) on {where} "
+          f"into {out}", file=sys.stderr, flush=True)  # fmt: skip
+    tty = sys.stderr.isatty()
+
+    def progress(done, failed, remaining, eta):
+        m, s = divmod(round(eta), 60)
+        line = (f"  {done} done, {failed} failed, {remaining} remaining, ETA "
+                f"{m:d}:{s:02d}")  # fmt: skip
+        print(("\r" + line) if tty else line, end="" if tty and remaining else "\n",
+              file=sys.stderr, flush=True)  # fmt: skip
+
+    try:
+        r = sweep(plan, out, engine, progress)
+    except SweepError as e:
+        print(f"drake-lmpc sweep: {e}", file=sys.stderr)
+        return EXIT_CODES["usage"]
+    failed = [x for x in r["records"] if x["status"] != "ok"]
+    print(f"sweep {name}: {r['points']} runs, {r['points'] - len(failed)} ok ({r['ran']} run "
+          f"now, {r['kept']} kept from before), {len(failed)} failed; written to "
+          f"{out}:")  # fmt: skip
+    for f in ("runs.csv", "summary.md", *sorted(p.name for p in out.glob("sweep_*.png"))):
+        print(f"  {out / f}")
+    for x in failed[:5]:
+        print(f"  failed: {x['id']} {x['values']} seed {x['seed']}: {x['error']}")
+    return EXIT_CODES["aims_missed"] if failed else EXIT_CODES["ok"]
+
+
+def _add_sweep(commands) -> None:
+    from drake_lmpc.runner import SCENARIOS
+    from drake_lmpc.sweep import NOT_SWEPT
+
+    p = commands.add_parser(
+        "sweep",
+        help="many runs of a scenario over a grid of configuration values and seeds",
+        description="Run a scenario at every point of the product of the --grid axes times "
+        "the seeds, each an ordinary run of its own configuration, on local worker processes "
+        "(one a core) or Ray; write runs.csv (a row a run), summary.md, a figure per axis "
+        "and each run's metrics.json under runs/. Running the same command again on the "
+        "same --out keeps the finished runs and runs the missing or failed ones.",
+    )
+    p.add_argument("scenario", choices=[n for n in SCENARIOS if n not in NOT_SWEPT],
+                   metavar="SCENARIO")  # fmt: skip
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="the base configuration (YAML, as for run --config)")  # fmt: skip
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="an axis: a dotted key of the configuration and its values, read as "
+                   "YAML (e.g. mpc.horizon_steps=5,10 realism.payload_kg=0,0.5 "
+                   "tsid.gains.kp=100,150); repeat for more axes")  # fmt: skip
+    p.add_argument("--seeds", type=_positive_int, default=1, metavar="N",
+                   help="seeds 0..N-1 per grid point: the run's --seed where the scenario has "
+                   "one, and realism.seed (default: 1)")  # fmt: skip
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="K",
+                   help="runs at a time (default: one a core; with --ray: the local "
+                   "instance's CPUs)")  # fmt: skip
+    p.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+                   help="run as Ray tasks: alone, on a local Ray instance (this machine's "
+                   "loopback only); with ADDRESS (HOST:PORT or auto), on that cluster. Needs "
+                   'pip install "drake-lmpc[ray]"')  # fmt: skip
+    p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
+                   help="simulate only the first S seconds of each run")  # fmt: skip
+    p.add_argument("--timeout", type=_positive_float, default=None, metavar="S",
+                   help="a run that takes longer than S wall seconds is recorded as failed")
+    p.add_argument("--artefacts", action="store_true",
+                   help="each run also writes its replay.html, diagram and figures (large)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default: results/sweep/SCENARIO)")  # fmt: skip
+    p.set_defaults(handler=_sweep)
 
 
 # --------------------------------------------------------------------------- driver-sim
@@ -878,6 +993,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_graph(commands)
     _add_bench(commands)
     _add_study(commands)
+    _add_sweep(commands)
     _add_driver_sim(commands)
     _add_lcm_hub(commands)
     return parser

@@ -117,3 +117,17 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
     assert r["cycles"] > 100 and r["driver_session_cycles"] > 100
     assert 0 < r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     assert r["busy_ms"]["median"] > 0
+
+
+def test_sweep_benchmark_times_one_and_two_workers_and_ray(tmp_path):
+    out = tmp_path / "sweep.json"
+    proc = run_benchmark("sweep", "--repeats", "1", "--runs-seconds", "0.1", "--workers", "2",
+                         "--json", str(out))  # fmt: skip
+    for line in ("local x1", "local x2", "ray x2", "local x2 / local x1:",
+                 "ray x2 - local x2:", "runs per core-hour"):  # fmt: skip
+        assert line in proc.stdout, proc.stdout
+    results = json.loads(out.read_text())["results"]
+    assert set(results) == {"local x1", "local x2", "ray x2"}
+    for runs in results.values():
+        assert runs[0]["failed"] == 0 and runs[0]["wall_s"] > 0
+    assert results["ray x2"][0]["startup_s"] > 0

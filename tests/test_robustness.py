@@ -1,38 +1,11 @@
-"""The sweep runner (drake_lmpc.sweep) and the robustness study on it: seeded draws, one
-folder and one row a run, the same rows whichever number of workers ran them."""
+"""The robustness study, a sweep whose cases are seeded draws of the lab robot: one folder
+and one row a run, the same rows whichever number of workers ran them."""
 
 import csv
 import json
 
-import pytest
-
-from drake_lmpc.studies.robustness import COLUMNS, draws, realism_for, run_robustness
-from drake_lmpc.sweep import SweepError, run_dir, run_sweep
-
-
-def _square(out, x):
-    out.mkdir(parents=True)
-    (out / "x").write_text(str(x))
-    return x * x
-
-
-def _fails_on_two(out, x):
-    if x == 2:
-        raise ValueError("two")
-    return x
-
-
-def test_a_sweep_returns_the_items_order_and_gives_each_run_its_folder(tmp_path):
-    items = [3, 1, 4, 1, 5]
-    for jobs in (1, 2):
-        out = tmp_path / f"jobs{jobs}"
-        assert run_sweep(_square, items, out, jobs=jobs) == [x * x for x in items]
-        for i, x in enumerate(items):
-            assert (run_dir(out, i) / "x").read_text() == str(x)
-    with pytest.raises(SweepError, match=r"run 2 \(2\) failed: ValueError: two"):
-        run_sweep(_fails_on_two, [0, 1, 2, 3], tmp_path / "fails", jobs=2)
-    with pytest.raises(ValueError, match="jobs must be >= 1"):
-        run_sweep(_square, items, tmp_path, jobs=0)
+from drake_lmpc.studies.robustness import case_for, draws, realism_for, run_robustness
+from drake_lmpc.sweep import run_dir
 
 
 def test_draws_are_seeded_within_their_ranges_and_extend_a_shorter_list():
@@ -53,11 +26,24 @@ def test_the_study_writes_a_row_a_run_the_same_with_two_workers(tmp_path):
         m = run_robustness(out, runs=2, seed=1, duration=0.2, jobs=jobs)
         with open(out / "runs.csv") as f:
             table = list(csv.DictReader(f))
-        assert list(table[0]) == list(COLUMNS) and len(table) == 2
+        assert len(table) == 2 and [r["status"] for r in table] == ["ok", "ok"]
         assert (out / "robustness.png").stat().st_size > 0
-        for i, d in enumerate(draws(2, 1)):
-            run = json.loads((run_dir(out, i) / "metrics.json").read_text())
+        assert "2 ok, 0 failed" in (out / "summary.md").read_text()
+        for d, row, table_row in zip(draws(2, 1), m["rows"], table, strict=True):
+            run = json.loads((run_dir(out, table_row["point"]) / "metrics.json").read_text())
             assert run["station"]["realism"]["payload_kg"] == d["payload_kg"]
-            assert float(table[i]["payload_kg"]) == d["payload_kg"]
+            assert run["station"]["realism"]["seed"] == d["realism_seed"]
+            assert float(table_row["realism.payload_kg"]) == d["payload_kg"]
+            assert row["payload_kg"] == d["payload_kg"] and row["status"] == "ok"
+            assert row["tracking_max_mm"] == float(table_row["tracking_error_mm_outside_hold.max"])
+            assert row["max_tau_ratio"] == float(table_row["limits.max_tau_ratio"])
         rows[jobs] = m["rows"]
     assert rows[1] == rows[2]  # the same runs, whichever process ran them
+
+
+def test_a_draw_is_the_case_the_run_reads():
+    d = {**draws(1, 3)[0], "noise": False}
+    assert case_for(d)["realism"] == "lab" and case_for(d)["realism.q_noise_std"] == 0.0
+    r = realism_for(d)
+    assert (r.payload_kg, r.friction_scale, r.delay_periods, r.seed) == (
+        d["payload_kg"], d["friction_scale"], d["delay_periods"], d["realism_seed"])

@@ -11,34 +11,28 @@ run from one seed:
 
 The controller is the default chapter-4 cascade with the TSID's disturbance observer, as
 ``drake-lmpc run moving-target --realism lab`` runs it; the operator's path is the same
-in every run (seed 0), so the runs differ by the robot only. Runs go through
-:func:`drake_lmpc.sweep.run_sweep` (``jobs`` at a time on this machine), each into
-``runs/NNN/``; ``runs.csv`` has one row a run, ``metrics.json`` the rows and the summary
-(how many runs with payload ≤ 1 kg meet the experiment's aims), ``robustness.png``
-tracking and final errors against each factor.
+in every run (seed 0), so the runs differ by the robot only. The study is a sweep
+(:mod:`drake_lmpc.sweep`) whose cases are the draws (:func:`case_for`), ``jobs`` runs at a
+time on this machine, each into ``runs/<id>/``: ``runs.csv`` has a row a run (the draw's
+keys and every metric), ``metrics.json`` the study's rows and summary (how many runs
+with payload ≤ 1 kg meet the experiment's aims), ``robustness.png`` tracking and final
+errors against each factor.
 """
 
 from __future__ import annotations
 
-import csv
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FACTORS", "draws", "run_one", "run_robustness"]
+__all__ = ["FACTORS", "case_for", "draws", "realism_for", "row_of", "run_robustness"]
 
 PAYLOAD_KG = (0.0, 1.5)
 FRICTION_SCALE = (0.7, 1.3)
 DELAY_PERIODS = (0, 1, 2)
 PAYLOAD_AIM_KG = 1.0  # every run with at most this payload is to meet the aims
 FACTORS = ("payload_kg", "friction_scale", "delay_periods", "noise")
-COLUMNS = FACTORS + (
-    "run", "realism_seed", "tracking_max_mm", "tracking_mean_mm", "static_final_mm",
-    "static_final_rad", "mpc_failures_outside_hold", "max_qd_ratio_unpushed",
-    "max_tau_ratio", "aims_met",
-)  # fmt: skip
 
 
 def draws(count: int, seed: int) -> list[dict]:
@@ -57,55 +51,65 @@ def draws(count: int, seed: int) -> list[dict]:
     return out
 
 
+def case_for(draw: dict) -> dict:
+    """The sweep case of ``draw``: the ``lab`` robot with its factors and its own seed for
+    masses and noise, as configuration keys."""
+    case = {"realism": "lab", "realism.payload_kg": draw["payload_kg"],
+            "realism.friction_scale": draw["friction_scale"],
+            "realism.delay_periods": draw["delay_periods"],
+            "realism.seed": draw["realism_seed"]}  # fmt: skip
+    if not draw["noise"]:
+        case.update({"realism.q_noise_std": 0.0, "realism.v_noise_std": 0.0,
+                     "realism.q_quantum": 0.0})  # fmt: skip
+    return case
+
+
 def realism_for(draw: dict):
-    """The ``lab`` robot with the factors of ``draw`` (its own seed for masses and noise)."""
-    from drake_lmpc.station.realism import realism_preset
+    """The simulated robot of ``draw`` (:func:`case_for` as the run reads it)."""
+    from drake_lmpc.config import scenario_from_mapping
+    from drake_lmpc.scenarios.moving_target import MovingTargetScenario
 
-    lab = realism_preset("lab")
-    quiet = {} if draw["noise"] else {"q_noise_std": 0.0, "v_noise_std": 0.0, "q_quantum": 0.0}
-    return replace(lab, payload_kg=draw["payload_kg"], friction_scale=draw["friction_scale"],
-                   delay_periods=draw["delay_periods"], seed=draw["realism_seed"],
-                   **quiet)  # fmt: skip
+    return scenario_from_mapping(MovingTargetScenario, case_for(draw)).realism
 
 
-def run_one(out: Path, job: tuple) -> dict:
-    """One run of the study (a sweep's ``fn``): ``job = (index, draw, duration)``; its row."""
-    from drake_lmpc.scenarios.moving_target import MovingTargetScenario, run_moving_target
-
-    index, draw, duration = job
-    s = replace(MovingTargetScenario(), realism=realism_for(draw))
-    m = run_moving_target(out, duration=duration, seed=0, scenario=s)
-    aims = m["aims"]
-    static = m["phases"][0]
+def row_of(index: int, draw: dict, record: dict) -> dict:
+    """The study's row of run ``index`` from its sweep record (None where a failed run has
+    no value)."""
+    m = record["metrics"]
     return {
         **{k: draw[k] for k in FACTORS},
         "run": index,
         "realism_seed": draw["realism_seed"],
-        "tracking_max_mm": m["tracking_error_mm_outside_hold"]["max"],
-        "tracking_mean_mm": m["tracking_error_mm_outside_hold"]["mean"],
-        "static_final_mm": static["final_target_error_mm"],
-        "static_final_rad": static["final_target_error_rad"],
-        "mpc_failures_outside_hold": aims["mpc_failures_outside_hold"]["value"],
-        "max_qd_ratio_unpushed": m["limits"]["max_qd_ratio_unpushed"],
-        "max_tau_ratio": m["limits"]["max_tau_ratio"],
-        "aims_met": bool(aims["all_met"]),
+        "tracking_max_mm": m.get("tracking_error_mm_outside_hold.max"),
+        "tracking_mean_mm": m.get("tracking_error_mm_outside_hold.mean"),
+        "static_final_mm": m.get("phases.static.final_target_error_mm"),
+        "static_final_rad": m.get("phases.static.final_target_error_rad"),
+        "mpc_failures_outside_hold": m.get("aims.mpc_failures_outside_hold.value"),
+        "max_qd_ratio_unpushed": m.get("limits.max_qd_ratio_unpushed"),
+        "max_tau_ratio": m.get("limits.max_tau_ratio"),
+        "aims_met": m.get("aims.all_met") is True,
+        "status": record["status"],
+        "error": record["error"],
     }
+
+
+def _worst(rows: list, key: str):
+    values = [r[key] for r in rows if r[key] is not None]
+    return max(values) if values else None
 
 
 def run_robustness(out, runs: int = 16, seed: int = 0, duration: float | None = None,
                    jobs: int = 1, progress=None) -> dict:  # fmt: skip
     """The study into ``out`` (``runs`` draws from ``seed``; ``duration`` shortens each run,
-    whose aims are then not judged); returns its metrics."""
-    from drake_lmpc.sweep import run_sweep
+    whose aims are then not judged; ``progress(done, failed, remaining, eta_s)`` as runs
+    finish); returns its metrics."""
+    from drake_lmpc.sweep import LocalEngine, SweepPlan, sweep
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    jobs_list = [(i, d, duration) for i, d in enumerate(draws(runs, seed))]
-    rows = run_sweep(run_one, jobs_list, out, jobs=jobs, progress=progress)
-    with open(out / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS)
-        w.writeheader()
-        w.writerows(rows)
+    ds = draws(runs, seed)
+    plan = SweepPlan("moving-target", cases=tuple(case_for(d) for d in ds), duration=duration)
+    records = sweep(plan, out, LocalEngine(jobs), progress=progress)["records"]
+    rows = [row_of(i, d, r) for i, (d, r) in enumerate(zip(ds, records, strict=True))]
     light = [r for r in rows if r["payload_kg"] <= PAYLOAD_AIM_KG]
     metrics = {
         "study": "robustness",
@@ -118,16 +122,15 @@ def run_robustness(out, runs: int = 16, seed: int = 0, duration: float | None = 
         "rows": rows,
         "summary": {
             "aims_met": sum(r["aims_met"] for r in rows),
+            "failed": sum(r["status"] != "ok" for r in rows),
             "payload_at_most_1kg": {"runs": len(light),
                                     "aims_met": sum(r["aims_met"] for r in light)},  # fmt: skip
-            "tracking_max_mm": max(r["tracking_max_mm"] for r in rows),
-            "static_final_mm": max(r["static_final_mm"] for r in rows),
-            "static_final_rad": max(r["static_final_rad"] for r in rows),
-            "max_qd_ratio_unpushed": max(r["max_qd_ratio_unpushed"] for r in rows),
-            "max_tau_ratio": max(r["max_tau_ratio"] for r in rows),
+            **{k: _worst(rows, k) for k in ("tracking_max_mm", "static_final_mm",
+                                            "static_final_rad", "max_qd_ratio_unpushed",
+                                            "max_tau_ratio")},  # fmt: skip
         },
     }
-    plot_robustness(out / "robustness.png", rows)
+    plot_robustness(out / "robustness.png", [r for r in rows if r["status"] == "ok"])
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
 
