@@ -39,8 +39,16 @@ Commands:
   chapter-2 ME2 propagation study (Table 2.1, Figs 2.10–2.11).
 - ``study time-optimality --out DIR [--distance M] [--duration-factor F] [--targets N]``:
   the re-planning MPCs against ruckig, 1-DoF (Fig 3.7) and 6-DoF pose targets.
+- ``study velocity-bound-step --out DIR``: successive horizons of the ch. 4 MPC while its
+  linear twist bound steps down and back up mid-motion (Fig 4.3).
 - ``study position-mpc-polytopes --out DIR [--seed N]``: one position-MPC horizon under
   zonotope and polyhedral constraints (Figs 5.5–5.7).
+- ``study geodesic --out DIR``: the geodesic and a straight line in log(X) seen through
+  the ch. 3 and ch. 4 lifts (Fig 3.3).
+- ``study capacity-polytopes --out DIR``: the twist capacity and the reachable set at two
+  configurations, drawn in 3-D (Figs 5.3–5.4).
+- ``study smooth-stopping --out DIR``: jerk-bounded stops from the thesis's initial
+  states against ruckig's, and Table 5.6 (§5.5, App. E, Figs 5.17–5.21).
 
 ``--out DIR`` of ``run`` and ``study`` is checked before anything runs (a directory that
 can be written, empty, new, or holding an earlier run of the same scenario or study) and
@@ -126,7 +134,8 @@ def _run_study_me2(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
             limits=LIMIT_PRESETS[args.limits],
         )
     print(f"ME2 study ({metrics['horizon_ms']:g} ms horizon) written to {out}:")
-    for name in ("metrics.json", "table.md", "errors.png", "horizon_sweep.png"):
+    for name in ("metrics.json", "table.md", "time_scaling.png", "errors.png",
+                 "horizon_sweep.png"):  # fmt: skip
         print(f"  {out / name}")
     for e in metrics["trajectories"]:
         lin, ang = e["linear_error_mm"], e["angular_error_deg"]
@@ -236,6 +245,108 @@ def _run_study_robustness(args: argparse.Namespace, parser: argparse.ArgumentPar
     return 0 if light["aims_met"] == light["runs"] else EXIT_CODES["aims_missed"]
 
 
+def _run_study_geodesic(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.studies.geodesic_paths import run_geodesic_study
+
+    out = _output_dir(args, parser)
+    with _study_output(out, "geodesic") as tmp:
+        metrics = run_geodesic_study(tmp)
+    print(f"geodesic study written to {out}:")
+    for name in ("metrics.json", "fig_3_3.png"):
+        print(f"  {out / name}")
+    for name, p in metrics["paths"].items():
+        bends = ", ".join(f"{v:.2g} lifted at the {k.split('lift at the ')[1]}"
+                          for k, v in p.items() if k.startswith("max_chord"))  # fmt: skip
+        print(f"  {name}: {p['translation_m']:.3f} m, {p['rotation_rad']:.3f} rad travelled; "
+              f"largest distance from a straight line: {bends}")  # fmt: skip
+    return 0 if all(metrics["checks"].values()) else 1
+
+
+def _run_study_smooth_stopping(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.studies.smooth_stopping import run_smooth_stopping_study
+
+    out = _output_dir(args, parser)
+    with _study_output(out, "smooth-stopping") as tmp:
+        metrics = run_smooth_stopping_study(tmp)
+    print(f"smooth-stopping study written to {out}:")
+    for name in ("metrics.json", "table.md", "stopping.png"):
+        print(f"  {out / name}")
+    for name, c in metrics["cases"].items():
+        print(f"  {c['figure']} ({name}): v0 {c['qd0']:g}, a0 {c['qdd0']:g}: stages "
+              f"{c['stages']}, {c['duration']:.3f} (ruckig {c['ruckig']['duration']:.3f}), "
+              f"displacement {c['displacement']:.3f}, peak speed "
+              f"{c['peak_speed']:.2f} v_M")  # fmt: skip
+    failed = [k for k, ok in metrics["checks"].items() if not ok]
+    for k in failed:
+        print(f"  check failed: {k}")
+    return 1 if failed else 0
+
+
+def _run_study_bound_step(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from drake_lmpc.studies.bound_step import run_bound_step_study
+
+    out = _output_dir(args, parser)
+    with _study_output(out, "velocity-bound-step") as tmp:
+        m = run_bound_step_study(tmp)
+    print(f"velocity-bound-step study written to {out}:")
+    for name in ("metrics.json", "fig_4_3.png"):
+        print(f"  {out / name}")
+    b, c = m["bound"], m["covered_per_horizon_m"]
+    print(f"  bound {b['v_max_m_s']:g} -> {b['v_low_m_s']:g} m/s at {b['t_down_s']:g} s: "
+          f"within 5 % of it after {m['time_to_within_5_percent_of_the_new_bound_s']:.3f} s (model "
+          f"{m['model_time_s']:.3f} s); a horizon covers {c['before']:.3f} m before, "
+          f"{c['low_bound']:.4f} m under it; {m['failures']} failed solves")  # fmt: skip
+    failed = [k for k, ok in m["checks"].items() if not ok]
+    for k in failed:
+        print(f"  check failed: {k}")
+    return 1 if failed else 0
+
+
+def _run_study_capacity_polytopes(args: argparse.Namespace, parser) -> int:
+    from drake_lmpc.studies.capacity_polytopes import run_capacity_polytopes_study
+
+    out = _output_dir(args, parser)
+    with _study_output(out, "capacity-polytopes") as tmp:
+        m = run_capacity_polytopes_study(tmp)
+    print(f"capacity-polytopes study written to {out}:")
+    for name in ("metrics.json", "fig_5_3.png", "fig_5_4.png"):
+        print(f"  {out / name}")
+    for name, c in m["configurations"].items():
+        tw, r = c["twist_translation"], c["reachable_translation"]
+        print(f"  {name}: twist x 0.15 s {tw['volume']:.3g} m³ ({tw['facets']} facets), "
+              f"reachable {r['volume']:.3g} m³, nearest facet "
+              f"{r['nearest_facet']:.3g} m")  # fmt: skip
+    failed = [k for k, ok in m["checks"].items() if not ok]
+    for k in failed:
+        print(f"  check failed: {k}")
+    return 1 if failed else 0
+
+
+# name: (what it shows, the thesis's reference), for the parsers' help and `list`
+STUDIES = {
+    "me2": ("ME2 linear pose propagation in a horizon", "§2.5, Table 2.1, Figs 2.9-2.11"),
+    "time-optimality": ("re-planning MPCs against ruckig's time-optimal trajectories",
+                        "Fig 3.7, 6-DoF targets"),  # fmt: skip
+    "geodesic": ("the geodesic and a straight line in log(X), through both lifts",
+                 "§3.3, Fig 3.3"),  # fmt: skip
+    "velocity-bound-step": ("successive horizons while the twist bound steps down and up",
+                            "§4.4, Fig 4.3 (a, b)"),  # fmt: skip
+    "position-mpc-polytopes": ("position MPC under zonotope and polyhedral constraints",
+                               "§5.3.5, Figs 5.5-5.7"),  # fmt: skip
+    "capacity-polytopes": ("the twist capacity and the reachable set at two configurations, "
+                           "in 3-D", "§5.2, Figs 5.3-5.4"),  # fmt: skip
+    "smooth-stopping": ("jerk-bounded stops of a joint against ruckig's; the stages by sign",
+                        "§5.5, App. E, Figs 5.17-5.21, Table 5.6"),  # fmt: skip
+    "robustness": ("moving-target over seeded draws of the lab robot (payload, friction, "
+                   "delay, noise)", "§4.4, Fig 4.5 aims"),
+}
+
+
+def _study_help(name: str) -> str:
+    summary, reference = STUDIES[name]
+    return f"{summary} ({reference})"
+
+
 def _add_study(commands) -> None:
     study = commands.add_parser(
         "study",
@@ -245,7 +356,7 @@ def _add_study(commands) -> None:
     studies = study.add_subparsers(dest="study", metavar="STUDY", required=True)
     me2 = studies.add_parser(
         "me2",
-        help="ME2 linear pose propagation in a horizon (Table 2.1, Figs 2.10-2.11)",
+        help=_study_help("me2"),
         description=(
             "Propagate two Panda end effector motions over receding horizons with the ME2 "
             "approximation (2.81), the closed-form dlog and the exact product of "
@@ -272,7 +383,7 @@ def _add_study(commands) -> None:
 
     topt = studies.add_parser(
         "time-optimality",
-        help="re-planning MPCs against ruckig's time-optimal trajectories (Fig 3.7, 6-DoF)",
+        help=_study_help("time-optimality"),
         description=(
             "Re-plan a 1-DoF motion along x with the velocity and acceleration MPCs (Fig "
             "3.7) and 6-DoF pose targets with the acceleration MPC (default and thesis "
@@ -304,9 +415,60 @@ def _add_study(commands) -> None:
     )
     topt.set_defaults(handler=_run_study_time_optimality)
 
+    geo = studies.add_parser(
+        "geodesic",
+        help=_study_help("geodesic"),
+        description=(
+            "Two paths from the Panda's home TCP pose to the ME2 study's traj-1 end pose: the "
+            "geodesic and the straight line in the identity's tangent space, mapped through "
+            "the lift at the target (ch. 3) and at the current pose (ch. 4); write "
+            "metrics.json and fig_3_3.png."
+        ),
+    )
+    _out_option(geo, "geodesic")
+    geo.set_defaults(handler=_run_study_geodesic)
+
+    step = studies.add_parser(
+        "velocity-bound-step",
+        help=_study_help("velocity-bound-step"),
+        description=(
+            "A free-floating end effector sent 0.46 m and 0.4 rad away by the default "
+            "acceleration MPC, re-planned every 10 ms, while its linear twist bound steps from "
+            "0.2 to 0.05 m/s at 0.8 s and back at 1.8 s; write metrics.json and fig_4_3.png."
+        ),
+    )
+    _out_option(step, "velocity-bound-step")
+    step.set_defaults(handler=_run_study_bound_step)
+
+    cap = studies.add_parser(
+        "capacity-polytopes",
+        help=_study_help("capacity-polytopes"),
+        description=(
+            "The translational and rotational parts of the twist capacity (5.8) x 0.15 s and "
+            "of the linearised reachable set (5.21), J x 0.15, at the home configuration, an "
+            "arbitrary one and one near the joint limits; write metrics.json, fig_5_3.png "
+            "and fig_5_4.png."
+        ),
+    )
+    _out_option(cap, "capacity-polytopes")
+    cap.set_defaults(handler=_run_study_capacity_polytopes)
+
+    stop = studies.add_parser(
+        "smooth-stopping",
+        help=_study_help("smooth-stopping"),
+        description=(
+            "The time-optimal jerk-bounded stop of one joint (App. E) from the initial states "
+            "of Figs 5.17-5.21, in units of its limits, against ruckig's and a fixed-step "
+            "integration; the stages by the signs of v0 and a0 (Table 5.6); the Panda's "
+            "contraction (5.95); write metrics.json, table.md and stopping.png."
+        ),
+    )
+    _out_option(stop, "smooth-stopping")
+    stop.set_defaults(handler=_run_study_smooth_stopping)
+
     poly = studies.add_parser(
         "position-mpc-polytopes",
-        help="position MPC under zonotope and polyhedral constraints (Figs 5.5-5.7)",
+        help=_study_help("position-mpc-polytopes"),
         description=(
             "Solve one 4 s position-MPC horizon (h = 100, T = 40 ms) towards a target "
             "outside the position box in three scenarios: zonotope constraints from rest, "
@@ -326,8 +488,7 @@ def _add_study(commands) -> None:
 
     rob = studies.add_parser(
         "robustness",
-        help="moving-target over seeded draws of the lab robot (payload, friction, delay, "
-        "noise)",
+        help=_study_help("robustness"),
         description=(
             "Run the moving-target experiment once per seeded draw of the simulated lab "
             "robot (payload 0-1.5 kg, friction x0.7-1.3, delay 0-2 ms, noise on/off), the "
@@ -627,17 +788,20 @@ def _add_run(commands) -> None:
 def _list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from drake_lmpc.runner import SCENARIOS
 
-    width = max(len(n) for n in SCENARIOS)
+    width = max(len(n) for n in (*SCENARIOS, *(f"study {s}" for s in STUDIES)))
     for name, spec in SCENARIOS.items():
         print(f"{name:<{width}}  {spec.summary} [{spec.figure}]")
+    for name, (summary, reference) in STUDIES.items():
+        print(f"{'study ' + name:<{width}}  {summary} [{reference}]")
     return 0
 
 
 def _add_list(commands) -> None:
     p = commands.add_parser(
         "list",
-        help="list the scenarios of 'run' and 'graph'",
-        description="List every scenario, one a line: name, what it shows, thesis figure.",
+        help="list the scenarios of 'run' and 'graph', and the studies",
+        description="List every scenario, then every study, one a line: name, what it "
+        "shows, thesis reference.",
     )
     p.set_defaults(handler=_list)
 

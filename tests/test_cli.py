@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import have, needs
 
-from drake_lmpc.cli import main
+from drake_lmpc.cli import STUDIES, main
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -74,6 +74,10 @@ def _svg_text(path: Path) -> str:
 def test_list_names_every_scenario_with_its_thesis_figure(capsys):
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
+    studies = [line.split()[1] for line in lines if line.startswith("study ")]
+    assert studies == list(STUDIES)
+    assert "Table 5.6" in lines[-len(STUDIES) + studies.index("smooth-stopping")]
+    lines = [line for line in lines if not line.startswith("study ")]
     names = [line.split()[0] for line in lines]
     assert names == list(SCENARIOS)
     by_name = dict(zip(names, lines, strict=True))
@@ -83,6 +87,15 @@ def test_list_names_every_scenario_with_its_thesis_figure(capsys):
     assert "Figs 5.5-5.7" in by_name["position-mpc-polytopes"]
     for line in lines:
         assert len(line.split()) > 3  # a description, not just the name
+
+
+def test_every_listed_study_is_a_command_with_its_reference(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["study", "--help"])
+    assert e.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    for name, (_, reference) in STUDIES.items():
+        assert name in text and reference in text, name
 
 
 @pytest.mark.parametrize("name", SCENARIOS)

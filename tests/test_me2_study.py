@@ -12,7 +12,7 @@ from drake_lmpc.robot import FRANKA_LIMITS, PandaKinematics
 from drake_lmpc.studies import me2 as study
 from drake_lmpc.studies import me2_propagation as propagation
 
-FILES = ("metrics.json", "table.md", "errors.png", "horizon_sweep.png")
+FILES = ("metrics.json", "table.md", "time_scaling.png", "errors.png", "horizon_sweep.png")
 SWEEP = (25, 100, 300)
 EXPECTED = {"traj-1": (0.71, 0.94), "traj-2": (0.32, 0.90)}
 
@@ -29,11 +29,11 @@ def _stats_ok(d, keys=("avg", "max", "std")):
     assert all(math.isfinite(d[k]) and d[k] >= 0.0 for k in keys)
 
 
-def test_writes_all_four_files(result):
+def test_writes_all_its_files(result):
     out, _ = result
     for name in FILES:
         assert (out / name).stat().st_size > 0, name
-    for name in ("errors.png", "horizon_sweep.png"):
+    for name in ("time_scaling.png", "errors.png", "horizon_sweep.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = (out / "table.md").read_text()
     assert "traj-1 (thesis)" in table and "6.15 mm" in table and "62.4 %" in table
@@ -54,6 +54,10 @@ def test_metrics_json_schema(result):
         assert set(t["time_per_step_us"]) == {"me2", "dlog", "exact"}
         assert all(v > 0 and math.isfinite(v) for v in t["time_per_step_us"].values())
         assert t["duration_s"] > 0 and t["profile"]["sdot_max"] > 0
+        # Fig 2.9: s(t) rises monotonically from 0 to 1, ṡ up to its bound
+        p = t["profile"]
+        assert p["s_end"] == 1.0 and p["s_monotone"]
+        assert 0.999 * p["sdot_max"] <= p["sdot_peak_sampled"] <= p["sdot_max"] * (1 + 1e-9)
     rows = on_disk["horizon_sweep"]
     assert len(rows) == 2 * 2 * len(SWEEP)
     for r in rows:

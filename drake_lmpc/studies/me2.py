@@ -44,7 +44,7 @@ from pydrake.solvers import Solve
 from drake_lmpc.experiments.poses import RelativePose
 from drake_lmpc.lie import me2, right_jacobian_inv, so3_log
 from drake_lmpc.robot import HOME_Q, PandaKinematics, make_panda_plant
-from drake_lmpc.studies.me2_figures import plot_fig_2_10, plot_fig_2_11
+from drake_lmpc.studies.me2_figures import plot_fig_2_9, plot_fig_2_10, plot_fig_2_11
 from drake_lmpc.studies.me2_propagation import (
     COLLABORATIVE_LIMITS,
     GeodesicTrajectory,
@@ -197,11 +197,12 @@ def run_me2_study(
     limits: ProfileLimits = COLLABORATIVE_LIMITS,
     timing_repeats: int = 10,
 ) -> dict:
-    """Run the Table 2.1 / Figs 2.10–2.11 study and write its files to ``out_dir``.
+    """Run the Table 2.1 / Figs 2.9–2.11 study and write its files to ``out_dir``.
 
     Writes ``metrics.json`` (returned as a dict), ``table.md`` (ours beside Table 2.1),
-    ``errors.png`` (Fig 2.10: errors along time, horizon resets marked) and
-    ``horizon_sweep.png`` (Fig 2.11). ``horizon_steps`` and the ``sweep`` lengths are in
+    ``time_scaling.png`` (Fig 2.9: s(t) and ṡ of each trajectory), ``errors.png`` (Fig
+    2.10: errors along time, horizon resets marked) and ``horizon_sweep.png`` (Fig 2.11).
+    ``horizon_steps`` and the ``sweep`` lengths are in
     steps of ``dt`` seconds. The top-level ``linear_error_mm`` / ``angular_error_deg`` of
     each trajectory are ME2's, as in Table 2.1; the closed-form dlog's are beside them.
     """
@@ -257,6 +258,9 @@ def run_me2_study(
                 "steps": traj.steps,
                 "horizons": math.ceil(traj.steps / H),
                 "profile": {
+                    "s_end": float(traj.s[-1]),
+                    "s_monotone": bool(np.all(np.diff(traj.s) >= 0.0)),
+                    "sdot_peak_sampled": float(np.max(np.diff(traj.s)) / dt),
                     "sdot_max": traj.sdot_max,
                     "sddot_max": traj.sddot_max,
                     "binding": traj.binding,
@@ -290,6 +294,7 @@ def run_me2_study(
         "trajectories": entries,
         "horizon_sweep": horizon_sweep(trajs, sweep),
     }
+    plot_fig_2_9(out / "time_scaling.png", trajs)
     plot_fig_2_10(out / "errors.png", series, H)
     plot_fig_2_11(out / "horizon_sweep.png", metrics["horizon_sweep"])
     (out / "table.md").write_text(_table_markdown(metrics))

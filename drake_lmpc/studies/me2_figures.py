@@ -1,4 +1,5 @@
-"""Figs 2.10–2.11 of the ME2 study (§2.5): errors along time and against horizon length."""
+"""Figs 2.9–2.11 of the ME2 study (§2.5): the time scaling, errors along time and against
+horizon length."""
 
 from __future__ import annotations
 
@@ -8,7 +9,28 @@ import numpy as np
 
 from drake_lmpc.experiments.figures import figure
 
-__all__ = ["plot_fig_2_10", "plot_fig_2_11"]
+__all__ = ["plot_fig_2_9", "plot_fig_2_10", "plot_fig_2_11"]
+
+
+def plot_fig_2_9(path: Path, trajectories) -> None:
+    """Fig 2.9 into ``path``: the normalised time scaling s(t) of each trajectory and its
+    rate ṡ (differences of the samples), trapezoidal up to the bound ``sdot_max``."""
+    fig, axes = figure(2, 1, (7, 6), sharex=True)
+    for c, traj in enumerate(trajectories):
+        colour = f"C{c}"
+        axes[0, 0].plot(traj.t, traj.s, color=colour, lw=1.4,
+                        label=f"{traj.name} ({traj.binding} bound)")  # fmt: skip
+        rate = np.diff(traj.s) / traj.dt
+        axes[1, 0].plot(traj.t[:-1] + traj.dt / 2, rate, color=colour, lw=1.2)
+        axes[1, 0].axhline(traj.sdot_max, color=colour, lw=0.7, ls="--")
+    axes[0, 0].set_ylabel("s(t)")
+    axes[1, 0].set_ylabel("ṡ(t) [1/s]")
+    axes[1, 0].set_xlabel("time [s]")
+    axes[0, 0].legend(fontsize=8, loc="lower right")
+    for ax in axes[:, 0]:
+        ax.grid(alpha=0.3)
+    fig.suptitle("Time-optimal time scaling, trapezoidal in ṡ (Fig 2.9); dashed: ṡ's bound")
+    fig.savefig(path, dpi=120)
 
 
 def plot_fig_2_10(path: Path, series, H: int) -> None:
