@@ -84,7 +84,11 @@ class CascadeConfig:
 
     The TSID's posture target defaults to the home configuration: towards the mid-range
     posture (4.13) with Table 4.1's K_q the null-space reconfiguration from home runs joint
-    1 into its velocity limit within 0.4 s."""
+    1 into its velocity limit within 0.4 s.
+
+    ``modulate_tracker``: R_q and R_q̇ shrink the TSID's joint limits as well as the MPC's
+    sets, so that no joint, null-space motion included, exceeds them; False keeps the
+    TSID's full limits, as the thesis's tracker did (§5.4.7)."""
 
     time_step: float = 1e-3
     mpc: MpcConfig = field(default_factory=chapter4_mpc)
@@ -93,6 +97,7 @@ class CascadeConfig:
     q0: object = tuple(HOME_Q)
     workspace_sources: tuple = ()
     max_humans: int = 1
+    modulate_tracker: bool = True
 
     def __post_init__(self):
         check_fields(self, "")
@@ -193,8 +198,10 @@ def build_controller(
     for name in ("desired_pose", "desired_twist", "desired_acceleration"):
         builder.Connect(mpc.GetOutputPort(name), tsid.GetInputPort(name))
     # the modulation factors reach the joint limits of the tracker as well as the planner
-    builder.ConnectInput("R_q", tsid.GetInputPort("R_q"))
-    builder.ConnectInput("R_qd", tsid.GetInputPort("R_qd"))
+    # (unconnected, the tracker's factors are 1: its full limits)
+    if c.modulate_tracker:
+        builder.ConnectInput("R_q", tsid.GetInputPort("R_q"))
+        builder.ConnectInput("R_qd", tsid.GetInputPort("R_qd"))
     builder.ExportOutput(tsid.GetOutputPort("torque"), "torque")
     builder.ExportOutput(tsid.GetOutputPort("status"), "controller_status")
     diagram = builder.Build()

@@ -48,6 +48,21 @@ def test_velocity_modulation_keeps_nonkernel_velocity_under_the_factor(rqd_03_ru
     assert nonker.max() <= 0.35
 
 
+def test_the_thesis_setup_keeps_the_trackers_full_limits(rqd_03_run):
+    """modulate_tracker=False (§5.4.7): R_q̇ reaches the MPC's sets only. The task-space
+    motion still keeps to it, (5.88) near R_q̇, but the null-space motion the sets cannot
+    see runs joints past R_q̇ q̇_M, as the thesis's robot did."""
+    s = JointVelocityModulationScenario(factors=(0.3,), segment_s=2.4, hold_s=1.2,
+                                        modulate_tracker=False)  # fmt: skip
+    log, _, cfg = run_variant(s, "translation", 2.4)
+    assert not cfg.modulate_tracker
+    raw, nonker = _velocities(log)
+    raw_ours, _ = _velocities(rqd_03_run)
+    assert raw.max() > 0.3 + 0.05 and raw_ours.max() <= 0.3 + 1e-4
+    assert nonker.max() <= 0.35
+    assert raw.max() <= 1.0  # the full limits hold
+
+
 @pytest.fixture(scope="module")
 def short_joint_bounds(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("joint_bounds")

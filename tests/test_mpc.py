@@ -241,6 +241,25 @@ def test_thesis_weights_are_slower_but_still_head_for_the_target():
     assert d_fast < d_thesis
 
 
+def test_the_first_jerk_row_is_ours_and_the_thesis_preset_has_none():
+    """(4.42) rates the acceleration between knots only; the default also rates the first
+    planned acceleration against the executed one, over the control period."""
+    assert MpcConfig().jerk_from_executed and not MpcConfig.thesis().jerk_from_executed
+    # a jerk bound that binds over a 1 ms period (Table 4.2's lets 1 m/s² through)
+    kw = {"solver": SolverSettings(solver="daqp"), "j_max": 50.0}
+    a_prev = np.zeros(6)  # at rest, a target 0.3 m away: the plan wants to accelerate now
+    dt = 1e-3
+    for config, bounded in ((MpcConfig(**kw), True), (MpcConfig.thesis(**kw), False),
+                            (MpcConfig.thesis(**kw).replace(jerk_from_executed=True),
+                             True)):  # fmt: skip
+        hz = AccelerationMPC(config).solve(np.eye(4), np.zeros(6), X_TARGET, a_prev,
+                                           rate_dt=dt)  # fmt: skip
+        assert hz.ok, hz.status
+        step = np.abs(hz.accelerations[0] - a_prev)
+        within = np.all(step <= config.j_max * dt * (1 + 1e-6) + 1e-9)
+        assert within == bounded, (config.jerk_from_executed, step, config.j_max * dt)
+
+
 def test_plan_is_independent_of_the_world_frame():
     G = RigidTransform(RollPitchYaw(1.0, -2.0, 0.5), [3.0, -1.0, 2.0]).GetAsMatrix4()
     X0 = RigidTransform(RollPitchYaw(0.1, 0.2, 0.3), [0.4, 0.0, 0.5]).GetAsMatrix4()

@@ -146,14 +146,21 @@ def test_no_run_violates_its_limits_or_fails(topt):
     _, m = topt
     for name, r in _all_runs(m):
         assert r["violation"]["max_constrained"] <= TOL, name
-        for part in ("executed", "planned"):
-            for q in r["violation"]["constrained"]:
+        for part, bounded in (("executed", "constrained_executed"), ("planned", "constrained")):
+            for q in r["violation"][bounded]:
                 assert r["violation"][part][q] <= TOL, (name, part, q)
         assert r["failures"] == 0 and r["fallback_solves"] == 0, name
     # the velocity MPC bounds no jerk (3.49): its executed jerk is reported, not bounded
     vel = m["fig_3_7"]["runs"]["velocity_mpc"]["violation"]
     assert vel["constrained"] == ["velocity", "acceleration"]
     assert vel["executed"]["jerk"] > 0.0
+    # the thesis preset rates the knots only (4.42): its executed acceleration jumps at
+    # re-plans past j_max over a 1 ms step; the default's first jerk row prevents that
+    thesis = m["fig_3_7"]["runs"]["acceleration_mpc_thesis"]["violation"]
+    default = m["fig_3_7"]["runs"]["acceleration_mpc_default"]["violation"]
+    assert thesis["constrained_executed"] == ["velocity", "acceleration"]
+    assert thesis["executed"]["jerk"] > 0.0 >= default["executed"]["jerk"] - TOL
+    assert "jerk" in default["constrained_executed"]
 
 
 def test_fig_3_7_mpcs_are_close_to_time_optimal(topt):

@@ -89,3 +89,14 @@ def test_a_human_at_the_end_effector_keeps_the_robot_still(tmp_path):
 def test_rejects_an_unknown_cascade(tmp_path):
     with pytest.raises(ValueError, match="cascade"):
         run_velocity_modulation(tmp_path, duration=1.0, cascade="ch5")
+
+
+def test_the_chapter3_cascade_is_fig_3_9_as_captioned(tmp_path):
+    """h = 10, Δh = 30 ms, re-planned at 50 Hz; the first approach within the aims."""
+    m = run_velocity_modulation(tmp_path, duration=SHORT, cascade="ch3", figures=False)
+    assert m["cascade"] == "ch3"
+    assert m["mpc"]["horizon_steps"] == 10 and m["mpc"]["step_duration_s"] == pytest.approx(0.03)
+    assert m["mpc"]["period_s"] == pytest.approx(0.02)
+    assert m["targets"][0]["reached"] and m["mpc_failures"] == 0
+    assert m["max_speed_while_human_within_dm"]["after_braking"] <= 0.02
+    assert max(m["max_twist_to_bound_ratio"]["excluding_deceleration_transient"]) <= 1 + 1e-6

@@ -185,7 +185,8 @@ class AccelerationMPC(CondensedMpc):
     ) -> Horizon:
         """Plan from pose ``X`` with body twist ``v`` towards ``X_target``.
 
-        ``a_prev``: the acceleration applied last (bounds the first jerk step);
+        ``a_prev``: the acceleration applied last (bounds the first jerk step if
+        ``config.jerk_from_executed``; the relaxed twist bound below counts on it either way);
         ``elapsed``: seconds since the previous solve, to shift its solution as the warm
         start (default: one step); ``rate_dt``: seconds since ``a_prev`` was applied, the
         duration of the first jerk step (default: ``elapsed``). A twist bound the measured
@@ -213,9 +214,11 @@ class AccelerationMPC(CondensedMpc):
         constraints = self._recoverable_twist(v, a_prev, rate_dt, given)
         # the first jerk step runs over the time since a_prev was applied: re-planned every
         # control period, the executed acceleration then changes by at most j_max·rate_dt
+        # (a row (4.42) does not have: without it, u_prev is None and only knots are rated)
+        u_prev = a_prev if self.config.jerk_from_executed else None
         qp_args = (self._A, self._B, x0, X_goal)
         out = self._solve_qp(
-            *qp_args, constraints, a_prev, elapsed, first_rate_dt=rate_dt, validated=True
+            *qp_args, constraints, u_prev, elapsed, first_rate_dt=rate_dt, validated=True
         )
         # a relaxed twist set whose return at full deceleration the other sets (an
         # acceleration capacity) make infeasible: return more gently, still never outwards
@@ -225,7 +228,7 @@ class AccelerationMPC(CondensedMpc):
                 break
             gentler = self._recoverable_twist(v, a_prev, rate_dt, given, rate)
             out = self._solve_qp(
-                *qp_args, gentler, a_prev, elapsed, first_rate_dt=rate_dt, validated=True
+                *qp_args, gentler, u_prev, elapsed, first_rate_dt=rate_dt, validated=True
             )
             spent += out.solve_time
         out.solve_time = spent

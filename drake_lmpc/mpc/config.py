@@ -140,13 +140,19 @@ class MpcConfig:
     accelerate towards it, so the twist approaches its bound only exponentially with time
     constant T; a short first interval lets re-planning saturate the bounds. ``"hold"``
     executes each interval's acceleration as planned (4.45–4.46); ``"linear"`` is (4.58).
-    :meth:`thesis` restores the thesis's grid, weights and interpolation.
+
+    ``jerk_from_executed`` adds a jerk row that (4.42) does not have: the first planned
+    acceleration against the one being executed, (u_0 − a_prev)/dt_0 within j_max, so that
+    re-planning never makes the executed acceleration jump; (4.42) bounds the jerk between
+    the horizon's knots only. :meth:`thesis` restores the thesis's grid, weights,
+    interpolation and jerk rows.
     """
 
     horizon_steps: int = 5
     step_duration: float = 0.15
     first_step_fraction: float = 1.0 / 3.0
     acceleration_interpolation: str = "hold"
+    jerk_from_executed: bool = True
     v_max: object = TABLE_4_2_V_MAX
     a_max: object = TABLE_4_2_A_MAX
     j_max: object = TABLE_4_2_J_MAX
@@ -212,12 +218,14 @@ class MpcConfig:
     @classmethod
     def thesis(cls, horizon_steps: int = 5, step_duration: float = 0.15, **kw) -> MpcConfig:
         """The thesis's formulation taken literally: uniform grid, weights of (4.30)/Table 5.2,
-        accelerations interpolated by (4.58). Defaults are the ch. 4 experiment's."""
+        accelerations interpolated by (4.58), jerk rows between knots only (4.42). Defaults
+        are the ch. 4 experiment's."""
         return cls(
             horizon_steps=horizon_steps,
             step_duration=step_duration,
             first_step_fraction=1.0,
             acceleration_interpolation="linear",
+            jerk_from_executed=False,
             weights=MpcWeights.thesis(step_duration),
             **kw,
         )

@@ -18,7 +18,9 @@ The MPC uses the Cartesian limits of Table 5.3 (as the thesis's ch. 5 experiment
 rather than Table 4.2's 0.2 m/s, which would cap the joint velocities far below any R_q̇ of
 interest; horizon h = 5 of T = 100 ms (Table 5.2). Unlike the thesis's tracker, which kept
 the full joint limits (§5.4.7), the TSID receives R_q̇ too (its joint-velocity bound
-(4.19) becomes R_q̇ q̇_M), so the joints themselves never exceed the modulated limit.
+(4.19) becomes R_q̇ q̇_M), so the joints themselves never exceed the modulated limit;
+``modulate_tracker=False`` is the thesis's setup (``CascadeConfig.modulate_tracker``),
+in which the null-space motion the task-space sets cannot see is free to.
 
 Why the non-kernel velocity (5.88) can still read above R_q̇ with P_{v|Q̇'} alone: that set
 holds the twists some q̇ in the box produces, while (5.88) measures J⁺v, the least-squares
@@ -78,6 +80,7 @@ class JointVelocityModulationScenario(OnRobot):
     transient_s: float = 0.3
     variants: tuple = VARIANTS
     nonkernel_limit: bool = True
+    modulate_tracker: bool = True
     path_radii: tuple = (0.2, 0.12)  # m: world y and z semi-axes (moving-target only)
     path_period_s: float = 2.0
     path_yaw: float = 0.6  # rad: amplitude of the target's turn about world z
@@ -100,8 +103,9 @@ class JointVelocityModulationScenario(OnRobot):
         for v in self.variants:
             if v not in VARIANTS:
                 raise ValueError(f"variants must be among {VARIANTS}, got {v!r}")
-        if not isinstance(self.nonkernel_limit, bool):
-            raise ValueError(f"nonkernel_limit must be True or False, got {self.nonkernel_limit!r}")
+        for name in ("nonkernel_limit", "modulate_tracker"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if not self.variants:
             raise ValueError(f"variants must name at least one of {VARIANTS}")
         if not self.segment_s > 0:
@@ -141,14 +145,16 @@ def _moving_target(s: JointVelocityModulationScenario, X_home: np.ndarray):
 
 def cascade_config(s: JointVelocityModulationScenario, mpc=None):
     """Every variant's cascade: Table 5.3's MPC (or ``mpc``) with the twist and
-    acceleration capacities, and the non-kernel twist limit if the scenario has it."""
+    acceleration capacities, the non-kernel twist limit if the scenario has it, and the
+    factors on the tracker's limits unless ``modulate_tracker`` is False."""
     from drake_lmpc.diagram import CascadeConfig
     from drake_lmpc.workspace import AccelerationCapacity, NonKernelTwistLimit, TwistCapacity
 
     sources = (TwistCapacity(), AccelerationCapacity())
     if s.nonkernel_limit:
         sources += (NonKernelTwistLimit(),)
-    return CascadeConfig(mpc=mpc if mpc is not None else chapter5_mpc(), workspace_sources=sources)
+    return CascadeConfig(mpc=mpc if mpc is not None else chapter5_mpc(), workspace_sources=sources,
+                         modulate_tracker=s.modulate_tracker)  # fmt: skip
 
 
 def run_variant(

@@ -44,6 +44,15 @@ Metrics (``metrics.json``):
 - ``targets``: per request, the pose, when it was requested and whether (when) the end
   effector came within 2 mm and 0.01 rad of it.
 
+Cascades. ``"ch3"`` is Fig 3.9 as captioned: the velocity MPC with h = 10 steps of
+Δh = 30 ms (T = 300 ms) re-planned at 50 Hz, and the velocity IK at 1 kHz. The default is
+the ch. 4 cascade (acceleration MPC, h = 5 of 0.15 s, TSID under the torque limits): it
+meets the same aims, keeps the lowest speed while the human is within d_m (0.017 m/s
+against 0.018 for ch3; aim 0.02) and bounds the jerk, which the ch. 3 MPC does not (3.49);
+its planned twist exceeds a bound that has just fallen for longer (the jerk-bounded
+return), which the metrics set apart as the deceleration transient. Both reach the four
+poses within 0.1 s of each other.
+
 Figure ``fig_3_9.png``: (a) target error, linear and angular components (3.54); (b) the
 body twist, linear and angular, with the modulated bound shaded red; (c) the human
 distance with d_m and d_M.
@@ -85,6 +94,7 @@ __all__ = [
 ]
 
 CASCADES = ("ch4", "ch3")
+CAPTION_HORIZON = (10, 0.03)  # Fig 3.9's caption: h = 10, Δh = 30 ms (T = 300 ms), 50 Hz
 V_MAX_SOURCES = ("mpc", "thesis")
 
 AIMS = {
@@ -253,13 +263,16 @@ def build_for(cascade: str, modulation, meshcat=None, robot: OnRobot | None = No
         build_cascade,
         build_velocity_cascade,
     )
+    from drake_lmpc.presets import chapter3_mpc
 
     robot = robot if robot is not None else OnRobot()
     if cascade == "ch4":
         cfg, realism = on_robot(CascadeConfig(workspace_sources=(modulation,), max_humans=1), robot)
         return cfg, build_cascade(cfg, meshcat=meshcat, realism=realism)
-    cfg, realism = on_robot(VelocityCascadeConfig(workspace_sources=(modulation,), max_humans=1),
-                            robot)  # fmt: skip
+    h, step = CAPTION_HORIZON
+    mpc = chapter3_mpc().replace(horizon_steps=h, step_duration=step)
+    cfg, realism = on_robot(VelocityCascadeConfig(mpc=mpc, workspace_sources=(modulation,),
+                                                  max_humans=1), robot)  # fmt: skip
     return cfg, build_velocity_cascade(cfg, meshcat=meshcat, realism=realism)
 
 
@@ -421,7 +434,8 @@ def run_velocity_modulation(
 
     ``duration`` (s) shortens the run (default: the whole scenario, two approaches);
     ``seed`` is recorded only (the scenario is deterministic); ``cascade``: ``"ch4"``
-    (acceleration MPC + TSID at 1 kHz, default) or ``"ch3"`` (velocity MPC at 50 Hz + IK);
+    (acceleration MPC + TSID at 1 kHz, default) or ``"ch3"`` (velocity MPC at 50 Hz + IK,
+    with Fig 3.9's horizon: :data:`CAPTION_HORIZON`);
     ``progress`` is called with the simulated time (e.g.
     ``experiments.progress.text_progress``); ``meshcat`` (a ``pydrake.geometry.Meshcat``)
     draws the run.

@@ -13,7 +13,7 @@ Table 4.2 (0.2 m/s, 2 m/s², 1000 m/s³) for every planner. Three planners:
 - the acceleration MPC (4.45–4.57) with the library's default configuration (h = 5,
   T = 0.15 s, shortened first interval, held accelerations), re-planned at 50 Hz too;
 - the same with :meth:`MpcConfig.thesis` (uniform grid, weights of 4.30 / Table 5.2,
-  accelerations interpolated by 4.58).
+  accelerations interpolated by 4.58, jerk rows between knots only as in 4.42).
 
 Part B — the 6-DoF case (§4.4's free-floating end effector). Pose targets 0.3–0.5 m and
 0.6–1 rad away (:data:`POSE_TARGETS`) under all of Table 4.2, re-planned every 10 ms,
@@ -33,7 +33,9 @@ Metrics (each run):
   the 1 ms grid (finite differences of the applied signal) and for every planned horizon
   (knot values, the first rate step against the applied value); ≤ 0 means no violation.
   ``max_constrained`` is the largest over what the planner bounds: the velocity MPC has no
-  jerk bound (the thesis says so of Fig 3.7), so its jerk is reported but not counted.
+  jerk bound (the thesis says so of Fig 3.7), so its jerk is reported but not counted; the
+  thesis preset bounds the jerk between its knots only (4.42), so its executed jerk, which
+  jumps at every re-plan, is reported but not counted either.
 
 The planners' closed loops (the exact integration, the QP solvers and the executed-rate
 bound) are in :mod:`drake_lmpc.studies.time_optimality_closed_loop`; the figures in
@@ -146,9 +148,12 @@ def _run_metrics(run: ClosedLoopRun, lin, ang, cfg: MpcConfig, ref_settle, ref_d
         "jerk": limit_excess(run.jerks, LIMITS["j_max"] if cfg.j_max is None else cfg.j_max),
     }
     constrained = ["velocity", "acceleration"] + ([] if kind == "velocity" else ["jerk"])
+    # the executed jerk is bounded only where the planner rates the first planned
+    # acceleration against the executed one (the literal (4.42) rates the knots only)
+    on_executed = [k for k in constrained if k != "jerk" or cfg.jerk_from_executed]
     planned = {k: run.planned.get(k) for k in ("velocity", "acceleration", "jerk")}
     worst = max(
-        max(executed[k] for k in constrained),
+        max(executed[k] for k in on_executed),
         max(planned[k] for k in constrained if planned[k] is not None),
     )
     return {
@@ -167,6 +172,7 @@ def _run_metrics(run: ClosedLoopRun, lin, ang, cfg: MpcConfig, ref_settle, ref_d
             "executed": executed,
             "planned": planned,
             "constrained": constrained,
+            "constrained_executed": on_executed,
             "max_constrained": worst,
         },
         "peak_use": {

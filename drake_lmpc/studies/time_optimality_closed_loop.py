@@ -219,7 +219,9 @@ def simulate_acceleration_mpc(
                 U = new.accelerations[:-1]
                 _update(planned, "velocity", new.twists[1:], cfg.v_max)
                 _update(planned, "acceleration", U, cfg.a_max)
-                rates = np.vstack(((U[0] - a) / dt, new.jerks[:-1]))
+                # the first rate row is the planner's only with jerk_from_executed
+                first = [(U[0] - a) / dt] if cfg.jerk_from_executed else []
+                rates = np.vstack((*first, new.jerks[:-1]))
                 _update(planned, "jerk", rates, cfg.j_max)
             else:
                 failures += 1
