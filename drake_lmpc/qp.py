@@ -44,7 +44,10 @@ class SolverSettings:
     solver: str = "osqp"
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
-    max_iter: int = 2000
+    # ADMM needed up to 4,400 iterations at these tolerances on the acceleration MPC's QPs
+    # with 42-facet twist and acceleration polytopes (h = 5, 10, 20; median 960-2,000):
+    # 2,000 left 3 of benchmarks/mpc_solve.py's 150 unsolved, 10,000 none
+    max_iter: int = 10_000
     time_limit: float = 0.0  # seconds; 0 means no limit
     # Drake's bundled OSQP prints "Polishing not needed" whenever no constraint is active,
     # whatever its verbosity; solutions are verified against their constraints instead.

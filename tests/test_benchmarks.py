@@ -21,6 +21,17 @@ def run_benchmark(script: str, *args: str) -> subprocess.CompletedProcess:
     return proc
 
 
+def test_osqp_at_its_default_settings_solves_every_polytope_qp(tmp_path):
+    """The 150 QPs of the h = 5 polytope run (42-facet twist and acceleration sets): OSQP
+    through MathematicalProgram, no fallback, solves each within its constraints."""
+    out = tmp_path / "bench.json"
+    run_benchmark("mpc_solve", "--steps", "150", "--horizons", "5", "--constraints", "polytopes",
+                  "--backends", "osqp,daqp", "--budget", "120", "--json", str(out))  # fmt: skip
+    cells = {c["backend"]: c for c in json.loads(out.read_text())["cells"]}
+    assert cells["daqp"]["ticks_run"] == cells["osqp"]["ticks_run"] == 150
+    assert cells["osqp"]["failures"] == 0 and cells["daqp"]["failures"] == 0
+
+
 def test_mpc_solve_benchmark_runs_and_prints_its_table(tmp_path):
     out = tmp_path / "bench.json"
     proc = run_benchmark(
