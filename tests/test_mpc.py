@@ -260,6 +260,36 @@ def test_the_first_jerk_row_is_ours_and_the_thesis_preset_has_none():
         assert within == bounded, (config.jerk_from_executed, step, config.j_max * dt)
 
 
+def _velocity_loop(config, mode: str, period=0.02, dt=1e-3, duration=3.0) -> np.ndarray:
+    """Re-plan every ``period``; execute u_0 held (``"hold"``) or the plan sampled every
+    ``dt`` (``"sample"``); the largest linear / angular target error over the last 0.5 s."""
+    mpc = VelocityMPC(config)
+    X, v, hz, t_plan, errors = np.eye(4), np.zeros(6), None, 0.0, []
+    for i in range(round(duration / dt)):
+        if i % round(period / dt) == 0:
+            new = mpc.solve(X, v, X_TARGET, elapsed=period,
+                            rate_dt=period if mode == "hold" else dt)  # fmt: skip
+            assert new.ok, new.status
+            hz, t_plan = new, i * dt
+        v = hz.twists[0] if mode == "hold" else np.asarray(hz.sample(i * dt - t_plan)[1])
+        X = X @ lie.se3_exp(dt * v)
+        e = lie.se3_log(np.linalg.solve(X, X_TARGET))
+        errors.append((np.linalg.norm(e[:3]), np.linalg.norm(e[3:])))
+    return np.array(errors)[-round(0.5 / dt):].max(axis=0)
+
+
+def test_the_velocity_mpc_settles_exactly_when_executed_as_planned():
+    """h = 15, Δt = 5 ms, re-planned every 20 ms: sampling the plan, or holding u_0 with
+    first_step_fraction = 20/5, settles on the target; holding u_0 on a plan that assumes
+    it changes after 5 ms circles the target instead."""
+    cfg = MpcConfig(horizon_steps=15, step_duration=5e-3, first_step_fraction=1.0, j_max=None,
+                    solver=SolverSettings(solver="daqp", fallback=None))  # fmt: skip
+    assert _velocity_loop(cfg, "sample").max() < 1e-9
+    assert _velocity_loop(cfg.replace(first_step_fraction=4.0), "hold").max() < 1e-9
+    lin, ang = _velocity_loop(cfg, "hold")
+    assert lin > 1e-4 and ang > 1e-4  # the limit cycle the mismatch makes
+
+
 def test_plan_is_independent_of_the_world_frame():
     G = RigidTransform(RollPitchYaw(1.0, -2.0, 0.5), [3.0, -1.0, 2.0]).GetAsMatrix4()
     X0 = RigidTransform(RollPitchYaw(0.1, 0.2, 0.3), [0.4, 0.0, 0.5]).GetAsMatrix4()
@@ -421,6 +451,7 @@ def test_position_mpc_stops_at_the_box_face_nearest_an_outside_target():
         ({"a_max": [1.0, 1.0, 1.0, np.inf, 1.0, 1.0]}, "a_max"),
         ({"j_max": [1.0, 2.0]}, "j_max"),
         ({"first_step_fraction": 0.0}, "first_step_fraction"),
+        ({"first_step_fraction": 101.0}, "first_step_fraction"),
         ({"acceleration_interpolation": "cubic"}, "acceleration_interpolation"),
     ],
 )

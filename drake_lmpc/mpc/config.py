@@ -32,6 +32,7 @@ STAGE_COSTS = ("integral", "knots")
 # The condensed QP has h·6 dense variables: h = 100 takes about 0.1 s per warm solve on
 # these machines (1.3 s cold), h = 500 about 100 s, which looks like a hang.
 MAX_HORIZON_STEPS = 100
+MAX_FIRST_STEP = 100.0  # first_step_fraction: a first input held up to 100 steps
 
 
 def _positive_vector(name: str, value, n: int = 6, allow_none: bool = True):
@@ -135,10 +136,14 @@ class MpcConfig:
     ``v_max``, ``a_max``, ``j_max``: symmetric boxes on the body twist, spatial acceleration
     and jerk (4.41–4.42), scalars or 6-vectors ``[linear; angular]``; ``None`` drops the box.
 
-    ``first_step_fraction`` shortens the first interval (τ_0 = f·T). On the thesis's uniform
+    ``first_step_fraction`` scales the first interval (τ_0 = f·T). On the thesis's uniform
     grid (f = 1) the twist bound at the first knot, T away, caps how fast the plan may
     accelerate towards it, so the twist approaches its bound only exponentially with time
-    constant T; a short first interval lets re-planning saturate the bounds. ``"hold"``
+    constant T; a short first interval lets re-planning saturate the bounds. f > 1 plans
+    for a caller that holds the first input longer than T: one that executes u_0 for its
+    re-planning period P (a velocity controller sent the first twist) sets f = P/T, or
+    the plan assumes a change at T that never happens and re-planning circles the target
+    instead of settling on it (see :class:`~drake_lmpc.mpc.velocity.VelocityMPC`). ``"hold"``
     executes each interval's acceleration as planned (4.45–4.46); ``"linear"`` is (4.58).
 
     ``jerk_from_executed`` adds a jerk row that (4.42) does not have: the first planned
@@ -175,8 +180,8 @@ class MpcConfig:
             raise ValueError(f"step_duration must be finite and > 0 (seconds), got {T!r}")
         object.__setattr__(self, "step_duration", float(T))
         f = self.first_step_fraction
-        if not isinstance(f, (int, float)) or not math.isfinite(f) or not 0 < f <= 1:
-            raise ValueError(f"first_step_fraction must be in (0, 1], got {f!r}")
+        if not isinstance(f, (int, float)) or not math.isfinite(f) or not 0 < f <= MAX_FIRST_STEP:
+            raise ValueError(f"first_step_fraction must be in (0, {MAX_FIRST_STEP:g}], got {f!r}")
         object.__setattr__(self, "first_step_fraction", float(f))
         for name in ("v_max", "a_max", "j_max"):
             object.__setattr__(self, name, _positive_vector(name, getattr(self, name)))

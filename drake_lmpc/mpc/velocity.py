@@ -8,6 +8,13 @@ the origin; input ``u = ν`` (body twist). The linearisation at the initial pose
 with the closed-form dlog (:func:`lie.right_jacobian_inv`), re-evaluated every solve.
 Twist bounds on ``u_k`` and twist-rate bounds ``(u_{k+1} − u_k)/Δt`` (3.49, the first step
 against the measured twist) come from ``v_max`` and ``a_max``; ``j_max`` is not used.
+
+Executing the plan. The plan assumes u_0 for τ_0 = f·Δt, then u_1, and so on. Re-planned
+every P seconds, a caller either follows the plan, ``Horizon.sample(t)[1]`` at its own
+rate (what ``TangentSpaceMPC`` and the ch. 3 cascade do), or holds u_0 for P and sets
+``first_step_fraction = P/Δt``. Holding u_0 for P ≠ τ_0 executes a motion the plan did
+not predict: with h = 15, Δt = 5 ms and u_0 held 20 ms, DAQP and Clarabel circle the
+target 0.4 mm / 1 mrad away for ever instead of settling (tests/test_mpc.py).
 """
 
 from __future__ import annotations
