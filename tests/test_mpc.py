@@ -260,6 +260,28 @@ def test_the_first_jerk_row_is_ours_and_the_thesis_preset_has_none():
         assert within == bounded, (config.jerk_from_executed, step, config.j_max * dt)
 
 
+@pytest.mark.parametrize("fraction", [1.0, 1.0 / 3.0, 4.0])
+def test_the_velocity_mpcs_kronecker_cost_is_the_quadrature(fraction):
+    """VelocityMPC builds the integral stage cost from its Kronecker structure; the general
+    quadrature of CondensedQp.integral_cost is its twin."""
+    from drake_lmpc.mpc.base import CondensedMpc
+
+    rng = np.random.default_rng(7)
+    cfg = MpcConfig(horizon_steps=15, step_duration=5e-3, first_step_fraction=fraction,
+                    j_max=None, solver=SolverSettings(solver="daqp"))  # fmt: skip
+    mpc = VelocityMPC(cfg)
+    for _ in range(3):
+        D = lie.right_jacobian_inv(0.6 * rng.normal(size=6))
+        mpc._dlog = D
+        mpc._qp.set_dynamics([np.eye(6)] * 15, [D * t for t in cfg.step_durations])
+        x0, targets = rng.normal(size=6), rng.normal(size=90)
+        H, f = (np.array(a) for a in mpc._cost(x0, targets))
+        mpc._qp._H_key = None
+        H_ref, f_ref = CondensedMpc._cost(mpc, x0, targets)
+        np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-12 * np.abs(H_ref).max())
+        np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-12 * np.abs(f_ref).max())
+
+
 def _velocity_loop(config, mode: str, period=0.02, dt=1e-3, duration=3.0) -> np.ndarray:
     """Re-plan every ``period``; execute u_0 held (``"hold"``) or the plan sampled every
     ``dt`` (``"sample"``); the largest linear / angular target error over the last 0.5 s."""

@@ -63,6 +63,55 @@ class VelocityMPC(CondensedMpc):
         """(3.50) over ``s`` seconds: the twist held, dlog of this solve."""
         return np.eye(6), self._dlog * s
 
+    def _cost(self, x0, X_target):
+        """The integral stage cost of :meth:`CondensedQp.integral_cost` from its structure:
+        with A = I and B_k(s) = D·s (D = dlog, 3.50) the state inside the horizon is
+        x0 + D (ℓ ⊗ I) U, ℓ_m the time u_m has acted, so every term is a Kronecker product
+        of an (h×h) matrix of the time grid, fixed by the configuration, and a 6×6 one of
+        D: ``kron(Λ, DᵀW D)``. The general quadrature is its readable twin (tests compare
+        them); the knot cost is the base class's."""
+        if self.config.weights.stage_cost == "knots":
+            return super()._cost(x0, X_target)
+        qp, D = self._qp, self._dlog
+        key = ("kron", D.tobytes())
+        if key != qp._H_key:
+            stage, terminal, r = self._weight_vectors()
+            Lam, lam, per_k, tau = self._time_grid()
+            DtW, DtP = D.T * stage, D.T * terminal
+            H = 2.0 * (_kron(Lam, DtW @ D) + _kron(np.outer(tau, tau), DtP @ D)
+                       + np.diag(np.tile(r, self.config.horizon_steps)))  # fmt: skip
+            F_x = 2.0 * (_kron(lam[:, None], DtW) + _kron(tau[:, None], DtP))
+            F_t = 2.0 * _kron(per_k, DtW)  # block (m, k): Σ_{nodes of k} w ℓ_m · DᵀW
+            F_t[:, -6:] += 2.0 * _kron(tau[:, None], DtP)
+            H.setflags(write=False)
+            qp._H, qp._integral, qp._H_key = H, (F_x, np.ascontiguousarray(F_t)), key
+            qp.hessian_revision += 1
+        F_x, F_t = qp._integral
+        targets = np.asarray(X_target, dtype=float).reshape(-1)
+        return qp._H, F_x @ np.asarray(x0, dtype=float) - F_t @ targets
+
+    def _time_grid(self):
+        """``(Λ, λ, per_k, τ)``: Σ_i w_i ℓ_iℓ_iᵀ, Σ_i w_i ℓ_i, the latter per interval (h×h,
+        column k), and the interval durations, over the quadrature nodes i of
+        :data:`~drake_lmpc.mpc.condensed.GAUSS_LEGENDRE_3` (cached: the grid is fixed)."""
+        if getattr(self, "_grid_terms", None) is None:
+            from .condensed import GAUSS_LEGENDRE_3
+
+            nodes, weights = GAUSS_LEGENDRE_3
+            tau = np.asarray(self.config.step_durations, dtype=float)
+            h = tau.shape[0]
+            rho = h / float(tau.sum())
+            Lam, lam, per_k = np.zeros((h, h)), np.zeros(h), np.zeros((h, h))
+            for k in range(h):
+                for s, wq in zip(nodes, weights, strict=True):
+                    ell = np.concatenate((tau[:k], [s * tau[k]], np.zeros(h - k - 1)))
+                    w = rho * wq * tau[k]
+                    Lam += w * np.outer(ell, ell)
+                    lam += w * ell
+                    per_k[:, k] += w * ell
+            self._grid_terms = (Lam, lam, per_k, tau)
+        return self._grid_terms
+
     def solve(
         self,
         X,
@@ -142,3 +191,9 @@ class VelocityMPC(CondensedMpc):
             origin=Xt,
             lifted=xis,
         )
+
+
+def _kron(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``np.kron`` of two 2-D arrays as one broadcast product (a tenth of its overhead)."""
+    (m, n), (p, q) = A.shape, B.shape
+    return (A[:, None, :, None] * B[None, :, None, :]).reshape(m * p, n * q)
