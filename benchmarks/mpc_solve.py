@@ -1,6 +1,7 @@
 """Solve-time distributions of the acceleration MPC's QP backends in closed-loop re-planning.
 
     python benchmarks/mpc_solve.py [--quick] [--steps N] [--json FILE]
+    python benchmarks/mpc_solve.py --mpc velocity [--steps N] [--backends ...] [--json FILE]
 
 A free-floating end effector starts at rest at the identity and is re-planned towards a
 target every 10 ms by :class:`AccelerationMPC`; between solves the held planned acceleration
@@ -23,6 +24,12 @@ Per backend and configuration it reports the median, p99 and max of the QP time
 time (also building the condensed matrices and the Horizon), failures, and the ratio of
 medians to DAQP. Each (configuration, backend) cell has a wall-clock budget: slow cells stop
 early, on the first ticks of the run, and the table says so.
+
+``--mpc velocity``: the ch. 3 velocity MPC instead (h = 15, T = 5 ms, Table 4.2's twist
+and twist-rate boxes, its default integral cost), re-planned every 20 ms while the plan's
+twist is followed at 1 ms, from rest to a target 0.3 m and 0.36 rad away; the ticks
+while it moves (dlog, hence the QP's Hessian, changes at every one) are replayed warm (in
+sequence, each backend's warm start) and cold (``reset()`` before each solve).
 """
 
 from __future__ import annotations
@@ -454,8 +461,98 @@ def c_stdout_silenced():
         os.close(devnull)
 
 
+# --------------------------------------------------------------------------- velocity MPC
+
+VELOCITY_PERIOD = 0.02  # the ch. 3 MPC's re-planning period (50 Hz)
+VELOCITY_TARGET = RigidTransform(RollPitchYaw(0.2, -0.1, 0.3), [0.3, -0.1, 0.2])
+
+
+def velocity_config(solver: SolverSettings) -> MpcConfig:
+    """The ch. 3 planner of §3.4 (h = 15, T = 5 ms, uniform grid, no jerk bound)."""
+    return MpcConfig(horizon_steps=15, step_duration=5e-3, first_step_fraction=1.0,
+                     j_max=None, solver=solver)  # fmt: skip
+
+
+def velocity_ticks(steps: int) -> list:
+    """``(X, v)`` at every re-plan of a DAQP run, while it moves (until the twist is
+    nearly zero), at most ``steps``."""
+    from drake_lmpc.mpc import VelocityMPC
+
+    mpc = VelocityMPC(velocity_config(BACKENDS["daqp"]))
+    X, v, ticks = np.eye(4), np.zeros(6), []
+    n_sub = round(VELOCITY_PERIOD / SUBSTEP)
+    while len(ticks) < steps:
+        hz = mpc.solve(X, v, VELOCITY_TARGET, elapsed=VELOCITY_PERIOD, rate_dt=SUBSTEP)
+        if ticks and np.abs(v).max() < 1e-4:
+            break
+        ticks.append((X.copy(), v.copy()))
+        for k in range(n_sub):
+            v = np.asarray(hz.sample(k * SUBSTEP)[1])
+            X = X @ lie.se3_exp(SUBSTEP * v)
+    return ticks
+
+
+def velocity_main(args) -> int:
+    from drake_lmpc.mpc import VelocityMPC
+
+    ticks = velocity_ticks(args.steps)
+    print(f"Velocity MPC (ch. 3) solve times: h = 15, T = 5 ms, re-planned every "
+          f"{1e3 * VELOCITY_PERIOD:g} ms; {len(ticks)} ticks while it moves (the QP's "
+          "Hessian changes at each), replayed warm (in sequence) and cold (reset before "
+          "each). Times in ms; QP = Horizon.solve_time, wall = the solve() call.")  # fmt: skip
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    print(f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} "
+          f"CPUs, load average {load:.2f} at start\n")  # fmt: skip
+    head = (f"{'backend':<16} {'mode':<5} {'QP med':>7} {'QP p99':>7} {'wall med':>9} "
+            f"{'wall p99':>9} {'fail':>5}")  # fmt: skip
+    print(head)
+    print("-" * len(head))
+    rows, results = [], {}
+    for name in args.backends:
+        try:
+            mpc = VelocityMPC(velocity_config(BACKENDS[name]))
+        except (ImportError, RuntimeError) as exc:
+            print(f"{name:<16} unavailable ({type(exc).__name__}: {exc})")
+            continue
+        for mode in ("warm", "cold"):
+            with c_stdout_silenced():
+                mpc.solve(*ticks[0], VELOCITY_TARGET)  # load the solver, compile kernels
+            mpc.reset()
+            qp, wall, fails = [], [], 0
+            for X, v in ticks:
+                if mode == "cold":
+                    mpc.reset()
+                t0 = time.perf_counter()
+                hz = mpc.solve(X, v, VELOCITY_TARGET, elapsed=VELOCITY_PERIOD,
+                               rate_dt=SUBSTEP)  # fmt: skip
+                wall.append(time.perf_counter() - t0)
+                qp.append(hz.solve_time)
+                fails += not hz.ok
+            q, w = 1e3 * np.array(qp), 1e3 * np.array(wall)
+            r = {"qp_median_ms": float(np.median(q)), "qp_p99_ms": float(np.percentile(q, 99)),
+                 "wall_median_ms": float(np.median(w)),
+                 "wall_p99_ms": float(np.percentile(w, 99)), "failures": fails}  # fmt: skip
+            results[(name, mode)] = r
+            rows.append({"backend": name, "mode": mode, **r})
+            print(f"{name:<16} {mode:<5} {r['qp_median_ms']:7.3f} {r['qp_p99_ms']:7.3f} "
+                  f"{r['wall_median_ms']:9.3f} {r['wall_p99_ms']:9.3f} {fails:5d}")  # fmt: skip
+    print("\nAims (the velocity-MPC issue), wall medians:")
+    for name, mode, aim in (("daqp", "warm", 0.5), ("osqp", "warm", 1.0)):
+        r = results.get((name, mode))
+        if r is not None:
+            ok = r["wall_median_ms"] <= aim
+            print(f"  [{'met' if ok else 'NOT met'}] {name} {mode} <= {aim:g} ms: "
+                  f"{r['wall_median_ms']:.3f} ms")  # fmt: skip
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"mpc": "velocity", "ticks": len(ticks), "rows": rows}, fh, indent=2)
+    return 0
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--mpc", choices=("acceleration", "velocity"), default="acceleration",
+                   help="which MPC to time (default: acceleration)")  # fmt: skip
     p.add_argument("--quick", action="store_true", help="short CI run (fewer ticks, budgets)")
     p.add_argument("--steps", type=int, default=None, help="closed-loop ticks (default 150)")
     p.add_argument("--json", metavar="FILE", help="write every cell's samples and stats")
@@ -505,6 +602,8 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.mpc == "velocity":
+        return velocity_main(args)
     t_start = time.perf_counter()
     print(
         f"Acceleration MPC solve times, closed-loop re-planning every {1e3 * PERIOD:g} ms for "

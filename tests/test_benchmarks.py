@@ -32,6 +32,18 @@ def test_osqp_at_its_default_settings_solves_every_polytope_qp(tmp_path):
     assert cells["osqp"]["failures"] == 0 and cells["daqp"]["failures"] == 0
 
 
+def test_mpc_solve_benchmark_times_the_velocity_mpc_warm_and_cold(tmp_path):
+    out = tmp_path / "v.json"
+    proc = run_benchmark("mpc_solve", "--mpc", "velocity", "--steps", "5", "--backends",
+                         "daqp,osqp", "--json", str(out))  # fmt: skip
+    assert "Aims" in proc.stdout
+    data = json.loads(out.read_text())
+    modes = {(r["backend"], r["mode"]) for r in data["rows"]}
+    assert modes == {("daqp", "warm"), ("daqp", "cold"), ("osqp", "warm"), ("osqp", "cold")}
+    for r in data["rows"]:
+        assert r["failures"] == 0 and 0 < r["qp_median_ms"] <= r["wall_median_ms"]
+
+
 def test_mpc_solve_benchmark_runs_and_prints_its_table(tmp_path):
     out = tmp_path / "bench.json"
     proc = run_benchmark(
