@@ -309,7 +309,7 @@ def _run_study_capacity_polytopes(args: argparse.Namespace, parser) -> int:
     with _study_output(out, "capacity-polytopes") as tmp:
         m = run_capacity_polytopes_study(tmp)
     print(f"capacity-polytopes study written to {out}:")
-    for name in ("metrics.json", "fig_5_3.png", "fig_5_4.png"):
+    for name in ("metrics.json", "fig_5_3.png", "fig_5_4.png", "fig_5_22.png"):
         print(f"  {out / name}")
     for name, c in m["configurations"].items():
         tw, r = c["twist_translation"], c["reachable_translation"]
@@ -334,7 +334,8 @@ STUDIES = {
     "position-mpc-polytopes": ("position MPC under zonotope and polyhedral constraints",
                                "§5.3.5, Figs 5.5-5.7"),  # fmt: skip
     "capacity-polytopes": ("the twist capacity and the reachable set at two configurations, "
-                           "in 3-D", "§5.2, Figs 5.3-5.4"),  # fmt: skip
+                           "in 3-D, and from the viable joint sets",
+                           "§5.2, §5.5, Figs 5.3-5.4, 5.22"),  # fmt: skip
     "smooth-stopping": ("jerk-bounded stops of a joint against ruckig's; the stages by sign",
                         "§5.5, App. E, Figs 5.17-5.21, Table 5.6"),  # fmt: skip
     "robustness": ("moving-target over seeded draws of the lab robot (payload, friction, "
@@ -446,8 +447,9 @@ def _add_study(commands) -> None:
         description=(
             "The translational and rotational parts of the twist capacity (5.8) x 0.15 s and "
             "of the linearised reachable set (5.21), J x 0.15, at the home configuration, an "
-            "arbitrary one and one near the joint limits; write metrics.json, fig_5_3.png "
-            "and fig_5_4.png."
+            "arbitrary one and one near the joint limits, and both from the viable joint sets "
+            "(5.95) near the limits; write metrics.json, fig_5_3.png, fig_5_4.png and "
+            "fig_5_22.png."
         ),
     )
     _out_option(cap, "capacity-polytopes")

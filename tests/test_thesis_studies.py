@@ -187,8 +187,12 @@ def test_capacity_polytopes_are_the_library_sets_drawn(tmp_path):
     from drake_lmpc.studies import capacity_polytopes as cap
 
     m = cap.run_capacity_polytopes_study(tmp_path)
-    for name in ("fig_5_3.png", "fig_5_4.png"):
+    for name in ("fig_5_3.png", "fig_5_4.png", "fig_5_22.png"):
         assert (tmp_path / name).read_bytes()[:8] == PNG
+    f22 = m["fig_5_22"]  # the viable sets (5.95) inside the plain ones, and smaller
+    for kind in ("twist", "reachable"):
+        assert f22[f"{kind}_viable"]["inside_plain"] <= 1e-9
+        assert f22[f"{kind}_viable"]["volume"] < f22[f"{kind}_plain"]["volume"]
     assert all(m["checks"].values()), m["checks"]
     for name, c in m["configurations"].items():
         for part in ("twist_translation", "twist_rotation", "reachable_translation",

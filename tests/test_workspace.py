@@ -523,3 +523,63 @@ def test_compiled_5_66_rows_match_their_numpy_twins():
         assert finite
         np.testing.assert_array_equal(C, C_np)
         np.testing.assert_allclose(d, d_np, rtol=1e-12, atol=1e-15)
+
+
+# --------------------------------------------------------------------------- viable sets
+
+
+def test_viable_velocity_box_is_the_fastest_stoppable_speed():
+    from drake_lmpc.workspace.viable import stop_distance, viable_velocity_box
+
+    lim = FRANKA_LIMITS
+    A, J = np.asarray(lim.qdd_max), np.asarray(lim.qddd_max)
+    q = np.array(HOME_Q, dtype=float)
+    q[3] = lim.q_min[3] + 0.05  # joint 4 near its lower bound
+    # joint 6 nearer its upper bound than even a stop from rest at a_M takes
+    q[5] = lim.q_max[5] - 0.5 * stop_distance(0.0, A[5], J[5])
+    lo, hi = viable_velocity_box(q, lim)
+    assert np.all(lo <= 0) and np.all(hi >= 0)
+    cap = lim.qd_max - A * A / (2 * J)  # (5.94) at q̈ = a_M
+    np.testing.assert_allclose(hi[[0, 1, 2, 4, 6]], cap[[0, 1, 2, 4, 6]])
+    # towards a near bound: the stop from (|v|, a_M) reaches the bound exactly (5.93)
+    assert stop_distance(-lo[3], A[3], J[3]) == pytest.approx(q[3] - lim.q_min[3], rel=1e-9)
+    assert -lo[3] < 0.6 * cap[3] and hi[3] == pytest.approx(cap[3])
+    assert hi[5] == 0.0  # even a stop from rest at a_M would pass the bound
+    # the closed form is the library's stop (stopping_displacement), computed another way
+    v = np.linspace(0.0, 2.0, 9)
+    for j in range(NQ):
+        dq, _ = stopping_displacement(v, np.full_like(v, A[j]), np.full_like(v, A[j]),
+                                      np.full_like(v, J[j]))  # fmt: skip
+        np.testing.assert_allclose(stop_distance(v, A[j], J[j]), dq, rtol=1e-12, atol=1e-15)
+
+
+def test_viable_sources_lie_inside_the_plain_ones():
+    from drake_lmpc.robot import PandaDynamics
+    from drake_lmpc.workspace import (
+        Measurement,
+        ReachableSet,
+        TwistCapacity,
+        ViableReachableSet,
+        ViableTwistCapacity,
+    )
+
+    q = np.array(HOME_Q, dtype=float)
+    q[3] = FRANKA_LIMITS.q_min[3] + 0.08
+    qd = np.zeros(NQ)
+    qd[3] = -1.0
+    X, J = PandaDynamics().ee_pose_and_jacobian(q)
+    m = Measurement(0.0, q, qd, X, np.zeros(6), J, np.zeros((0, 3)))
+    rng = np.random.default_rng(2)
+    for viable, plain, field in ((ViableTwistCapacity(), TwistCapacity(), "twist"),
+                                 (ViableReachableSet(), ReachableSet(), "pose")):  # fmt: skip
+        Pv, Pp = getattr(viable.constraints(m), field), getattr(plain.constraints(m), field)
+        # points of the viable set (inside its rows) are inside the plain one's
+        pts = rng.normal(size=(4000, 6)) * 0.5
+        inside = pts[(pts @ Pv.C.T <= Pv.d).all(axis=1)]
+        assert len(inside) > 10, field
+        assert (inside @ Pp.C.T <= Pp.d + 1e-9).all(), field
+        # and the plain set holds points the viable one gives up
+        only_plain = pts[(pts @ Pp.C.T <= Pp.d).all(axis=1) & ~(pts @ Pv.C.T <= Pv.d).all(axis=1)]
+        assert len(only_plain) > 0, field
+    with pytest.raises(ValueError, match="R_qd"):
+        ViableTwistCapacity(R_qd=1.5)

@@ -1,5 +1,5 @@
 """The twist capacity and the reachable set drawn at two configurations (thesis §5.2,
-Figs 5.3 and 5.4).
+Figs 5.3 and 5.4), and built from the viable joint sets (§5.5, Fig 5.22).
 
 - Fig 5.3: the translational velocity polytope P_{ṗ|q̇} = {J_l q̇ : q̇ ∈ Q̇} (5.8), times
   Δt = 0.15 s (the space the end effector would sweep at a constant twist over Δt), and
@@ -9,6 +9,11 @@ Figs 5.3 and 5.4).
   scaled by 0.15, and its rotational part, at home (symmetric, neutral) and near the
   joint limits (joints 4 and 6 0.05 rad from a bound), where the hand can hardly move in
   the directions those joints would take it past their bounds.
+
+- Fig 5.22: at the configuration near the limits, moving towards joint 4's bound at
+  :data:`QD_TOWARDS` (1 rad/s), the same two sets built from the plain joint sets and
+  from the viable ones of (5.95) (:mod:`drake_lmpc.workspace.viable`): the viable sets
+  lie inside the plain ones and give up the motions the joint could not stop from.
 
 Each set is the library's own (:func:`~drake_lmpc.workspace.capacity.capacity_polyhedron`,
 what the MPC is given), drawn from its vertices (the zonotope's corners,
@@ -47,6 +52,7 @@ CONFIGURATIONS = {
     "arbitrary": np.array([0.6, -0.2, 0.4, -2.0, 0.3, 2.1, 0.2]),
     "near_limits": _NEAR,
 }
+QD_TOWARDS = np.array([0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0])  # rad/s: joint 4 to its bound
 FIGURES = {"fig_5_3": ("twist", ("home", "arbitrary")),
            "fig_5_4": ("reachable", ("home", "near_limits"))}  # fmt: skip
 
@@ -65,6 +71,8 @@ def polytope(J_part: np.ndarray, lo, hi) -> dict:
     return {
         "vertices": V,
         "simplices": hull.simplices,
+        "C": P.C,
+        "d": P.d,
         "volume": float(hull.volume),
         "facets": int(P.C.shape[0]),
         "max_vertex_violation": float(slack.max() / scale),
@@ -76,6 +84,10 @@ def polytope(J_part: np.ndarray, lo, hi) -> dict:
         "nearest_facet": float(P.d.min()),
         "extent": [V.min(axis=0).tolist(), V.max(axis=0).tolist()],
     }
+
+
+def _record(s: dict) -> dict:
+    return {k: v for k, v in s.items() if k not in ("vertices", "simplices", "C", "d")}
 
 
 def _sets(q: np.ndarray, dyn: PandaDynamics) -> dict:
@@ -90,9 +102,37 @@ def _sets(q: np.ndarray, dyn: PandaDynamics) -> dict:
     return out
 
 
+def _viable_sets(q: np.ndarray, qd: np.ndarray, dyn: PandaDynamics) -> dict:
+    """The translation parts of the twist capacity × Δt and of the reachable set, from the
+    plain joint sets and from the viable ones (5.95), at (q, q̇)."""
+    from drake_lmpc.workspace.viability import stopping_excursion
+    from drake_lmpc.workspace.viable import viable_velocity_box
+
+    X, J = dyn.ee_pose_and_jacobian(q)
+    lim = FRANKA_LIMITS
+    A, Jm = lim.qdd_max, lim.qddd_max
+    v_lo, v_hi = viable_velocity_box(q, lim)
+    lo_p, hi_p = stopping_excursion(qd, A, A, Jm)
+    lo_m, hi_m = stopping_excursion(qd, -A, A, Jm)
+    q_lo = lim.q_min - np.minimum(lo_p, lo_m)
+    q_hi = lim.q_max - np.maximum(hi_p, hi_m)
+    Jl = DT * J[:3]
+    out = {"X": X,
+           ("twist", "plain"): polytope(Jl, -lim.qd_max, lim.qd_max),
+           ("twist", "viable"): polytope(Jl, v_lo, v_hi),
+           ("reachable", "plain"): polytope(Jl, *reachable_interval(q, lim.q_min, lim.q_max)),
+           ("reachable", "viable"): polytope(Jl, *reachable_interval(q, q_lo, q_hi))}  # fmt: skip
+    for kind in ("twist", "reachable"):
+        plain, viable = out[(kind, "plain")], out[(kind, "viable")]
+        C, d = plain["C"], plain["d"]
+        viable["inside_plain"] = float((viable["vertices"] @ C.T - d).max())
+    return out
+
+
 def run_capacity_polytopes_study(out_dir) -> dict:
-    """Write ``metrics.json``, ``fig_5_3.png`` and ``fig_5_4.png`` to ``out_dir``."""
-    from drake_lmpc.studies.capacity_polytopes_figures import plot_sets
+    """Write ``metrics.json``, ``fig_5_3.png``, ``fig_5_4.png`` and ``fig_5_22.png`` to
+    ``out_dir``; return the metrics."""
+    from drake_lmpc.studies.capacity_polytopes_figures import plot_sets, plot_viable
 
     started = time.perf_counter()
     out = Path(out_dir)
@@ -104,10 +144,15 @@ def run_capacity_polytopes_study(out_dir) -> dict:
     for name, q in CONFIGURATIONS.items():
         entry = {"q": q.tolist(), "ee_position": sets[name]["X"][:3, 3].tolist()}
         for (kind, part), s in ((k, v) for k, v in sets[name].items() if k != "X"):
-            entry[f"{kind}_{part}"] = {k: v for k, v in s.items()
-                                       if k not in ("vertices", "simplices")}  # fmt: skip
+            entry[f"{kind}_{part}"] = _record(s)
         metrics["configurations"][name] = entry
-    every = [s for c in sets.values() for k, s in c.items() if k != "X"]
+    viable = _viable_sets(CONFIGURATIONS["near_limits"], QD_TOWARDS, dyn)
+    metrics["fig_5_22"] = {"configuration": "near_limits", "qd": QD_TOWARDS.tolist(),
+                           **{f"{kind}_{how}": _record(viable[(kind, how)])
+                              for kind in ("twist", "reachable")
+                              for how in ("plain", "viable")}}  # fmt: skip
+    every = [s for c in (*sets.values(), viable) for k, s in c.items() if k != "X"]
+    f22 = metrics["fig_5_22"]
     home, near = (metrics["configurations"][n]["reachable_translation"]
                   for n in ("home", "near_limits"))  # fmt: skip
     metrics["checks"] = {
@@ -116,9 +161,15 @@ def run_capacity_polytopes_study(out_dir) -> dict:
         "one_set_two_descriptions": all(abs(s["hrep_volume"] - s["volume"]) <= 1e-9 + 1e-6
                                         * s["volume"] for s in every),  # fmt: skip
         "reach_collapses_near_the_limits": near["nearest_facet"] < 0.2 * home["nearest_facet"],
+        "viable_sets_inside_the_plain": max(f22["twist_viable"]["inside_plain"],
+                                            f22["reachable_viable"]["inside_plain"]) <= 1e-9,
+        "viable_sets_give_something_up": all(
+            f22[f"{k}_viable"]["volume"] < (1 - 1e-3) * f22[f"{k}_plain"]["volume"]
+            for k in ("twist", "reachable")),  # fmt: skip
     }
     for fig, (kind, names) in FIGURES.items():
         plot_sets(out / f"{fig}.png", fig, kind, {n: sets[n] for n in names})
+    plot_viable(out / "fig_5_22.png", viable)
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -44,3 +44,32 @@ def plot_sets(path: Path, figure_name: str, kind: str, sets: dict) -> None:
     fig.suptitle(f"Fig {number}: {'twist capacity' if kind == 'twist' else 'reachable set'} "
                  "at two configurations, in the world frame about the end effector")  # fmt: skip
     fig.savefig(path, dpi=100)
+
+
+def plot_viable(path: Path, sets: dict) -> None:
+    """Fig 5.22: the twist capacity × Δt and the reachable set from the plain joint sets
+    (light) and from the viable ones (dark), translation parts, world frame."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    fig = canvas((11, 5.5))
+    R = sets["X"][:3, :3]
+    for col, kind in enumerate(("twist", "reachable")):
+        ax = fig.add_subplot(1, 2, col + 1, projection="3d")
+        half = 1e-6
+        for how, alpha in (("plain", 0.12), ("viable", 0.45)):
+            p = sets[(kind, how)]
+            V = p["vertices"] @ R.T
+            faces = Poly3DCollection(V[p["simplices"]], alpha=alpha, facecolor=_COLOURS[kind],
+                                     edgecolor="none")  # fmt: skip
+            ax.add_collection3d(faces)
+            ax.scatter(V[:, 0], V[:, 1], V[:, 2], s=3, color="k" if how == "viable" else "0.6")
+            half = max(half, float(abs(V).max()))
+        for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+            setter(-half, half)
+        ax.set_box_aspect((1, 1, 1))
+        plain, viable = sets[(kind, "plain")], sets[(kind, "viable")]
+        ax.set_title(f"{_TITLES[kind][0]}\nplain {plain['volume']:.3g}, viable (5.95) "
+                     f"{viable['volume']:.3g}", fontsize=9)  # fmt: skip
+    fig.suptitle("Fig 5.22: polytopes from the viable joint sets (dark) inside the plain "
+                 "ones (light); near the limits, joint 4 moving to its bound")  # fmt: skip
+    fig.savefig(path, dpi=100)

@@ -14,6 +14,7 @@ from .viability import (
     stopping_profile,
     viable_joint_limits,
 )
+from .viable import ViableReachableSet, ViableTwistCapacity, viable_velocity_box
 from .walls import VirtualWall, VirtualWalls
 
 __all__ = [
@@ -29,6 +30,8 @@ __all__ = [
     "ReachableSet",
     "SafetyBox",
     "TwistCapacity",
+    "ViableReachableSet",
+    "ViableTwistCapacity",
     "VirtualWall",
     "VirtualWalls",
     "WorkspaceAnalyzer",
@@ -38,6 +41,7 @@ __all__ = [
     "stopping_excursion",
     "stopping_profile",
     "viable_joint_limits",
+    "viable_velocity_box",
     "with_factors",
     "zonotope_generators",
     "zonotope_hrep",
