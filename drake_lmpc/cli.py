@@ -251,15 +251,13 @@ def _run_study_geodesic(args: argparse.Namespace, parser: argparse.ArgumentParse
     out = _output_dir(args, parser)
     with _study_output(out, "geodesic") as tmp:
         metrics = run_geodesic_study(tmp)
-    print(f"geodesic study written to {out}:")
-    for name in ("metrics.json", "fig_3_3.png"):
-        print(f"  {out / name}")
+    _written("geodesic study", out, ("metrics.json", "fig_3_3.png"))
     for name, p in metrics["paths"].items():
         bends = ", ".join(f"{v:.2g} lifted at the {k.split('lift at the ')[1]}"
                           for k, v in p.items() if k.startswith("max_chord"))  # fmt: skip
         print(f"  {name}: {p['translation_m']:.3f} m, {p['rotation_rad']:.3f} rad travelled; "
               f"largest distance from a straight line: {bends}")  # fmt: skip
-    return 0 if all(metrics["checks"].values()) else 1
+    return _checks_status(metrics)
 
 
 def _run_study_smooth_stopping(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -268,18 +266,13 @@ def _run_study_smooth_stopping(args: argparse.Namespace, parser: argparse.Argume
     out = _output_dir(args, parser)
     with _study_output(out, "smooth-stopping") as tmp:
         metrics = run_smooth_stopping_study(tmp)
-    print(f"smooth-stopping study written to {out}:")
-    for name in ("metrics.json", "table.md", "stopping.png"):
-        print(f"  {out / name}")
+    _written("smooth-stopping study", out, ("metrics.json", "table.md", "stopping.png"))
     for name, c in metrics["cases"].items():
         print(f"  {c['figure']} ({name}): v0 {c['qd0']:g}, a0 {c['qdd0']:g}: stages "
               f"{c['stages']}, {c['duration']:.3f} (ruckig {c['ruckig']['duration']:.3f}), "
               f"displacement {c['displacement']:.3f}, peak speed "
               f"{c['peak_speed']:.2f} v_M")  # fmt: skip
-    failed = [k for k, ok in metrics["checks"].items() if not ok]
-    for k in failed:
-        print(f"  check failed: {k}")
-    return 1 if failed else 0
+    return _checks_status(metrics)
 
 
 def _run_study_bound_step(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
@@ -288,18 +281,13 @@ def _run_study_bound_step(args: argparse.Namespace, parser: argparse.ArgumentPar
     out = _output_dir(args, parser)
     with _study_output(out, "velocity-bound-step") as tmp:
         m = run_bound_step_study(tmp)
-    print(f"velocity-bound-step study written to {out}:")
-    for name in ("metrics.json", "fig_4_3.png"):
-        print(f"  {out / name}")
+    _written("velocity-bound-step study", out, ("metrics.json", "fig_4_3.png"))
     b, c = m["bound"], m["covered_per_horizon_m"]
     print(f"  bound {b['v_max_m_s']:g} -> {b['v_low_m_s']:g} m/s at {b['t_down_s']:g} s: "
           f"within 5 % of it after {m['time_to_within_5_percent_of_the_new_bound_s']:.3f} s (model "
           f"{m['model_time_s']:.3f} s); a horizon covers {c['before']:.3f} m before, "
           f"{c['low_bound']:.4f} m under it; {m['failures']} failed solves")  # fmt: skip
-    failed = [k for k, ok in m["checks"].items() if not ok]
-    for k in failed:
-        print(f"  check failed: {k}")
-    return 1 if failed else 0
+    return _checks_status(m)
 
 
 def _run_study_capacity_polytopes(args: argparse.Namespace, parser) -> int:
@@ -308,18 +296,14 @@ def _run_study_capacity_polytopes(args: argparse.Namespace, parser) -> int:
     out = _output_dir(args, parser)
     with _study_output(out, "capacity-polytopes") as tmp:
         m = run_capacity_polytopes_study(tmp)
-    print(f"capacity-polytopes study written to {out}:")
-    for name in ("metrics.json", "fig_5_3.png", "fig_5_4.png", "fig_5_22.png"):
-        print(f"  {out / name}")
+    _written("capacity-polytopes study", out,
+             ("metrics.json", "fig_5_3.png", "fig_5_4.png", "fig_5_22.png"))  # fmt: skip
     for name, c in m["configurations"].items():
         tw, r = c["twist_translation"], c["reachable_translation"]
         print(f"  {name}: twist x 0.15 s {tw['volume']:.3g} m³ ({tw['facets']} facets), "
               f"reachable {r['volume']:.3g} m³, nearest facet "
               f"{r['nearest_facet']:.3g} m")  # fmt: skip
-    failed = [k for k, ok in m["checks"].items() if not ok]
-    for k in failed:
-        print(f"  check failed: {k}")
-    return 1 if failed else 0
+    return _checks_status(m)
 
 
 # name: (what it shows, the thesis's reference), for the parsers' help and `list`
@@ -341,6 +325,27 @@ STUDIES = {
     "robustness": ("moving-target over seeded draws of the lab robot (payload, friction, "
                    "delay, noise)", "§4.4, Fig 4.5 aims"),
 }
+
+
+def _plain_study(studies, name: str, handler, description: str) -> None:
+    """``study NAME --out DIR``, a study without options of its own."""
+    p = studies.add_parser(name, help=_study_help(name), description=description)
+    _out_option(p, name)
+    p.set_defaults(handler=handler)
+
+
+def _written(what: str, out: Path, names) -> None:
+    print(f"{what} written to {out}:")
+    for name in names:
+        print(f"  {out / name}")
+
+
+def _checks_status(metrics: dict) -> int:
+    """Print the study's failed checks; 1 if there are any, else 0."""
+    failed = [k for k, ok in metrics["checks"].items() if not ok]
+    for k in failed:
+        print(f"  check failed: {k}")
+    return 1 if failed else 0
 
 
 def _study_help(name: str) -> str:
@@ -416,35 +421,34 @@ def _add_study(commands) -> None:
     )
     topt.set_defaults(handler=_run_study_time_optimality)
 
-    geo = studies.add_parser(
+    _plain_study(
+        studies,
         "geodesic",
-        help=_study_help("geodesic"),
-        description=(
-            "Two paths from the Panda's home TCP pose to the ME2 study's traj-1 end pose: the "
-            "geodesic and the straight line in the identity's tangent space, mapped through "
-            "the lift at the target (ch. 3) and at the current pose (ch. 4); write "
-            "metrics.json and fig_3_3.png."
+        _run_study_geodesic,
+        (
+            "Two paths between poses 0.71 m and 0.94 rad apart (the ME2 study's traj-1 "
+            "displacement): the geodesic and the straight line in the identity's tangent "
+            "space, mapped through the lift at the target (ch. 3) and at the current pose "
+            "(ch. 4); write metrics.json and fig_3_3.png."
         ),
     )
-    _out_option(geo, "geodesic")
-    geo.set_defaults(handler=_run_study_geodesic)
 
-    step = studies.add_parser(
+    _plain_study(
+        studies,
         "velocity-bound-step",
-        help=_study_help("velocity-bound-step"),
-        description=(
+        _run_study_bound_step,
+        (
             "A free-floating end effector sent 0.46 m and 0.4 rad away by the default "
             "acceleration MPC, re-planned every 10 ms, while its linear twist bound steps from "
             "0.2 to 0.05 m/s at 0.8 s and back at 1.8 s; write metrics.json and fig_4_3.png."
         ),
     )
-    _out_option(step, "velocity-bound-step")
-    step.set_defaults(handler=_run_study_bound_step)
 
-    cap = studies.add_parser(
+    _plain_study(
+        studies,
         "capacity-polytopes",
-        help=_study_help("capacity-polytopes"),
-        description=(
+        _run_study_capacity_polytopes,
+        (
             "The translational and rotational parts of the twist capacity (5.8) x 0.15 s and "
             "of the linearised reachable set (5.21), J x 0.15, at the home configuration, an "
             "arbitrary one and one near the joint limits, and both from the viable joint sets "
@@ -452,21 +456,18 @@ def _add_study(commands) -> None:
             "fig_5_22.png."
         ),
     )
-    _out_option(cap, "capacity-polytopes")
-    cap.set_defaults(handler=_run_study_capacity_polytopes)
 
-    stop = studies.add_parser(
+    _plain_study(
+        studies,
         "smooth-stopping",
-        help=_study_help("smooth-stopping"),
-        description=(
+        _run_study_smooth_stopping,
+        (
             "The time-optimal jerk-bounded stop of one joint (App. E) from the initial states "
             "of Figs 5.17-5.21, in units of its limits, against ruckig's and a fixed-step "
             "integration; the stages by the signs of v0 and a0 (Table 5.6); the Panda's "
             "contraction (5.95); write metrics.json, table.md and stopping.png."
         ),
     )
-    _out_option(stop, "smooth-stopping")
-    stop.set_defaults(handler=_run_study_smooth_stopping)
 
     poly = studies.add_parser(
         "position-mpc-polytopes",

@@ -92,6 +92,13 @@ def test_a_wrong_stop_fails_the_study_check(monkeypatch, tmp_path):
     assert not m["checks"]["jerk_within_bound"]
 
 
+def test_the_cli_says_which_check_failed_and_exits_1(monkeypatch, tmp_path, capsys):
+    real = stop.stopping_profile
+    monkeypatch.setattr(stop, "stopping_profile", lambda v, a, A, J: real(v, a, A, [1.5 * J[0]]))
+    assert main(["study", "smooth-stopping", "--out", str(tmp_path / "cli")]) == 1
+    assert "check failed: time_optimal_as_ruckig" in capsys.readouterr().out
+
+
 def test_cli_runs_the_smooth_stopping_study(tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["study", "smooth-stopping", "--out", str(out)]) == 0

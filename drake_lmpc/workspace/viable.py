@@ -86,6 +86,16 @@ def viable_velocity_box(q, limits: FrankaLimits = FRANKA_LIMITS, q_lo=None, q_hi
     return lo, hi
 
 
+def _check_source(source, factor: str) -> None:
+    """A viable source's fields: its limits, its factor in [0, 1], its tolerance in [0, 1)."""
+    cls = type(source).__name__
+    check_fields(source, f"{cls}.")
+    _check_limits(cls, source.limits)
+    value = _check_unit(cls, factor, getattr(source, factor), 0.0, 1.0, True)
+    object.__setattr__(source, factor, value)
+    object.__setattr__(source, "tol", _check_unit(cls, "tol", source.tol, 0.0, 1.0, False))
+
+
 @dataclass(frozen=True, eq=False)
 class ViableTwistCapacity:
     """P_{v|Q̇_V}: the twists of the viable velocity box (:func:`viable_velocity_box`,
@@ -97,12 +107,7 @@ class ViableTwistCapacity:
     name: str = "viable_twist_capacity"
 
     def __post_init__(self):
-        check_fields(self, "ViableTwistCapacity.")
-        _check_limits("ViableTwistCapacity", self.limits)
-        R = _check_unit("ViableTwistCapacity", "R_qd", self.R_qd, 0.0, 1.0, True)
-        object.__setattr__(self, "R_qd", R)
-        tol = _check_unit("ViableTwistCapacity", "tol", self.tol, 0.0, 1.0, False)
-        object.__setattr__(self, "tol", tol)
+        _check_source(self, "R_qd")
 
     def constraints(self, m: Measurement) -> ConstraintSet:
         lo, hi = viable_velocity_box(m.q, self.limits)
@@ -122,13 +127,8 @@ class ViableReachableSet:
     name: str = "viable_reachable_set"
 
     def __post_init__(self):
-        check_fields(self, "ViableReachableSet.")
-        _check_limits("ViableReachableSet", self.limits)
-        R = _check_unit("ViableReachableSet", "R_q", self.R_q, 0.0, 1.0, True)
-        object.__setattr__(self, "R_q", R)
-        tol = _check_unit("ViableReachableSet", "tol", self.tol, 0.0, 1.0, False)
-        object.__setattr__(self, "tol", tol)
-        lo, hi = shrunk_joint_bounds(R, self.limits)
+        _check_source(self, "R_q")
+        lo, hi = shrunk_joint_bounds(self.R_q, self.limits)
         object.__setattr__(self, "_q_lo", lo)
         object.__setattr__(self, "_q_hi", hi)
 
