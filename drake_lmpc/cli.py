@@ -47,6 +47,8 @@ Commands:
   the ch. 3 and ch. 4 lifts (Fig 3.3).
 - ``study capacity-polytopes --out DIR``: the twist capacity and the reachable set at two
   configurations, drawn in 3-D (Figs 5.3–5.4).
+- ``study viable-sets --out DIR``: the plain and the viable joint sets (5.95) on the same
+  motion into a joint bound (§5.5's missing validation).
 - ``study smooth-stopping --out DIR``: jerk-bounded stops from the thesis's initial
   states against ruckig's, and Table 5.6 (§5.5, App. E, Figs 5.17–5.21).
 
@@ -306,6 +308,21 @@ def _run_study_capacity_polytopes(args: argparse.Namespace, parser) -> int:
     return _checks_status(m)
 
 
+def _run_study_viable_sets(args: argparse.Namespace, parser) -> int:
+    from drake_lmpc.studies.viable_sets import run_viable_sets_study
+
+    out = _output_dir(args, parser)
+    with _study_output(out, "viable-sets") as tmp:
+        m = run_viable_sets_study(tmp)
+    _written("viable-sets study", out, ("metrics.json", "viable_sets.png"))
+    for name, r in m["runs"].items():
+        print(f"  {name} sets: joint {r['closest_joint']} within 1 mm of its bound at "
+              f"{r['speed_within_1mm_rad_s']:.3f} rad/s; worst viability slack "
+              f"{1e3 * r['worst_viability_slack_rad']:.3g} mrad; {r['mpc_failures']} MPC "
+              "failures")  # fmt: skip
+    return _checks_status(m)
+
+
 # name: (what it shows, the thesis's reference), for the parsers' help and `list`
 STUDIES = {
     "me2": ("ME2 linear pose propagation in a horizon", "§2.5, Table 2.1, Figs 2.9-2.11"),
@@ -320,6 +337,8 @@ STUDIES = {
     "capacity-polytopes": ("the twist capacity and the reachable set at two configurations, "
                            "in 3-D, and from the viable joint sets",
                            "§5.2, §5.5, Figs 5.3-5.4, 5.22"),  # fmt: skip
+    "viable-sets": ("the plain and the viable joint sets on one motion into a joint bound",
+                    "§5.5, (5.95), the validation it lacks"),  # fmt: skip
     "smooth-stopping": ("jerk-bounded stops of a joint against ruckig's; the stages by sign",
                         "§5.5, App. E, Figs 5.17-5.21, Table 5.6"),  # fmt: skip
     "robustness": ("moving-target over seeded draws of the lab robot (payload, friction, "
@@ -457,6 +476,18 @@ def _add_study(commands) -> None:
         ),
     )
 
+    _plain_study(
+        studies,
+        "viable-sets",
+        _run_study_viable_sets,
+        (
+            "The ch. 4 cascade with Table 5.3's Cartesian limits sent past its shoulder's "
+            "bound twice, with the plain sets (reachable set, twist capacity) and with the "
+            "viable ones of (5.95): where a stop within the joint limits (5.3) no longer "
+            "fits before the bound, the joint's speed at it, MPC failures; write "
+            "metrics.json and viable_sets.png."
+        ),
+    )
     _plain_study(
         studies,
         "smooth-stopping",

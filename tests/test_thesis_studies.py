@@ -219,3 +219,40 @@ def test_a_polytope_of_a_known_box_has_its_volume():
     assert s["volume"] == pytest.approx(48.0) and s["hrep_volume"] == pytest.approx(48.0)
     assert s["nearest_facet"] == pytest.approx(1.0) and s["thinnest_width"] == pytest.approx(2.0)
     assert s["facets"] == 6
+
+
+# --------------------------------------------------------------------------- §5.5 validation
+
+
+def test_the_viable_sets_keep_a_motion_into_a_bound_stoppable(tmp_path):
+    """The same motion into joint 2's bound: with the plain sets the joint reaches states
+    from which no stop within (5.3) fits before the bound, and the MPC fails; with the
+    viable sets of (5.95) every state stays stoppable and the joint arrives slower."""
+    from drake_lmpc.studies.viable_sets import run_viable_sets_study
+
+    m = run_viable_sets_study(tmp_path)
+    assert (tmp_path / "viable_sets.png").read_bytes()[:8] == PNG
+    assert all(m["checks"].values()), m["checks"]
+    plain, viable = m["runs"]["plain"], m["runs"]["viable"]
+    assert plain["closest_joint"] == viable["closest_joint"] == 2
+    assert plain["worst_viability_slack_rad"] < -1e-3 and plain["time_not_viable_s"] > 0.05
+    assert viable["worst_viability_slack_rad"] >= -1e-6 and viable["time_not_viable_s"] == 0.0
+    assert viable["speed_within_1mm_rad_s"] < 0.5 * plain["speed_within_1mm_rad_s"]
+    assert plain["mpc_failures"] > 0 == viable["mpc_failures"]
+
+
+def test_viability_margin_is_the_stop_against_the_distance_left():
+    from drake_lmpc.robot import FRANKA_LIMITS as L
+    from drake_lmpc.studies.viable_sets import viability_margin
+    from drake_lmpc.workspace.viable import stop_distance
+
+    t = np.array([0.0, 1e-3, 2e-3])
+    q = np.tile(np.zeros(7), (3, 1))
+    q[:, 0] = L.q_max[0] - 0.01  # joint 1 10 mrad from its upper bound
+    qd = np.zeros((3, 7))
+    qd[:, 0] = 0.5  # at a constant speed: q̈ = 0
+    left, slack = viability_margin(t, q, qd)
+    assert left[0, 0] == pytest.approx(0.01)
+    need = 0.01 - slack[0, 0]
+    # the stop from (0.5, 0) needs less than the worst case, accelerating at a_M
+    assert 0.5**2 / (2 * L.qdd_max[0]) < need < stop_distance(0.5, L.qdd_max[0], L.qddd_max[0])

@@ -12,6 +12,8 @@
   and polyhedral constraints (Figs 5.5–5.7);
 - :mod:`drake_lmpc.studies.capacity_polytopes`: the twist capacity and the reachable set
   drawn at two configurations (Figs 5.3–5.4);
+- :mod:`drake_lmpc.studies.viable_sets`: the plain and the viable joint sets on one
+  motion into a joint bound (§5.5);
 - :mod:`drake_lmpc.studies.smooth_stopping`: jerk-bounded stops (App. E, Figs 5.17–5.21,
   Table 5.6) against ruckig's;
 - :mod:`drake_lmpc.studies.robustness`: moving-target over seeded draws of the lab robot.
