@@ -475,3 +475,26 @@ def test_station_options_carry_the_lcm_station_config():
         StationOptions(kind="lcm", lcm={"qd_margin": 0.05})
     with pytest.raises(ValueError, match="station.lcm.status_channel"):
         StationOptions(kind="lcm", driver_sim=True, lcm=LcmStationConfig(status_channel="X"))
+
+
+def test_without_a_driver_the_loop_says_so_after_its_first_status_wait():
+    """No driver on the bus: the run stops before anything moves, after
+    ``first_status_s``, and names the setting; a bad value is refused by name."""
+    import time
+
+    from drake_lmpc.diagram import build_run
+    from drake_lmpc.runs import simulate
+
+    lcm_config = LcmStationConfig(first_status_s=0.2)
+    diagram, bridge = build_run(None, StationOptions(kind="lcm", lcm_url="memq://",
+                                                     lcm=lcm_config))  # fmt: skip
+    started = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match=r"within 0\.2 s \(station\.first_status_s\)"):
+            simulate(diagram, 0.1, np.eye(4), bridge=bridge)
+    finally:
+        bridge.stop()
+    assert 0.2 <= time.monotonic() - started < 30.0
+    with pytest.raises(ValueError, match="station.first_status_s"):
+        LcmStationConfig(first_status_s=0.0)
+

@@ -100,20 +100,24 @@ _NONE_YET, _STALE, _NOT_MOVE = 1, 2, 3
 @dataclass(frozen=True)
 class LcmStationConfig:
     """Channels (the driver's defaults), the control period, ``stale_after``: a status
-    older than this (a few periods) stops the motion, and ``qd_margin``: the share of q̇_M
-    the controller keeps off on a robot. A command computed from a period's state acts
-    from the next period on (libfranka's 1 kHz loop) and through the driver's low-pass, so
-    an arm braked to just reach q̇_M passes it slightly, where the robot's reflex is."""
+    older than this (a few periods) stops the motion, ``qd_margin``: the share of q̇_M
+    the controller keeps off on a robot, and ``first_status_s``: how long the loop waits
+    for the driver's first status before it gives up (nothing moves meanwhile; through
+    ``lcm-hub`` on a loaded machine the subscription alone can take a second). A command
+    computed from a period's state acts from the next period on (libfranka's 1 kHz loop)
+    and through the driver's low-pass, so an arm braked to just reach q̇_M passes it
+    slightly, where the robot's reflex is."""
 
     status_channel: str = "PANDA_STATUS"
     command_channel: str = "PANDA_COMMAND"
     control_period: float = 1e-3
     stale_after: float = 5e-3
     qd_margin: float = 0.02
+    first_status_s: float = 5.0
 
     def __post_init__(self):
         check_fields(self, "station.")
-        for name in ("control_period", "stale_after"):
+        for name in ("control_period", "stale_after", "first_status_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"station.{name} must be finite and > 0 seconds, got {v!r}")

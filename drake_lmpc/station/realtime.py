@@ -160,10 +160,11 @@ class LcmBridge:
         the garbage collector stopped."""
         if self.driver is not None:
             self.driver.publish_status(now=True)
-        if not self._wait_for_status(self.clock() + 1.0):
+        wait = self.config.first_status_s
+        if not self._wait_for_status(self.clock() + wait):
             raise RuntimeError(
-                f"no status on {self.config.status_channel!r} within 1 s: is the driver "
-                "running, and on the same LCM URL?"
+                f"no status on {self.config.status_channel!r} within {wait:g} s "
+                "(station.first_status_s): is the driver running, and on the same LCM URL?"
             )
         # initialisation events run together: the subscribers take the message in theirs
         # while the MPC reads the state they held before (none yet). Run once here, they
