@@ -380,8 +380,9 @@ class LocalEngine:
         """Spawn the workers now, each importing ``scenario``'s modules, so that their
         start-up overlaps the sweep's validation instead of delaying the first runs."""
         if self._pool is None and jobs > 0:
-            self._pool = self._new_pool(min(self.workers, jobs))
-            for _ in range(self._pool._max_workers):  # a spawned worker per task
+            n = min(self.workers, jobs)
+            self._pool = self._new_pool(n)
+            for _ in range(n):  # a spawned worker per task
                 self._pool.submit(_import_scenario, scenario)
 
     def close(self) -> None:

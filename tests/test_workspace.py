@@ -545,6 +545,13 @@ def test_viable_velocity_box_is_the_fastest_stoppable_speed():
     assert stop_distance(-lo[3], A[3], J[3]) == pytest.approx(q[3] - lim.q_min[3], rel=1e-9)
     assert -lo[3] < 0.6 * cap[3] and hi[3] == pytest.approx(cap[3])
     assert hi[5] == 0.0  # even a stop from rest at a_M would pass the bound
+    # the inverse on both branches: a stop trapezoidal in q̈, and a triangular one (slow)
+    from drake_lmpc.workspace.viable import _speed_for_distance
+
+    for d in (1e-4, 3e-4, 1e-3, 0.05, 0.5):
+        v = _speed_for_distance(d, A[0], J[0])
+        assert v > 0 and stop_distance(v, A[0], J[0]) == pytest.approx(d, rel=1e-12)
+    assert _speed_for_distance(1e-4, A[0], J[0]) < A[0] ** 2 / (2 * J[0])  # the triangular one
     # the closed form is the library's stop (stopping_displacement), computed another way
     v = np.linspace(0.0, 2.0, 9)
     for j in range(NQ):

@@ -50,6 +50,7 @@ class VelocityMPC(CondensedMpc):
             twist=symmetric_box(c.v_max), acceleration=symmetric_box(c.a_max)
         )
         self._phi_hint: np.ndarray | None = None
+        self._grid_terms = self._time_grid()
 
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
@@ -75,11 +76,10 @@ class VelocityMPC(CondensedMpc):
         qp, D = self._qp, self._dlog
         key = ("kron", D.tobytes())
         if key != qp._H_key:
-            stage, terminal, r = self._weight_vectors()
-            Lam, lam, per_k, tau = self._time_grid()
+            stage, terminal, _ = self._weight_vectors()
+            Lam, lam, per_k, tau, R = self._grid_terms
             DtW, DtP = D.T * stage, D.T * terminal
-            H = 2.0 * (_kron(Lam, DtW @ D) + _kron(np.outer(tau, tau), DtP @ D)
-                       + np.diag(np.tile(r, self.config.horizon_steps)))  # fmt: skip
+            H = 2.0 * (_kron(Lam, DtW @ D) + _kron(np.outer(tau, tau), DtP @ D) + R)
             F_x = 2.0 * (_kron(lam[:, None], DtW) + _kron(tau[:, None], DtP))
             F_t = 2.0 * _kron(per_k, DtW)  # block (m, k): Σ_{nodes of k} w ℓ_m · DᵀW
             F_t[:, -6:] += 2.0 * _kron(tau[:, None], DtP)
@@ -91,26 +91,26 @@ class VelocityMPC(CondensedMpc):
         return qp._H, F_x @ np.asarray(x0, dtype=float) - F_t @ targets
 
     def _time_grid(self):
-        """``(Λ, λ, per_k, τ)``: Σ_i w_i ℓ_iℓ_iᵀ, Σ_i w_i ℓ_i, the latter per interval (h×h,
-        column k), and the interval durations, over the quadrature nodes i of
-        :data:`~drake_lmpc.mpc.condensed.GAUSS_LEGENDRE_3` (cached: the grid is fixed)."""
-        if getattr(self, "_grid_terms", None) is None:
-            from .condensed import GAUSS_LEGENDRE_3
+        """``(Λ, λ, per_k, τ, R̄)``: Σ_i w_i ℓ_iℓ_iᵀ, Σ_i w_i ℓ_i, the latter per interval
+        (h×h, column k), over the quadrature nodes i of
+        :data:`~drake_lmpc.mpc.condensed.GAUSS_LEGENDRE_3`, the interval durations and the
+        input weight's diagonal matrix: what the configuration fixes."""
+        from .condensed import GAUSS_LEGENDRE_3
 
-            nodes, weights = GAUSS_LEGENDRE_3
-            tau = np.asarray(self.config.step_durations, dtype=float)
-            h = tau.shape[0]
-            rho = h / float(tau.sum())
-            Lam, lam, per_k = np.zeros((h, h)), np.zeros(h), np.zeros((h, h))
-            for k in range(h):
-                for s, wq in zip(nodes, weights, strict=True):
-                    ell = np.concatenate((tau[:k], [s * tau[k]], np.zeros(h - k - 1)))
-                    w = rho * wq * tau[k]
-                    Lam += w * np.outer(ell, ell)
-                    lam += w * ell
-                    per_k[:, k] += w * ell
-            self._grid_terms = (Lam, lam, per_k, tau)
-        return self._grid_terms
+        nodes, weights = GAUSS_LEGENDRE_3
+        tau = np.asarray(self.config.step_durations, dtype=float)
+        h = tau.shape[0]
+        rho = h / float(tau.sum())
+        Lam, lam, per_k = np.zeros((h, h)), np.zeros(h), np.zeros((h, h))
+        for k in range(h):
+            for s, wq in zip(nodes, weights, strict=True):
+                ell = np.concatenate((tau[:k], [s * tau[k]], np.zeros(h - k - 1)))
+                w = rho * wq * tau[k]
+                Lam += w * np.outer(ell, ell)
+                lam += w * ell
+                per_k[:, k] += w * ell
+        R = np.diag(np.tile(self._weight_vectors()[2], h))
+        return Lam, lam, per_k, tau, R
 
     def solve(
         self,

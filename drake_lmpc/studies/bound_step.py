@@ -33,6 +33,7 @@ from drake_lmpc.experiments.metrics import limit_excess
 from drake_lmpc.experiments.poses import pose
 from drake_lmpc.mpc import AccelerationMPC, MpcConfig, SolverSettings
 from drake_lmpc.mpc.constraints import ConstraintSet, Polyhedron
+from drake_lmpc.studies.time_optimality_closed_loop import simulate_acceleration_mpc
 
 __all__ = ["run_bound_step_study", "simulate"]
 
@@ -40,39 +41,26 @@ DT = 1e-3
 REPLAN = 0.01
 
 
-def simulate(mpc: AccelerationMPC, X_target, bound, duration: float) -> dict:
-    """Re-plan every ``REPLAN`` s with the twist set ``bound(t)`` (a 6-vector of
-    symmetric bounds) and integrate the planned acceleration exactly every ``DT``; every
-    plan is kept (``horizons``: its time, knot times and twists, the bound it had)."""
-    steps = round(duration / DT)
-    per_plan = round(REPLAN / DT)
-    X, v, a = np.eye(4), np.zeros(6), np.zeros(6)
-    t_log, twists, accs, horizons = [0.0], [v.copy()], [], []
-    hz, t_plan, failures = None, 0.0, 0
-    for i in range(steps):
-        t = i * DT
-        if i % per_plan == 0:
-            b = np.asarray(bound(t), dtype=float)
-            sets = ConstraintSet(twist=Polyhedron.symmetric_box(b))
-            new = mpc.solve(X, v, X_target, a_prev=a, constraints=sets, elapsed=REPLAN,
-                            rate_dt=DT)  # fmt: skip
-            if new.ok:
-                hz, t_plan = new, t
-                p0 = new.poses[0][:3, 3]
-                covered = float(np.linalg.norm(new.poses[-1][:3, 3] - p0))
-                horizons.append({"t": t, "times": t + new.times, "twists": new.twists,
-                                 "accelerations": new.accelerations, "jerks": new.jerks,
-                                 "bound": b, "measured": v.copy(), "covered": covered})  # fmt: skip
-            else:
-                failures += 1
-        a = np.zeros(6) if hz is None else np.asarray(hz.sample(t - t_plan)[2])
-        X = X @ lie.se3_exp(DT * v + 0.5 * DT * DT * a)
-        v = v + DT * a
-        t_log.append(t + DT)
-        twists.append(v.copy())
-        accs.append(a.copy())
-    return {"t": np.array(t_log), "twists": np.array(twists), "accelerations": np.array(accs),
-            "horizons": horizons, "failures": failures, "X": X}  # fmt: skip
+def simulate(mpc: AccelerationMPC, X_target, bound, duration: float):
+    """The closed loop of :func:`simulate_acceleration_mpc` (re-planned every ``REPLAN`` s,
+    the planned acceleration integrated exactly every ``DT``) with the twist set
+    ``bound(t)`` (a 6-vector of symmetric bounds) at every solve; ``(run, horizons)``,
+    each plan kept with its time, knot times and twists, the bound it had and its reach."""
+    horizons = []
+
+    def sets(t: float) -> ConstraintSet:
+        return ConstraintSet(twist=Polyhedron.symmetric_box(np.asarray(bound(t), dtype=float)))
+
+    def keep(t: float, hz, v, given) -> None:
+        P = hz.poses
+        horizons.append({"t": t, "times": t + hz.times, "twists": hz.twists,
+                         "accelerations": hz.accelerations, "jerks": hz.jerks,
+                         "bound": np.asarray(bound(t), dtype=float), "measured": v,
+                         "covered": float(np.linalg.norm(P[-1][:3, 3] - P[0][:3, 3]))})  # fmt: skip
+
+    run = simulate_acceleration_mpc(mpc, np.eye(4), X_target, duration, replan_period=REPLAN,
+                                    dt=DT, constraints=sets, on_plan=keep)  # fmt: skip
+    return run, horizons
 
 
 def run_bound_step_study(out_dir, v_low: float = 0.05, t_down: float = 0.8, t_up: float = 1.8,
@@ -97,9 +85,8 @@ def run_bound_step_study(out_dir, v_low: float = 0.05, t_down: float = 0.8, t_up
         return low if t_down <= t < t_up else v_max
 
     X_target = pose((0.4, 0.2, -0.1), lie.so3_exp([0.0, 0.0, 0.4]))
-    run = simulate(AccelerationMPC(config), X_target, bound, duration)
-    hzs = run["horizons"]
-    t, tw = run["t"], run["twists"]
+    run, hzs = simulate(AccelerationMPC(config), X_target, bound, duration)
+    t, tw = run.t, run.twists
     speed = np.linalg.norm(tw[:, :3], axis=1)
     lin = np.abs(tw[:, :3]).max(axis=1)  # the box bounds each component
     tau0 = float(config.step_durations[0])
@@ -133,7 +120,7 @@ def run_bound_step_study(out_dir, v_low: float = 0.05, t_down: float = 0.8, t_up
         if inside_plans else None,
         "box_reach_at_v_low_m": float(np.linalg.norm(low[:3]) * config.horizon_duration),
     }
-    err = lie.se3_log(np.linalg.solve(run["X"], X_target))
+    err = lie.se3_log(np.linalg.solve(run.poses[-1], X_target))
     metrics = {
         "study": "velocity-bound-step",
         "thesis": "section 4.4, Fig 4.3 (a, b)",
@@ -141,8 +128,8 @@ def run_bound_step_study(out_dir, v_low: float = 0.05, t_down: float = 0.8, t_up
                 "replan_period_s": REPLAN},  # fmt: skip
         "bound": {"v_max_m_s": float(v_max[0]), "v_low_m_s": v_low, "t_down_s": t_down,
                   "t_up_s": t_up},  # fmt: skip
-        "solves": len(hzs) + run["failures"],
-        "failures": run["failures"],
+        "solves": len(hzs) + run.failures,
+        "failures": run.failures,
         "time_to_within_5_percent_of_the_new_bound_s": t_near,
         "model_time_s": float(model),
         "first_interval_s": tau0,
@@ -155,7 +142,7 @@ def run_bound_step_study(out_dir, v_low: float = 0.05, t_down: float = 0.8, t_up
         "planned_acceleration_excess": max(limit_excess(h["accelerations"][:-1], a_max)
                                            for h in hzs),  # fmt: skip
         "planned_jerk_excess": max(limit_excess(h["jerks"], np.asarray(config.j_max)) for h in hzs),
-        "executed_acceleration_excess": limit_excess(run["accelerations"], a_max),
+        "executed_acceleration_excess": limit_excess(run.accelerations, a_max),
         "final_error": {"linear_m": float(np.linalg.norm(err[:3])),
                         "angular_rad": float(np.linalg.norm(err[3:]))},  # fmt: skip
     }
@@ -172,10 +159,10 @@ def run_bound_step_study(out_dir, v_low: float = 0.05, t_down: float = 0.8, t_up
             metrics["executed_acceleration_excess"]) <= 1e-6,  # fmt: skip
         "reaches_the_target": metrics["final_error"]["linear_m"] < 1e-3
         and metrics["final_error"]["angular_rad"] < 1e-2,
-        "no_failed_solve": run["failures"] == 0,
+        "no_failed_solve": run.failures == 0,
     }
     metrics["checks"] = {k: bool(v) for k, v in metrics["checks"].items()}
-    plot_fig_4_3(out / "fig_4_3.png", run, metrics, bound)
+    plot_fig_4_3(out / "fig_4_3.png", run, hzs, metrics, bound)
     metrics["runtime_s"] = time.perf_counter() - started
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

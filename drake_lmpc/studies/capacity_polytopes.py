@@ -105,17 +105,12 @@ def _sets(q: np.ndarray, dyn: PandaDynamics) -> dict:
 def _viable_sets(q: np.ndarray, qd: np.ndarray, dyn: PandaDynamics) -> dict:
     """The translation parts of the twist capacity × Δt and of the reachable set, from the
     plain joint sets and from the viable ones (5.95), at (q, q̇)."""
-    from drake_lmpc.workspace.viability import stopping_excursion
-    from drake_lmpc.workspace.viable import viable_velocity_box
+    from drake_lmpc.workspace.viable import viable_range, viable_velocity_box
 
     X, J = dyn.ee_pose_and_jacobian(q)
     lim = FRANKA_LIMITS
-    A, Jm = lim.qdd_max, lim.qddd_max
     v_lo, v_hi = viable_velocity_box(q, lim)
-    lo_p, hi_p = stopping_excursion(qd, A, A, Jm)
-    lo_m, hi_m = stopping_excursion(qd, -A, A, Jm)
-    q_lo = lim.q_min - np.minimum(lo_p, lo_m)
-    q_hi = lim.q_max - np.maximum(hi_p, hi_m)
+    q_lo, q_hi = viable_range(qd, lim.q_min, lim.q_max, lim)
     Jl = DT * J[:3]
     out = {"X": X,
            ("twist", "plain"): polytope(Jl, -lim.qd_max, lim.qd_max),

@@ -35,7 +35,7 @@ import numpy as np
 import ruckig
 
 from drake_lmpc.robot import FRANKA_LIMITS
-from drake_lmpc.workspace.viability import stopping_displacement, stopping_profile
+from drake_lmpc.workspace.viability import _advance, stopping_displacement, stopping_profile
 
 __all__ = ["CASES", "StopCase", "integrated_stop", "ruckig_stop", "run_smooth_stopping_study",
            "sample_stop", "stages"]  # fmt: skip
@@ -76,8 +76,7 @@ def sample_stop(qd0: float, qdd0: float, A: float, J: float, t) -> dict:
     for k in range(3):
         dt = np.clip(t - start, 0.0, durations[0, k])
         jk = jerks[0, k]
-        q, v, a = (q + v * dt + a * dt**2 / 2 + jk * dt**3 / 6, v + a * dt + jk * dt**2 / 2,
-                   a + jk * dt)  # fmt: skip
+        q, v, a = _advance(q, v, a, jk, dt)
         j = np.where((t >= start) & (t < ends[k]), jk, j)
         start = ends[k]
     return {"q": q, "qd": v, "qdd": a, "qddd": j, "duration": float(ends[-1])}

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -187,13 +188,17 @@ def simulate_acceleration_mpc(
     *,
     replan_period: float = 0.01,
     dt: float = DT,
+    constraints: Callable | None = None,
+    on_plan: Callable | None = None,
 ) -> ClosedLoopRun:
     """Re-plan every ``replan_period`` and integrate the planned acceleration exactly.
 
     At each substep ``a = Horizon.sample(t − t_plan)`` (held or interpolated by 4.58, as
     the configuration says) is held over dt: ``X ← X exp(dt v + dt²/2 a)``,
     ``v ← v + dt a`` (4.45–4.46). The MPC gets the measured twist, the acceleration applied
-    last, ``elapsed = replan_period`` and ``rate_dt = dt`` (see the module docstring).
+    last, ``elapsed = replan_period`` and ``rate_dt = dt`` (see the module docstring), and
+    ``constraints(t)`` (a ``ConstraintSet`` or None) when given; ``on_plan(t, horizon,
+    v, sets)`` is called with every successful plan.
     """
     cfg = mpc.config
     steps = _steps(duration, replan_period, dt)
@@ -210,11 +215,15 @@ def simulate_acceleration_mpc(
     for i in range(steps):
         if i % per_plan == 0:
             started = time.perf_counter()
-            new = mpc.solve(X, v, X_target, a_prev=a, elapsed=replan_period, rate_dt=dt)
+            sets = None if constraints is None else constraints(i * dt)
+            new = mpc.solve(X, v, X_target, a_prev=a, constraints=sets, elapsed=replan_period,
+                            rate_dt=dt)  # fmt: skip
             call_times.append(time.perf_counter() - started)
             solve_times.append(new.solve_time)
             if new.ok:
                 hz, t_plan = new, i * dt
+                if on_plan is not None:
+                    on_plan(t_plan, new, v.copy(), sets)
                 fallbacks += new.solver != cfg.solver.solver
                 U = new.accelerations[:-1]
                 _update(planned, "velocity", new.twists[1:], cfg.v_max)

@@ -21,8 +21,8 @@ The stop from (v, a_M) towards the bound travels, in closed form (t_R = a_M/j_M)
     d_D(w) = w²/(2 a_M) + w a_M/(2 j_M)   (w ≥ a_M²/j_M: trapezoidal, E.22)
            = w √(w / j_M)                  (below: triangular, E.20–E.21),
 
-increasing in v; its inverse is a quadratic's root in the trapezoidal case and a few
-bisection steps below it (speeds of a few 0.01 rad/s on the Panda).
+increasing in v; its inverse is a quadratic's root in the trapezoidal case and a cubic's
+below it (speeds of a few 0.01 rad/s on the Panda), found by a few Newton steps.
 """
 
 from __future__ import annotations
@@ -39,7 +39,10 @@ from .capacity import _check_limits, _check_unit, capacity_polyhedron
 from .reachable import reachable_interval
 from .viability import stopping_excursion
 
-__all__ = ["ViableReachableSet", "ViableTwistCapacity", "stop_distance", "viable_velocity_box"]
+__all__ = ["ViableReachableSet", "ViableTwistCapacity", "stop_distance", "viable_range",
+           "viable_velocity_box"]  # fmt: skip
+
+_NEWTON_STEPS = 8  # from above, quadratic convergence: round-off within 5 steps here
 
 
 def stop_distance(v, A, J) -> np.ndarray:
@@ -60,16 +63,27 @@ def _speed_for_distance(d, A, J) -> np.ndarray:
     a, b = 1.0 / (2 * A), 1.5 * A / J
     c = -(A**3) / (6 * J * J) - d
     w = (-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) / (2 * a)
-    v = w - A * A / (2 * J)
-    low = w < A * A / J  # the triangular branch: bisect on [0, A²/(2J)]
+    low = w < A * A / J
     if low.any():
-        lo, hi = np.zeros_like(v), np.full_like(v, 1.0) * A * A / (2 * J)
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            short = stop_distance(mid, A, J) <= d
-            lo, hi = np.where(short, mid, lo), np.where(short, hi, mid)
-        v = np.where(low, lo, v)
+        # triangular: with s = √w, d = s³/√J + s² A/J − A³/(6J²), a cubic increasing in s;
+        # Newton from above (s³/√J alone would reach it) descends onto the root
+        c = d + A**3 / (6 * J * J)
+        rJ = np.sqrt(J)
+        s = np.cbrt(c * rJ)
+        for _ in range(_NEWTON_STEPS):
+            s = s - (s**3 / rJ + s * s * A / J - c) / (3 * s * s / rJ + 2 * s * A / J)
+        w = np.where(low, s * s, w)
+    v = w - A * A / (2 * J)
     return np.where(d >= stop_distance(np.zeros_like(d), A, J), np.maximum(v, 0.0), 0.0)
+
+
+def viable_range(qd, q_lo, q_hi, limits: FrankaLimits = FRANKA_LIMITS):
+    """``[q_lo, q_hi]`` contracted by the stop from the measured ``qd`` (5.95): q̈ is not
+    measured, so on each side the worse of the stops from (q̇, +a_M) and (q̇, −a_M)."""
+    A, J = limits.qdd_max, limits.qddd_max
+    lo_p, hi_p = stopping_excursion(qd, A, A, J)
+    lo_m, hi_m = stopping_excursion(qd, -A, A, J)
+    return q_lo - np.minimum(lo_p, lo_m), q_hi - np.maximum(hi_p, hi_m)
 
 
 def viable_velocity_box(q, limits: FrankaLimits = FRANKA_LIMITS, q_lo=None, q_hi=None):
@@ -133,11 +147,7 @@ class ViableReachableSet:
         object.__setattr__(self, "_q_hi", hi)
 
     def constraints(self, m: Measurement) -> ConstraintSet:
-        qd = np.asarray(m.qd, dtype=float)
-        A, J = self.limits.qdd_max, self.limits.qddd_max
-        # q̈ unknown: the worse of the stops from (q̇, +a_M) and (q̇, −a_M), on each side
-        lo_p, hi_p = stopping_excursion(qd, A, A, J)
-        lo_m, hi_m = stopping_excursion(qd, -A, A, J)
-        q_lo, q_hi = self._q_lo - np.minimum(lo_p, lo_m), self._q_hi - np.maximum(hi_p, hi_m)
+        q_lo, q_hi = viable_range(np.asarray(m.qd, dtype=float), self._q_lo, self._q_hi,
+                                  self.limits)  # fmt: skip
         lo, hi = reachable_interval(m.q, q_lo, q_hi)
         return ConstraintSet(pose=capacity_polyhedron(m.J, lo, hi, tol=self.tol))
