@@ -44,9 +44,9 @@ class SolverSettings:
     solver: str = "osqp"
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
-    # ADMM needed up to 4,400 iterations at these tolerances on the acceleration MPC's QPs
-    # with 42-facet twist and acceleration polytopes (h = 5, 10, 20; median 960-2,000):
-    # 2,000 left 3 of benchmarks/mpc_solve.py's 150 unsolved, 10,000 none
+    # ADMM converges slowly on the degenerate vertices of polytope constraints: at 2,000
+    # iterations 3 of the 150 h = 5 polytope QPs of benchmarks/mpc_solve.py were left
+    # unsolved, at 10,000 none (tests/test_benchmarks.py replays them)
     max_iter: int = 10_000
     time_limit: float = 0.0  # seconds; 0 means no limit
     # Drake's bundled OSQP prints "Polishing not needed" whenever no constraint is active,

@@ -13,8 +13,8 @@ Executing the plan. The plan assumes u_0 for τ_0 = f·Δt, then u_1, and so on.
 every P seconds, a caller either follows the plan, ``Horizon.sample(t)[1]`` at its own
 rate (what ``TangentSpaceMPC`` and the ch. 3 cascade do), or holds u_0 for P and sets
 ``first_step_fraction = P/Δt``. Holding u_0 for P ≠ τ_0 executes a motion the plan did
-not predict: with h = 15, Δt = 5 ms and u_0 held 20 ms, DAQP and Clarabel circle the
-target 0.4 mm / 1 mrad away for ever instead of settling (tests/test_mpc.py).
+not predict: with h = 15, Δt = 5 ms and u_0 held 20 ms, DAQP and Clarabel keep circling
+the target a fraction of a millimetre away instead of settling (tests/test_mpc.py).
 """
 
 from __future__ import annotations
