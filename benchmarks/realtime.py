@@ -109,20 +109,23 @@ def run_two_process(config, duration: float, record_period: float, seed: int, tm
     import signal
     import subprocess
 
+    from drake_lmpc import PACKAGE_ROOT
     from drake_lmpc.diagram import StationOptions, build_run
     from drake_lmpc.runs import simulate
 
     port = _free_port()
     url = f"tcpq://127.0.0.1:{port}"
     cli = [sys.executable, "-m", "drake_lmpc.cli"]
+    # the programs import the drake_lmpc this process runs, whose compiled functions the
+    # warm-up has cached (PACKAGE_ROOT)
     hub = subprocess.Popen(cli + ["lcm-hub", "--port", str(port)], stderr=subprocess.PIPE,
-                           stdout=subprocess.DEVNULL, text=True)  # fmt: skip
+                           stdout=subprocess.DEVNULL, text=True, cwd=PACKAGE_ROOT)  # fmt: skip
     hub.stderr.readline()  # listening
     report = tmp / "driver.json"
     driver = subprocess.Popen(
         cli + ["driver-sim", "--lcm-url", url, "--json", str(report),
                "--low-pass-hz", str(low_pass_hz), "--expire-sec", str(expire_sec)],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=PACKAGE_ROOT,
     )  # fmt: skip
     try:
         _wait_for_status(url, 120.0)

@@ -15,6 +15,7 @@ import pytest
 from drake import lcmt_panda_status
 from pydrake.lcm import DrakeLcm
 
+from drake_lmpc import PACKAGE_ROOT
 from drake_lmpc.station.hub import MAGIC_CLIENT, MAGIC_SERVER, LcmHub
 
 
@@ -29,7 +30,7 @@ class HubProcess:
         self.url = f"tcpq://127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "drake_lmpc.cli", "lcm-hub", "--port", str(self.port)],
-            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=PACKAGE_ROOT,
         )  # fmt: skip
         assert self.url in self.proc.stderr.readline()
 
@@ -169,7 +170,7 @@ def test_the_controller_drives_the_driver_sim_program_through_the_hub(tmp_path):
     driver = subprocess.Popen(
         cli + ["driver-sim", "--lcm-url", url, "--json", str(report), "--low-pass-hz", "0",
                "--expire-sec", "0.01"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=PACKAGE_ROOT,
     )  # fmt: skip
     lcm = diagram = bridge = None
     try:

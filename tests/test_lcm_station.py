@@ -393,10 +393,12 @@ def test_the_driver_sim_program_runs_and_reports(tmp_path):
     import subprocess
     import sys
 
+    from drake_lmpc import PACKAGE_ROOT
+
     proc = subprocess.run(
         [sys.executable, "-m", "drake_lmpc.cli", "driver-sim", "--lcm-url", "memq://",
          "--duration", "0.2", "--delay-ms", "1", "--drop-rate", "0.1"],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, cwd=PACKAGE_ROOT,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "driver-sim: 200 periods, 0 commands" in proc.stdout

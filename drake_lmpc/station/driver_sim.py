@@ -151,6 +151,10 @@ class DriverSim:
         self._wrench.FixValue(self.context, self.wrench)
         self._torque.FixValue(self.context, np.zeros(NQ))
         self.simulator.Initialize()
+        # the model's compiled functions, compiled (or loaded) now rather than in the first
+        # period: a driver that has published its first status is publishing at 1 kHz
+        self.model.snapshot(np.asarray(q0, dtype=float), np.zeros(NQ))
+        self.model.gravity_forces(np.asarray(q0, dtype=float))
 
     # ------------------------------------------------------------------ the link
     def _receive(self, data: bytes) -> None:
