@@ -706,7 +706,8 @@ def test_compiled_rows_match_the_rows_mapped_one_by_one():
 
 
 @pytest.mark.parametrize("posture_in_nullspace", [True, False])
-def test_compiled_tsid_qp_matches_its_numpy_twin(posture_in_nullspace):
+@pytest.mark.parametrize("posture_in_acceleration", [True, False])
+def test_compiled_tsid_qp_matches_its_numpy_twin(posture_in_nullspace, posture_in_acceleration):
     """``TsidSolver.qp`` (one compiled call) against ``tsid_qp`` (the module docstring's
     QP in numpy products), at random states, with and without the shrunk joint ranges."""
     from drake_lmpc.control import TsidConfig, TsidSolver
@@ -714,7 +715,8 @@ def test_compiled_tsid_qp_matches_its_numpy_twin(posture_in_nullspace):
     from drake_lmpc.robot import shrunk_joint_bounds
 
     dyn = PandaDynamics()
-    config = TsidConfig(posture_in_nullspace=posture_in_nullspace)
+    config = TsidConfig(posture_in_nullspace=posture_in_nullspace,
+                        posture_in_acceleration=posture_in_acceleration)
     tsid = TsidSolver(config)
     lim = FRANKA_LIMITS
     rng = np.random.default_rng(17)

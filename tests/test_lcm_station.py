@@ -328,6 +328,37 @@ def test_a_delayed_and_lossy_link_still_reaches_the_target():
     assert lin[-1] < 1e-3 and ang[-1] < 1e-2
 
 
+@pytest.mark.parametrize("posture_in_acceleration", [True, False])
+def test_the_null_space_stays_at_rest_behind_a_delayed_link(posture_in_acceleration):
+    """Four periods of delay each way (8 ms from a status to its command's effect), a
+    10 cm move: the arm reaches the target, and then nothing moves. With the posture PD in
+    torque (Table 4.1's gains taken as N·m/rad and N·m·s/rad), the wrist's light null-space
+    modes, damped at hundreds per second, oscillate: the hand stays on the target while
+    the joints swing (an LCM-hub test once ended in a velocity reflex so)."""
+    from dataclasses import replace
+
+    from drake_lmpc.diagram import CascadeConfig
+
+    c = CascadeConfig()
+    c = replace(c, tsid=replace(c.tsid, posture_in_acceleration=posture_in_acceleration))
+    lcm = DrakeLcm("memq://")
+    diagram = build_lcm_cascade(c, lcm=lcm)
+    driver = DriverSim(lcm, DriverSimConfig(low_pass_hz=None, delay_periods=4, seed=1))
+    bridge = LcmBridge(diagram, lcm, driver=driver, paced=False)
+    X0, _ = PandaDynamics().ee_pose_and_jacobian(HOME_Q)
+    target = RigidTransform(X0)
+    target.set_translation(X0[:3, 3] + [0.0, 0.1, 0.0])
+    log = simulate(diagram, 2.0, target, bridge=bridge, record_period=1e-3, horizons="none")
+    at_rest = log.t > 1.2
+    err = np.linalg.norm(log.X[at_rest][:, :3, 3] - target.translation(), axis=1)
+    assert err.max() < 1e-3 and log.realtime["reflexes"] == 0
+    swing = np.abs(log.qd[at_rest]).max()
+    if posture_in_acceleration:
+        assert swing < 0.05 and log.summary.max_qd_ratio < 0.3
+    else:
+        assert swing > 0.5  # the oscillation this option removes
+
+
 # --------------------------------------------------------------------------- the command line
 
 

@@ -98,6 +98,16 @@ class TsidConfig:
     acceleration is small, the posture pull (K_q = 100 N·m/rad towards mid-range) holds the
     end effector millimetres off its plan. ``False`` gives the thesis's cost.
 
+    ``posture_in_acceleration``: the posture PD as a joint acceleration,
+    ``τ_reg = M(q)(K_q(q_reg − q) − K_q̇ q̇) + b`` with K_q in s⁻² and K_q̇ in s⁻¹ (and b of
+    (4.1), so that the null space holds its own weight): every null-space mode has the same
+    stiffness and damping per unit of inertia (10 rad/s, ζ = 0.5 with Table 4.1's
+    numbers). With torque gains (4.12), ``False``, the wrist's
+    light modes are damped at hundreds per second: stable at 1 kHz without delay, but a few
+    milliseconds of delay in the loop, as a robot's link has, make them oscillate
+    (``tests/test_lcm_station.py``: the arm at rest swung its joints at 1.3 rad/s with 4
+    periods of delay each way).
+
     ``observer``: a disturbance observer (:mod:`~drake_lmpc.control.observer`) whose
     estimate the QP's model adds, for a robot that departs from the nominal model
     (friction, a payload); None (default): the thesis's TSID, the model taken as exact."""
@@ -108,6 +118,7 @@ class TsidConfig:
     limits: FrankaLimits = FRANKA_LIMITS
     q_reg: object = None
     posture_in_nullspace: bool = True
+    posture_in_acceleration: bool = True
     observer: ObserverConfig | None = None
     solver: SolverSettings = field(
         default_factory=lambda: SolverSettings(eps_abs=1e-7, eps_rel=1e-7, fallback="daqp")
@@ -267,8 +278,8 @@ class TsidSolver:
         args = (
             s.J, s.bias, s.b, s.q, s.qd, np.asarray(vdot_star, dtype=float),
             np.asarray(tau_prev, dtype=float), self._constants, c.gains.w_reg,
-            c.posture_in_nullspace, c.joint_lookahead, R_q < 1.0 or R_qd < 1.0, q_lo, q_hi,
-            R_qd,
+            c.posture_in_nullspace, c.posture_in_acceleration, c.joint_lookahead,
+            R_q < 1.0 or R_qd < 1.0, q_lo, q_hi, R_qd,
         )  # fmt: skip
         packed = _tsid_qp(s.M, _NO_INVERSE, *args)
         if packed.shape[0] == 0:  # M not positive definite by Cholesky (never for the Panda)
@@ -414,6 +425,8 @@ def tsid_qp(s: DynamicsSnapshot, vdot_star, tau_prev, config: TsidConfig, R_q=1.
     A = s.J @ Minv  # v̇(τ) = A τ + a0  (4.1, 4.8)
     a0 = s.bias - A @ s.b
     tau_reg = g.kq * (c.q_reg - s.q) - g.kqd * s.qd  # (4.12)
+    if c.posture_in_acceleration:
+        tau_reg = s.M @ tau_reg + s.b
     B = nullspace_projector(s.J) @ Minv if c.posture_in_nullspace else Minv
     M2 = B.T @ B  # w_reg ‖B(τ_reg − τ)‖²  (4.11)
     H = 2.0 * (A.T @ A + g.w_reg * M2)
@@ -449,8 +462,8 @@ _Q_REG, _KQ, _KQD, _TAU_MAX, _STEP, _Q_MIN, _Q_MAX, _QD_MAX, _QDD_MAX, _TAUD_MAX
 
 @njit(cache=True)
 def _tsid_qp(
-    M, Minv_given, J, bias, b, q, qd, vdot_star, tau_prev, K, w_reg, nullspace, dq, shrink,
-    q_lo, q_hi, R_qd,
+    M, Minv_given, J, bias, b, q, qd, vdot_star, tau_prev, K, w_reg, nullspace, per_inertia,
+    dq, shrink, q_lo, q_hi, R_qd,
 ):  # fmt: skip
     """``[H; f; G; lo; hi]`` of :meth:`TsidSolver.qp` flattened into one array (one boxed
     return; :func:`_unpacked` views it), empty if M⁻¹ fails. ``K``: the per-joint
@@ -485,6 +498,8 @@ def _tsid_qp(
     tau_reg = np.empty(n)
     for i in range(n):
         tau_reg[i] = kq[i] * (q_reg[i] - q[i]) - kqd[i] * qd[i]
+    if per_inertia:  # the PD as an acceleration: M times it, and the bias b
+        tau_reg = M @ tau_reg + b
     if nullspace:
         # N = I − J⁺J, J⁺ = Jᵀ(JJᵀ + λI)⁻¹: N M⁻¹ = M⁻¹ − Jᵀ (JJᵀ + λI)⁻¹ (J M⁻¹)
         JJt = np.empty((m, m))

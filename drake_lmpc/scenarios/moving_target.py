@@ -393,6 +393,7 @@ def _config_dict(config, s: MovingTargetScenario) -> dict:
             "gains_source": source("Table 4.1", s.tsid, "gains"),
             "q_reg": vec(config.tsid.q_reg),
             "posture_in_nullspace": config.tsid.posture_in_nullspace,
+            "posture_in_acceleration": config.tsid.posture_in_acceleration,
             "joint_lookahead_s": config.tsid.joint_lookahead,
             "tau_max": vec(config.tsid.limits.tau_max),
             "observer": None if config.tsid.observer is None else asdict(config.tsid.observer),
