@@ -194,6 +194,12 @@ class DaqpQp:
     least-distance form. DAQP transforms new rows with
     its H factor by plain loops; G L⁻ᵀ is one BLAS product, so changing rows every tick
     (the analyzer's sets) cost about a third less per solve. The returned u = L⁻ᵀ w.
+    That holds for a *standing* H, one whose revision the last solve had too. An H new at
+    this solve (the ch. 3 MPC's, whose dlog changes at every re-plan) is sent to the
+    workspace as it is: DAQP refactors it and keeps its working set, and leading rows of
+    G that are rows of the identity (the twist box on the inputs) go to DAQP as simple
+    bounds on the variables, which it handles without transforming them (a solve of the
+    h = 15 velocity MPC: 0.4 ms, from 1.4 ms with a new setup in new coordinates).
 
     A warm solve first tries the last working set (the rows DAQP's multipliers marked
     active): the minimiser with those rows at their bounds, if it meets every KKT
@@ -201,8 +207,13 @@ class DaqpQp:
     side's sign), is the solution, and DAQP is not called (:func:`_verified_optimum`). Re-
     planned every tick, the active set rarely changes, so most ticks need no DAQP call
     (``benchmarks/closed_loop.py`` prints how many did), and a verification costs a
-    fraction of a call into daqp's binding.
+    fraction of a call into daqp's binding. With an H new at this solve the check factors
+    H itself: done for a small QP (up to :attr:`VERIFY_NEW_H_UP_TO` variables: the
+    TSID's 7 torques), not for a large one, where it costs as much as DAQP's solve.
     """
+
+    #: the largest QP whose warm solve is first verified with an H new at that solve
+    VERIFY_NEW_H_UP_TO = 16
 
     #: warm starts use the last working set (or multipliers), not the guess's values:
     #: a guess only says that there was a previous solve
@@ -230,20 +241,24 @@ class DaqpQp:
         self._H = self._G = None
         self._H_rev = self._G_rev = None  # the revisions of the H and G the workspace holds
         self._Ri = None  # L⁻ᵀ while the workspace is in H's Cholesky coordinates
+        self._simple = 0  # leading identity rows of G sent as simple bounds (plain workspace)
+        self._seen_rev = None  # the H revision of the last solve
         self._W = None  # the rows active at the last solve (+1 upper, −1 lower bound)
 
     # ---- one workspace (daqp.Model)
-    def _setup(self, H, f, G, hi, lo, H_rev, G_rev):
+    def _setup(self, H, f, G, hi, lo, H_rev, G_rev, standing: bool):
         import daqp
 
-        if H_rev is None:
+        if not standing:
             self._Ri = None
         elif self._Ri is None or H_rev != self._H_rev:  # one factor per revision of H
             self._Ri = _cholesky_coordinates(H)
+        self._simple = 0
         if self._Ri is not None:  # DAQP gets I, L⁻¹f and G L⁻ᵀ
             Hs, f, Gs = np.eye(H.shape[0]), self._Ri.T @ f, G @ self._Ri
         else:
-            Hs, Gs = _writable(H), _writable(G)
+            self._simple = _leading_identity_rows(G)
+            Hs, Gs = _writable(H), _writable(np.ascontiguousarray(G[self._simple :]))
         self._model = daqp.Model()
         sense = np.zeros(G.shape[0], dtype=np.intc)
         flag = self._model.setup(Hs, f, Gs, hi, lo, sense)
@@ -259,19 +274,25 @@ class DaqpQp:
         if G is not None:
             self._G, self._G_rev = (G if G_rev is not None else G.copy()), G_rev
 
-    def _solve_model(self, H, f, G, hi, lo, warm: bool, H_rev, G_rev):
-        """``(x, exitflag, working set)`` from the workspace (the set None on failure)."""
+    def _solve_model(self, H, f, G, hi, lo, warm: bool, H_rev, G_rev, standing: bool):
+        """``(x, exitflag, working set)`` from the workspace (the set None on failure);
+        ``standing``: H is the last solve's (see the class doc)."""
         same_shape = self._model is not None and self._G.shape == G.shape
-        # in Cholesky coordinates, another H needs new coordinates: a fresh setup
-        if self._Ri is not None and same_shape and (H_rev is None or H_rev != self._H_rev):
+        # a standing H in Cholesky coordinates, a new one in DAQP's own: a workspace in the
+        # other ones, or in the coordinates of another H, needs a fresh setup
+        if same_shape and standing != (self._Ri is not None):
             same_shape = False
+        if self._Ri is not None and same_shape and H_rev != self._H_rev:
+            same_shape = False
+        rows_new = same_shape and _changed(G, G_rev, self._G, self._G_rev)
+        if rows_new and self._Ri is None and _leading_identity_rows(G) != self._simple:
+            same_shape = False  # other simple bounds: another problem shape
         if not (warm and same_shape):
-            if not self._setup(H, f, G, hi, lo, H_rev, G_rev):
+            if not self._setup(H, f, G, hi, lo, H_rev, G_rev, standing):
                 self._model = None
                 return None, -5, None
         else:
             mats = {}
-            rows_new = _changed(G, G_rev, self._G, self._G_rev)
             if self._Ri is not None:
                 f = self._Ri.T @ f
                 if rows_new:
@@ -281,7 +302,7 @@ class DaqpQp:
                     mats["H"] = _writable(H)
                     self._hold(H, H_rev, None, None)
                 if rows_new:
-                    mats["A"] = _writable(G)
+                    mats["A"] = _writable(np.ascontiguousarray(G[self._simple :]))
             if rows_new:
                 self._hold(None, None, G, G_rev)
             flag = self._model.update(f=f, bupper=hi, blower=lo, **mats)
@@ -317,17 +338,21 @@ class DaqpQp:
         if self._persistent:
             warm = guess is not None
             W = self._W
-            if warm and W is not None and W.shape[0] == m:
+            standing = H_rev is not None and H_rev == self._seen_rev
+            self._seen_rev = H_rev
+            same_h = standing and self._Ri is not None and H_rev == self._H_rev
+            if (warm and W is not None and W.shape[0] == m
+                    and (same_h or H.shape[0] <= self.VERIFY_NEW_H_UP_TO)):  # fmt: skip
                 # the last working set is most often still the optimal one: checked by its
                 # KKT conditions in one compiled call, it needs no solver call at all
-                same_h = H_rev is not None and H_rev == self._H_rev
-                Ri = self._Ri if self._Ri is not None and same_h else _NO_FACTOR
+                Ri = self._Ri if same_h else _NO_FACTOR
                 ok, x = _verified_optimum(H, Ri, f, G, lo, hi, W, _VERIFY_TOL)
                 if ok:
                     return QpResult(x, True, "ok", time.perf_counter() - t0)
-            x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, warm, H_rev, G_rev)
+            args = (H, f, G, hi, lo)
+            x, exitflag, self._W = self._solve_model(*args, warm, H_rev, G_rev, standing)
             if exitflag < 0 and warm:  # never worse than a cold start
-                x, exitflag, self._W = self._solve_model(H, f, G, hi, lo, False, H_rev, G_rev)
+                x, exitflag, self._W = self._solve_model(*args, False, H_rev, G_rev, standing)
         else:
             args = (_writable(H), f, _writable(G), hi, lo)
             lam = self._lam if guess is not None and self._lam is not None else None
@@ -365,6 +390,29 @@ def _working_set(lam):
         elif lam[i] < 0.0:
             W[i] = -1
     return W
+
+
+@njit(cache=True)
+def _leading_identity_rows(G) -> int:
+    """How many of G's first rows are the rows of the identity in order (row i = e_i):
+    the rows DAQP can take as simple bounds on the variables."""
+    m, n = G.shape
+    k = 0
+    while k < min(m, n):
+        for j in range(n):
+            if G[k, j] != (1.0 if j == k else 0.0):
+                return k
+        k += 1
+    return k
+
+
+def leading_identity_rows(G) -> int:
+    """The readable twin of the compiled :func:`_leading_identity_rows`."""
+    G = np.asarray(G, dtype=float)
+    k = 0
+    while k < min(G.shape) and np.array_equal(G[k], np.eye(G.shape[1])[k]):
+        k += 1
+    return k
 
 
 def working_set(lam) -> np.ndarray:

@@ -217,8 +217,8 @@ def test_spd_solve_matches_the_general_solve_and_falls_back():
 def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(revised):
     """One DAQP workspace across changing f, bounds, H and G (and a shape change) gives
     the solutions of an independent solver on each problem, whether the caller says when
-    H and G change (revisions: H is then solved in its Cholesky coordinates) or not (the
-    matrices are compared by value)."""
+    H and G change (revisions: a standing H, the last solve's revision, is then solved in
+    its Cholesky coordinates, a new one as it is) or not (compared by value)."""
     rng = np.random.default_rng(7)
     n = 8
     daqp_qp = DaqpQp(n, SolverSettings("daqp"))
@@ -227,7 +227,7 @@ def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(revised):
     H = A @ A.T + np.eye(n)
     G = rng.normal(size=(12, n))
     h_rev = g_rev = 0
-    guess = None
+    guess, last_rev = None, None
     for k in range(12):
         f = 3.0 * rng.normal(size=n)
         hi = 0.5 + rng.random(G.shape[0])
@@ -243,7 +243,8 @@ def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(revised):
             lo = np.concatenate((lo, -np.ones(3)))
         revisions = {"hessian_revision": h_rev, "rows_revision": g_rev} if revised else {}
         r = daqp_qp.solve(H, f, G, lo, hi, guess, **revisions)
-        assert (daqp_qp._Ri is not None) == revised
+        assert (daqp_qp._Ri is not None) == (revised and h_rev == last_rev)
+        last_rev = h_rev
         ref = reference.solve(H, f, G, lo, hi)
         assert r.success and ref.success, (k, r.status, ref.status)
         np.testing.assert_allclose(r.x, ref.x, atol=1e-5)
@@ -254,6 +255,41 @@ def test_persistent_daqp_matches_a_fresh_solver_as_the_data_change(revised):
     r = daqp_qp.solve(H, f, G, lo, hi, guess)
     assert r.success
     np.testing.assert_allclose(r.x, reference.solve(H, f, G, lo, hi).x, atol=1e-5)
+
+
+@pytest.mark.parametrize("revised", [False, True])
+def test_daqp_takes_leading_identity_rows_as_simple_bounds(revised):
+    """Rows of G that are the identity's, first and in order (an input box), go to DAQP
+    as bounds on the variables while H is new at each solve (the ch. 3 MPC's): the
+    solutions are an independent solver's, and the working set keeps G's row order (the
+    next warm solve starts from it)."""
+    from drake_lmpc.qp import _leading_identity_rows, leading_identity_rows
+
+    rng = np.random.default_rng(9)
+    n = 8
+    daqp_qp = DaqpQp(n, SolverSettings("daqp"))
+    reference = DrakeQp(n, SolverSettings("clarabel"))
+    G = np.vstack((np.eye(n), rng.normal(size=(6, n))))
+    assert _leading_identity_rows(G) == leading_identity_rows(G) == n
+    swapped = G[[1, 0, *range(2, G.shape[0])]]
+    assert _leading_identity_rows(swapped) == leading_identity_rows(swapped) == 0
+    assert _leading_identity_rows(G[3:]) == leading_identity_rows(G[3:]) == 0
+    guess = None
+    for k in range(8):
+        A = rng.normal(size=(n, n))
+        H = A @ A.T + np.eye(n)
+        f = 40.0 * rng.normal(size=n)  # the unconstrained optimum far outside the box
+        hi = 0.3 + rng.random(G.shape[0])
+        lo = -hi
+        revisions = {"hessian_revision": k, "rows_revision": 0} if revised else {}
+        r = daqp_qp.solve(H, f, G, lo, hi, guess, **revisions)
+        assert daqp_qp._simple == n and daqp_qp._Ri is None
+        ref = reference.solve(H, f, G, lo, hi)
+        assert r.success and ref.success, (k, r.status, ref.status)
+        np.testing.assert_allclose(r.x, ref.x, atol=1e-5)
+        assert np.isclose(np.abs(r.x), hi[:n], atol=1e-7).any()  # a box row binds
+        guess = r.x
+    assert daqp_qp._W is not None and daqp_qp._W.shape == (G.shape[0],)
 
 
 def test_a_read_only_matrix_means_nothing_to_daqp():
@@ -267,9 +303,12 @@ def test_a_read_only_matrix_means_nothing_to_daqp():
     r = qp.solve(H, f, G, lo, hi)
     assert r.success and qp._Ri is None
     constant = DaqpQp(6, SolverSettings("daqp"))  # the coordinates are chosen at set-up
+    r1 = constant.solve(H, f, G, lo, hi, hessian_revision=1, rows_revision=1)
+    assert r1.success and constant._Ri is None  # a revision not seen before: a new H
     r2 = constant.solve(H, f, G, lo, hi, hessian_revision=1, rows_revision=1)
-    assert r2.success and constant._Ri is not None
+    assert r2.success and constant._Ri is not None  # the same again: a standing one
     np.testing.assert_allclose(r2.x, r.x, atol=1e-8)
+    np.testing.assert_allclose(r1.x, r.x, atol=1e-8)
 
 
 def _random_qp(rng, n, m):

@@ -67,6 +67,12 @@ def test_prediction_matrices_reproduce_the_recursion():
         x = As[k] @ x + Bs[k] @ U[2 * k : 2 * k + 2]
         xs.append(x)
     np.testing.assert_allclose(A_hat @ U + B_hat @ x0, np.concatenate(xs), atol=1e-12)
+    # A = I (the ch. 3 MPC) takes a shortcut: the same matrices as the recursion's
+    eye, Bs = np.eye(4), [rng.normal(size=(4, 2)) for _ in range(5)]
+    fast = prediction_matrices([eye] * 5, Bs)
+    general = prediction_matrices([eye.copy() for _ in range(5)], Bs)
+    for a, b in zip(fast, general, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_planned_poses_match_exact_integration_of_the_plan():

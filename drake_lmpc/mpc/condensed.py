@@ -51,16 +51,22 @@ def prediction_matrices(A, B, h: int | None = None) -> tuple[np.ndarray, np.ndar
         As, Bs = list(A), list(B)
     h = len(As)
     nx, nu = Bs[0].shape
+    eye = np.eye(nx)
+    if all(a is As[0] for a in As) and np.array_equal(As[0], eye):
+        # A = I (the ch. 3 MPC, 3.50): x_{k+1} = x0 + Σ_{j<=k} B_j u_j, block (k, j) = B_j
+        low = np.tri(h)[:, None, :, None]  # (k, ·, j, ·): j <= k
+        A_hat = (low * np.asarray(Bs).transpose(1, 0, 2)[None]).reshape(h * nx, h * nu)
+        return A_hat, np.tile(eye, (h, 1))
     A_hat = np.zeros((h * nx, h * nu))
     B_hat = np.zeros((h * nx, nx))
-    # row block k is x_{k+1} = A_k x_k + B_k u_k, unrolled
-    prev_x0 = np.eye(nx)
-    prev_u = np.zeros((nx, 0))
-    for k in range(h):
-        prev_x0 = As[k] @ prev_x0
-        prev_u = np.hstack((As[k] @ prev_u, Bs[k]))
-        B_hat[k * nx : (k + 1) * nx] = prev_x0
-        A_hat[k * nx : (k + 1) * nx, : (k + 1) * nu] = prev_u
+    # row block k is x_{k+1} = A_k x_k + B_k u_k, unrolled from block k − 1 in place
+    B_hat[:nx] = As[0]
+    A_hat[:nx, :nu] = Bs[0]
+    for k in range(1, h):
+        rows, prev = slice(k * nx, (k + 1) * nx), slice((k - 1) * nx, k * nx)
+        B_hat[rows] = As[k] @ B_hat[prev]
+        A_hat[rows, : k * nu] = As[k] @ A_hat[prev, : k * nu]
+        A_hat[rows, k * nu : (k + 1) * nu] = Bs[k]
     return A_hat, B_hat
 
 
@@ -306,7 +312,10 @@ class CondensedQp:
         they can never bind)."""
         dt0 = float(self.durations[0] if first_rate_dt is None else first_rate_dt)
         first = u_prev is not None
-        key = (first, dt0, self._AB_key, implied)
+        # the dynamics reach only the rows of a state's box (not the ch. 3 MPC's boxes on
+        # its input and its rate, which stay the same while dlog changes every solve)
+        on_states = any(self.channels[name].kind == "state" for name, _ in boxes.items())
+        key = (first, dt0, self._AB_key if on_states else None, implied)
         block = self._box_block
         if block is None or block[0] is not boxes or block[1] != key:
             block = self._box_block = (boxes, key, *self._box_map(boxes, first, dt0, implied))
