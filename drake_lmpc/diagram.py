@@ -326,7 +326,7 @@ def build_lcm_cascade(config=None, lcm=None, station=None, meshcat=None) -> Diag
     if lcm is None:
         raise ValueError("build_lcm_cascade needs the DrakeLcm to talk on")
     st = station if station is not None else LcmStationConfig()
-    c = _with_qd_margin(c, st.qd_margin)
+    c = _on_robot(c, st)
     # one nominal model for the controller and the station's gravity removal: both ask it
     # about the same measured state, so the station's gravity is the controller's, cached
     dyn = PandaDynamics()
@@ -340,6 +340,16 @@ def build_lcm_cascade(config=None, lcm=None, station=None, meshcat=None) -> Diag
     diagram = builder.Build()
     diagram.set_name("lcm_cascade")
     return diagram
+
+
+def _on_robot(c, st):
+    """``c`` as the LCM station runs it: its tracker keeps the station's q̇ margin, and a
+    TSID's posture acts as a joint acceleration if the station says so
+    (:class:`~drake_lmpc.station.lcm.LcmStationConfig`)."""
+    c = _with_qd_margin(c, st.qd_margin)
+    if isinstance(c, VelocityCascadeConfig) or not st.posture_in_acceleration:
+        return c
+    return replace(c, tsid=replace(c.tsid, posture_in_acceleration=True))
 
 
 def _with_qd_margin(c, margin: float):

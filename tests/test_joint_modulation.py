@@ -58,7 +58,7 @@ def test_the_thesis_setup_keeps_the_trackers_full_limits(rqd_03_run):
     assert not cfg.modulate_tracker
     raw, nonker = _velocities(log)
     raw_ours, _ = _velocities(rqd_03_run)
-    assert raw.max() > 1.05 * 0.3 and raw_ours.max() <= 0.3 + 1e-4  # past R_q̇ by 5 %
+    assert raw.max() > 0.3 + 0.05 and raw_ours.max() <= 0.3 + 1e-4
     assert nonker.max() <= 0.35
     assert raw.max() <= 1.0  # the full limits hold
 

@@ -334,15 +334,13 @@ def test_the_null_space_stays_at_rest_behind_a_delayed_link(posture_in_accelerat
     10 cm move: the arm reaches the target, and then nothing moves. With the posture PD in
     torque (Table 4.1's gains taken as N·m/rad and N·m·s/rad), the wrist's light null-space
     modes, damped at hundreds per second, oscillate: the hand stays on the target while
-    the joints swing (an LCM-hub test once ended in a velocity reflex so)."""
-    from dataclasses import replace
-
-    from drake_lmpc.diagram import CascadeConfig
-
-    c = CascadeConfig()
-    c = replace(c, tsid=replace(c.tsid, posture_in_acceleration=posture_in_acceleration))
+    the joints swing (an LCM-hub test once ended in a velocity reflex so). The station
+    decides (LcmStationConfig.posture_in_acceleration, on by default)."""
+    station = LcmStationConfig(posture_in_acceleration=posture_in_acceleration)
     lcm = DrakeLcm("memq://")
-    diagram = build_lcm_cascade(c, lcm=lcm)
+    diagram = build_lcm_cascade(lcm=lcm, station=station)
+    tsid = diagram.GetSubsystemByName("controller").GetSubsystemByName("TSIDController")
+    assert tsid.config.posture_in_acceleration is posture_in_acceleration
     driver = DriverSim(lcm, DriverSimConfig(low_pass_hz=None, delay_periods=4, seed=1))
     bridge = LcmBridge(diagram, lcm, driver=driver, paced=False)
     X0, _ = PandaDynamics().ee_pose_and_jacobian(HOME_Q)

@@ -102,11 +102,14 @@ class TsidConfig:
     ``τ_reg = M(q)(K_q(q_reg − q) − K_q̇ q̇) + b`` with K_q in s⁻² and K_q̇ in s⁻¹ (and b of
     (4.1), so that the null space holds its own weight): every null-space mode has the same
     stiffness and damping per unit of inertia (10 rad/s, ζ = 0.5 with Table 4.1's
-    numbers). With torque gains (4.12), ``False``, the wrist's
-    light modes are damped at hundreds per second: stable at 1 kHz without delay, but a few
-    milliseconds of delay in the loop, as a robot's link has, make them oscillate
-    (``tests/test_lcm_station.py``: the arm at rest swung its joints at 1.3 rad/s with 4
-    periods of delay each way).
+    numbers). With torque gains (4.12), ``False`` (the thesis's, and the default in
+    simulation), the wrist's light modes are damped at hundreds per second: stable at 1 kHz
+    without delay, but a few milliseconds of delay in the loop, as a robot's link can
+    have, make them oscillate (``tests/test_lcm_station.py``: the arm at rest swung its
+    joints at 1.3 rad/s with 4 periods of delay each way). The LCM station's controller
+    takes it (``LcmStationConfig.posture_in_acceleration``); in simulation the torque PD
+    did better in the robustness study (13 of 16 runs against 9), whose misses come after
+    an operator's push.
 
     ``observer``: a disturbance observer (:mod:`~drake_lmpc.control.observer`) whose
     estimate the QP's model adds, for a robot that departs from the nominal model
@@ -118,7 +121,7 @@ class TsidConfig:
     limits: FrankaLimits = FRANKA_LIMITS
     q_reg: object = None
     posture_in_nullspace: bool = True
-    posture_in_acceleration: bool = True
+    posture_in_acceleration: bool = False
     observer: ObserverConfig | None = None
     solver: SolverSettings = field(
         default_factory=lambda: SolverSettings(eps_abs=1e-7, eps_rel=1e-7, fallback="daqp")

@@ -103,7 +103,10 @@ class LcmStationConfig:
     older than this (a few periods) stops the motion, ``qd_margin``: the share of q̇_M
     the controller keeps off on a robot, and ``first_status_s``: how long the loop waits
     for the driver's first status before it gives up (nothing moves meanwhile; through
-    ``lcm-hub`` on a loaded machine the subscription alone can take a second). A command
+    ``lcm-hub`` on a loaded machine the subscription alone can take a second);
+    ``posture_in_acceleration``: the tracker's posture PD acts as a joint acceleration
+    (``TsidConfig.posture_in_acceleration``), so that its null space stays at rest behind
+    the link's delay, which a late loop lengthens by whole periods. A command
     computed from a period's state acts from the next period on (libfranka's 1 kHz loop)
     and through the driver's low-pass, so an arm braked to just reach q̇_M passes it
     slightly, where the robot's reflex is."""
@@ -114,6 +117,7 @@ class LcmStationConfig:
     stale_after: float = 5e-3
     qd_margin: float = 0.02
     first_status_s: float = 5.0
+    posture_in_acceleration: bool = True
 
     def __post_init__(self):
         check_fields(self, "station.")
