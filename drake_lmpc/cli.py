@@ -1097,8 +1097,16 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         file=sys.stderr,
         flush=True,
     )
-    _stop_on_sigterm()
-    driver = run_driver(DrakeLcm(url), config, duration=args.duration)
+    # SIGTERM and Ctrl-C end the run at a period's boundary: an exception raised by a
+    # handler in the middle of a period could land inside a compiled call (numba turns it
+    # into a SystemError, and the report would be lost)
+    import signal
+    import threading
+
+    stopped = threading.Event()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda *_: stopped.set())
+    driver = run_driver(DrakeLcm(url), config, duration=args.duration, stop=stopped.is_set)
     r = driver.report()
     if args.json is not None:
         args.json.write_text(json.dumps(r, indent=2) + "\n")

@@ -447,6 +447,39 @@ def _status(rng, n=7):
     return msg
 
 
+def test_sigterm_ends_the_driver_sim_program_with_its_report(tmp_path):
+    """SIGTERM ends the program with its report and exit code 0. Its handler only sets a
+    flag that the loop reads at each period's start (``run_driver(stop=...)``): an
+    exception raised by the handler could land inside a compiled call, which numba turns
+    into a SystemError (seen once at the end of the lcm-hub test, on a bare machine), and
+    the report was lost. That race is rare; the loop's own stop is checked exactly below."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from drake_lmpc import PACKAGE_ROOT
+    from drake_lmpc.station.driver_sim import run_driver
+
+    report = tmp_path / "driver.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drake_lmpc.cli", "driver-sim", "--lcm-url", "memq://",
+         "--json", str(report)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=PACKAGE_ROOT,
+    )  # fmt: skip
+    assert "driver-sim: a simulated Panda" in proc.stderr.readline()
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert json.loads(report.read_text())["cycles"] > 0 and "periods" in out
+    # the loop stops at the first period whose start finds stop() true
+    calls = []
+    driver = run_driver(DrakeLcm("memq://"), stop=lambda: calls.append(1) or len(calls) > 25)
+    assert driver.cycle == 25 and driver.report()["cycles"] == 25
+
+
 @pytest.mark.parametrize("n", [7, 0, 3])
 def test_the_status_header_reads_what_the_full_decode_reads(n):
     rng = np.random.default_rng(n)

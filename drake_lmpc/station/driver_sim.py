@@ -328,9 +328,10 @@ class DriverSim:
 
 
 def run_driver(lcm, config: DriverSimConfig | None = None, duration: float | None = None,
-               progress=None, clock=time.perf_counter) -> DriverSim:  # fmt: skip
+               progress=None, clock=time.perf_counter, stop=None) -> DriverSim:  # fmt: skip
     """Run a :class:`DriverSim` on ``lcm`` in real time, one period per ``control_period``
-    of the wall clock, for ``duration`` seconds or until interrupted (Ctrl-C, SIGINT);
+    of the wall clock, for ``duration`` seconds, until ``stop()`` (checked every period:
+    a signal handler sets what it reads) or until interrupted (KeyboardInterrupt);
     ``progress`` is called with the elapsed time now and then. The garbage collector is
     stopped while it runs. Returns the driver (its ``report``)."""
     driver = DriverSim(lcm, config)
@@ -343,6 +344,8 @@ def run_driver(lcm, config: DriverSimConfig | None = None, duration: float | Non
     driver.publish_status(now=True)
     try:
         while duration is None or driver.cycle * period < duration:
+            if stop is not None and stop():
+                break
             if driver.cycle:
                 driver.publish_status()  # the state measured at this period's start
             lcm.HandleSubscriptions(0)  # the commands that arrived during the last period
