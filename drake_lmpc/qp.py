@@ -198,8 +198,8 @@ class DaqpQp:
     this solve (the ch. 3 MPC's, whose dlog changes at every re-plan) is sent to the
     workspace as it is: DAQP refactors it and keeps its working set, and leading rows of
     G that are rows of the identity (the twist box on the inputs) go to DAQP as simple
-    bounds on the variables, which it handles without transforming them (a solve of the
-    h = 15 velocity MPC: 0.4 ms, from 1.4 ms with a new setup in new coordinates).
+    bounds on the variables, which it handles without transforming them
+    (``benchmarks/mpc_solve.py --mpc velocity`` prints the QP's time).
 
     A warm solve first tries the last working set (the rows DAQP's multipliers marked
     active): the minimiser with those rows at their bounds, if it meets every KKT

@@ -67,12 +67,18 @@ def test_prediction_matrices_reproduce_the_recursion():
         x = As[k] @ x + Bs[k] @ U[2 * k : 2 * k + 2]
         xs.append(x)
     np.testing.assert_allclose(A_hat @ U + B_hat @ x0, np.concatenate(xs), atol=1e-12)
-    # A = I (the ch. 3 MPC) takes a shortcut: the same matrices as the recursion's
-    eye, Bs = np.eye(4), [rng.normal(size=(4, 2)) for _ in range(5)]
-    fast = prediction_matrices([eye] * 5, Bs)
-    general = prediction_matrices([eye.copy() for _ in range(5)], Bs)
-    for a, b in zip(fast, general, strict=True):
-        np.testing.assert_array_equal(a, b)
+    # A = I (the ch. 3 MPC) takes a shortcut, which reproduces the recursion too
+    Bs = [rng.normal(size=(4, 2)) for _ in range(5)]
+    A_hat, B_hat = prediction_matrices([np.eye(4)] * 5, Bs)
+    U = rng.normal(size=10)
+    x, xs = x0, []
+    for k in range(5):
+        x = x + Bs[k] @ U[2 * k : 2 * k + 2]
+        xs.append(x)
+    np.testing.assert_allclose(A_hat @ U + B_hat @ x0, np.concatenate(xs), atol=1e-12)
+    nearly = [np.eye(4)] * 4 + [np.eye(4) + 1e-3]  # one step not the identity: the recursion
+    A_hat, B_hat = prediction_matrices(nearly, Bs)
+    np.testing.assert_allclose(B_hat[-4:], nearly[-1], atol=1e-15)
 
 
 def test_planned_poses_match_exact_integration_of_the_plan():

@@ -105,11 +105,10 @@ class TsidConfig:
     numbers). With torque gains (4.12), ``False`` (the thesis's, and the default in
     simulation), the wrist's light modes are damped at hundreds per second: stable at 1 kHz
     without delay, but a few milliseconds of delay in the loop, as a robot's link can
-    have, make them oscillate (``tests/test_lcm_station.py``: the arm at rest swung its
-    joints at 1.3 rad/s with 4 periods of delay each way). The LCM station's controller
-    takes it (``LcmStationConfig.posture_in_acceleration``); in simulation the torque PD
-    did better in the robustness study (13 of 16 runs against 9), whose misses come after
-    an operator's push.
+    have, make them oscillate (``tests/test_lcm_station.py``: with 4 periods of delay each
+    way the arm at rest swings its joints at more than 0.5 rad/s). The LCM station's
+    controller takes it (``LcmStationConfig.posture_in_acceleration``); in simulation the
+    torque PD did better in the robustness study (docs/architecture.md).
 
     ``observer``: a disturbance observer (:mod:`~drake_lmpc.control.observer`) whose
     estimate the QP's model adds, for a robot that departs from the nominal model

@@ -52,7 +52,7 @@ def prediction_matrices(A, B, h: int | None = None) -> tuple[np.ndarray, np.ndar
     h = len(As)
     nx, nu = Bs[0].shape
     eye = np.eye(nx)
-    if all(a is As[0] for a in As) and np.array_equal(As[0], eye):
+    if np.array_equal(np.asarray(As), np.broadcast_to(eye, (h, nx, nx))):
         # A = I (the ch. 3 MPC, 3.50): x_{k+1} = x0 + Σ_{j<=k} B_j u_j, block (k, j) = B_j
         low = np.tri(h)[:, None, :, None]  # (k, ·, j, ·): j <= k
         A_hat = (low * np.asarray(Bs).transpose(1, 0, 2)[None]).reshape(h * nx, h * nu)
