@@ -153,15 +153,16 @@ def test_the_local_engine_and_ray_give_the_same_rows(tmp_path, ray_local):
 
 
 def test_a_failed_run_is_recorded_and_the_sweep_again_runs_only_it(tmp_path):
-    # h = 100 takes about 0.1 s a solve at 1 kHz: far beyond the timeout
-    plan = SweepPlan("moving-target", (parse_axis("mpc.horizon_steps=3,100"),), duration=1.0,
+    # 0.6 s of simulated time (about 1.5 s in a worker) against 600 s of it, which no
+    # machine simulates in 8 s: the outcome does not depend on how fast the solvers are
+    plan = SweepPlan("velocity-cascade", (parse_axis("cycles=1,1000"),), base={"hold_s": 0.2},
                      timeout=8.0)  # fmt: skip
     first = sweep(plan, tmp_path, LocalEngine(2))
-    status = {r["values"]["mpc.horizon_steps"]: r for r in first["records"]}
-    assert status[3]["status"] == "ok" and status[100]["status"] == "failed"
-    assert status[100]["error"] == "RunTimeout: timed out after 8 s"
+    status = {r["values"]["cycles"]: r for r in first["records"]}
+    assert status[1]["status"] == "ok" and status[1000]["status"] == "failed"
+    assert status[1000]["error"] == "RunTimeout: timed out after 8 s"
     rows = _rows(tmp_path / "runs.csv")
-    assert rows[status[100]["id"]]["error"] == "RunTimeout: timed out after 8 s"
+    assert rows[status[1000]["id"]]["error"] == "RunTimeout: timed out after 8 s"
     assert "## Failed runs" in (tmp_path / "summary.md").read_text()
     again = sweep(plan, tmp_path, LocalEngine(2))
     assert again["kept"] == 1 and again["ran"] == 1
