@@ -12,6 +12,10 @@ each after an unpaced warm-up, on two transports:
   publishes each period's state at the period's start and applies the newest command the
   next; its success rate counts from the first command to the last.
 
+With two CPUs or more, the controller (this process) runs on the first and the two
+programs on the second (their ``--cpus``), as a robot's control machine keeps its loop on
+a core of its own; ``--no-pin`` leaves them to the scheduler, for comparison.
+
     python benchmarks/realtime.py --duration 60
 
 Aims (issue: the path to the real robot): success rate >= 0.999, latency median <= 0.4 ms,
@@ -101,11 +105,21 @@ def _wait_for_status(url: str, timeout: float) -> None:
         lcm.HandleSubscriptions(100)
 
 
+def cpu_layout(pin: bool):
+    """``(controller's CPU, driver's and hub's CPU)``: the first two this process may run
+    on, or None (``pin`` off, or fewer than two CPUs)."""
+    from drake_lmpc.station.cpus import allowed_cpus
+
+    cpus = allowed_cpus() or []
+    return (cpus[0], cpus[1]) if pin and len(cpus) >= 2 else None
+
+
 def run_two_process(config, duration: float, record_period: float, seed: int, tmp: Path,
                     low_pass_hz: float = 0.0, expire_sec: float = 0.1,
-                    qd_margin: float = 0.02):  # fmt: skip
+                    qd_margin: float = 0.02, driver_cpu: int | None = None):  # fmt: skip
     """``(log, driver report)`` of a paced run against ``drake-lmpc driver-sim`` in its own
-    process, both on ``drake-lmpc lcm-hub`` (127.0.0.1)."""
+    process, both on ``drake-lmpc lcm-hub`` (127.0.0.1); ``driver_cpu``: the CPU of the
+    two programs (their ``--cpus``)."""
     import signal
     import subprocess
 
@@ -116,15 +130,16 @@ def run_two_process(config, duration: float, record_period: float, seed: int, tm
     port = _free_port()
     url = f"tcpq://127.0.0.1:{port}"
     cli = [sys.executable, "-m", "drake_lmpc.cli"]
+    pin = [] if driver_cpu is None else ["--cpus", str(driver_cpu)]
     # the programs import the drake_lmpc this process runs, whose compiled functions the
     # warm-up has cached (PACKAGE_ROOT)
-    hub = subprocess.Popen(cli + ["lcm-hub", "--port", str(port)], stderr=subprocess.PIPE,
+    hub = subprocess.Popen(cli + ["lcm-hub", "--port", str(port), *pin], stderr=subprocess.PIPE,
                            stdout=subprocess.DEVNULL, text=True, cwd=PACKAGE_ROOT)  # fmt: skip
     hub.stderr.readline()  # listening
     report = tmp / "driver.json"
     driver = subprocess.Popen(
         cli + ["driver-sim", "--lcm-url", url, "--json", str(report),
-               "--low-pass-hz", str(low_pass_hz), "--expire-sec", str(expire_sec)],
+               "--low-pass-hz", str(low_pass_hz), "--expire-sec", str(expire_sec), *pin],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=PACKAGE_ROOT,
     )  # fmt: skip
     try:
@@ -157,7 +172,8 @@ def _line(name, duration, wall, r, record_us, qd_ratio):
     return (
         f"{name}: {duration:g} s in {wall:.1f} s wall; latency ms median "
         f"{lat['median']:.3f}, p99 {lat['p99']:.3f}, p99.9 {lat['p999']:.3f}, max "
-        f"{lat['max']:.3f}; controller's work per period ms median "
+        f"{lat['max']:.3f} (first command {r['first_command_ms']:.1f}); controller's work "
+        f"per period ms median "
         f"{r['busy_ms']['median']:.3f}, p99 {r['busy_ms']['p99']:.3f}; "
         f"deadline misses {r['deadline_misses']}, command success rate "
         f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}, rate-limited periods "
@@ -196,11 +212,25 @@ def main(argv=None) -> int:
         "--transport", choices=("memq", "tcpq", "both"), default="both",
         help="the driver in this process (memq), in its own (tcpq), or both",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-pin", action="store_true",
+        help="leave every process on any CPU (default: the controller on the first CPU, "
+        "driver-sim and lcm-hub on the second, with --cpus)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     shared = bool(sysconfig.get_config_var("Py_ENABLE_SHARED"))
     print(f"{platform.python_implementation()} {platform.python_version()} "
           f"({'shared' if shared else 'static'} libpython), {sys.executable}")  # fmt: skip
+    layout = cpu_layout(not args.no_pin)
+    if layout is None:
+        print("CPUs: not pinned (--no-pin, or fewer than two CPUs)")
+    else:
+        from drake_lmpc.station.cpus import pin_cpus
+
+        pin_cpus(str(layout[0]))
+        print(f"CPUs: the controller (and the in-process driver) on CPU {layout[0]}, "
+              f"driver-sim and lcm-hub on CPU {layout[1]}")  # fmt: skip
     results = {}
     transports = ("memq", "tcpq") if args.transport == "both" else (args.transport,)
     for name, config in configs(args.mpc_period).items():
@@ -221,12 +251,13 @@ def main(argv=None) -> int:
                 with tempfile.TemporaryDirectory() as tmp:
                     log, driver = run_two_process(
                         config, args.duration, args.record_period, args.seed, Path(tmp),
-                        *driver_args,
+                        *driver_args, driver_cpu=None if layout is None else layout[1],
                     )
                 r = dict(log.realtime, command_success_rate=driver["session_success_rate"],
                          reflexes=driver["reflexes"], reflex_reasons=driver["reflex_reasons"],
                          driver_session_cycles=driver["session_cycles"],
-                         rate_limited_cycles=driver["rate_limited_cycles"])  # fmt: skip
+                         rate_limited_cycles=driver["rate_limited_cycles"],
+                         driver_cpus=driver["cpus"])  # fmt: skip
             wall = time.perf_counter() - started
             steps = max(log.summary.steps, 1)
             record_us = 1e6 * log.summary.record_s / steps

@@ -16,10 +16,11 @@ Commands:
   dataclass's fields; ``--realtime R`` paces the simulation at R × real time. Scenario
   options: ``moving-target --seed N --hold {force,grip}``, ``velocity-modulation
   --cascade {ch4,ch3}``.
-- ``run moving-target --station lcm [--lcm-url URL] [--driver-sim] [--qd-margin S]``: the
-  scenario's controller on the LCM station, against a Panda driver (the real one, or the
-  simulated one in-process with ``--driver-sim``), paced by the wall clock;
-  ``metrics.json`` gains the loop's ``"realtime"`` figures.
+- ``run moving-target --station lcm [--lcm-url URL] [--driver-sim] [--qd-margin S]
+  [--cpus LIST]``: the scenario's controller on the LCM station, against a Panda driver
+  (the real one, or the simulated one in-process with ``--driver-sim``), paced by the wall
+  clock, on the CPUs ``--cpus`` lists; ``metrics.json`` gains the loop's ``"realtime"``
+  figures.
 - ``sweep SCENARIO [--config BASE] --grid KEY=V1,V2,... [--grid ...] [--seeds N]
   [--workers K] [--ray [ADDRESS]] [--duration S] [--timeout S] [--artefacts] [--out DIR]``:
   many runs of a scenario, the product of the grids times the seeds
@@ -27,10 +28,11 @@ Commands:
   ``summary.md`` and a figure per axis into ``DIR`` (default ``results/sweep/SCENARIO``);
   the same command again resumes.
 - ``driver-sim [--lcm-url URL] [--duration S] [--expire-sec S] [--low-pass-hz HZ]
-  [--delay-ms MS] [--drop-rate P] [--seed N] [--no-limit-rate] [--json FILE]``: the
-  simulated Panda driver as a program.
-- ``lcm-hub [--host H] [--port P]``: a relay for LCM's ``tcpq://`` transport, so that the
-  controller and ``driver-sim`` talk between processes without a multicast group.
+  [--delay-ms MS] [--drop-rate P] [--seed N] [--no-limit-rate] [--json FILE]
+  [--cpus LIST]``: the simulated Panda driver as a program.
+- ``lcm-hub [--host H] [--port P] [--cpus LIST]``: a relay for LCM's ``tcpq://``
+  transport, so that the controller and ``driver-sim`` talk between processes without a
+  multicast group.
 - ``graph SCENARIO [--format dot|svg|png] --out FILE [--config FILE]``: the scenario's
   Drake diagram, ``GetGraphvizString()`` as text or rendered by Graphviz ``dot``.
 - ``bench [NAME] [--full] [-- ARGS]``: list the benchmarks of the source checkout's
@@ -651,6 +653,10 @@ def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     if options.get("station") == "lcm" and "realism" in options and "driver_sim" not in options:
         parser.error("--realism is the simulated robot's: with --station lcm it needs "
                      "--driver-sim")  # fmt: skip
+    if getattr(args, "cpus", None) is not None:
+        if options.get("station") != "lcm":
+            parser.error("--cpus needs --station lcm")
+        _pin(args.cpus, parser)
     meshcat = None
     if args.meshcat or name == "interactive":
         from drake_lmpc.viz import make_meshcat
@@ -803,6 +809,13 @@ def _add_run(commands) -> None:
                 metavar="SHARE",
                 help="with --station lcm: the share of q̇_max the tracker keeps off, in "
                 "[0, 0.5) (default 0.02; LcmStationConfig.qd_margin)",
+            )
+            sub.add_argument(
+                "--cpus",
+                default=None,
+                metavar="LIST",
+                help="with --station lcm: run this process on these CPUs only (Linux), e.g. a "
+                "core of its own for the real-time loop: 0, 1,3 or 2-3 (default: any)",
             )
         if "realism" in spec.options:
             sub.add_argument(
@@ -1073,6 +1086,16 @@ def _stop_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, stop)
 
 
+def _pin(cpus: str, parser: argparse.ArgumentParser) -> list[int]:
+    """This process on the CPUs of ``--cpus`` (a usage error names those allowed)."""
+    from drake_lmpc.station.cpus import pin_cpus
+
+    try:
+        return pin_cpus(cpus, "--cpus")
+    except ValueError as e:
+        parser.error(str(e))
+
+
 def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from pydrake.lcm import DrakeLcm
 
@@ -1089,6 +1112,8 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         )
     except ValueError as e:
         parser.error(str(e))
+    if args.cpus is not None:
+        _pin(args.cpus, parser)
     url = args.lcm_url if args.lcm_url is not None else ""
     print(
         f"driver-sim: a simulated Panda on {url or 'LCM default URL'}, status on "
@@ -1107,7 +1132,9 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stopped.set())
     driver = run_driver(DrakeLcm(url), config, duration=args.duration, stop=stopped.is_set)
-    r = driver.report()
+    from drake_lmpc.station.cpus import allowed_cpus
+
+    r = {**driver.report(), "cpus": allowed_cpus()}
     if args.json is not None:
         args.json.write_text(json.dumps(r, indent=2) + "\n")
     print(
@@ -1145,6 +1172,9 @@ def _add_driver_sim(commands) -> None:
                    "a torque-rate excess is then a reflex")  # fmt: skip
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="write the driver's report (its counters) to FILE at the end")  # fmt: skip
+    p.add_argument("--cpus", default=None, metavar="LIST",
+                   help="run on these CPUs only (Linux), e.g. another core than the "
+                   "controller's: 1, 1,3 or 2-3 (default: any)")  # fmt: skip
     p.set_defaults(handler=_driver_sim)
 
 
@@ -1154,6 +1184,8 @@ def _add_driver_sim(commands) -> None:
 def _lcm_hub(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from drake_lmpc.station.hub import LcmHub
 
+    if args.cpus is not None:
+        _pin(args.cpus, parser)
     try:
         hub = LcmHub(args.host, args.port)
     except OSError as e:
@@ -1184,6 +1216,9 @@ def _add_lcm_hub(commands) -> None:
     p.add_argument("--port", type=int, default=7700, help="TCP port (default 7700, LCM's)")
     p.add_argument("--duration", type=_positive_float, default=None, metavar="S",
                    help="stop after S seconds (default: run until Ctrl-C)")  # fmt: skip
+    p.add_argument("--cpus", default=None, metavar="LIST",
+                   help="run on these CPUs only (Linux), e.g. the driver's: 1, 1,3 or 2-3 "
+                   "(default: any)")  # fmt: skip
     p.set_defaults(handler=_lcm_hub)
 
 

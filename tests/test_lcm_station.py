@@ -2,6 +2,8 @@
 an in-process ``memq://`` bus (real ``lcmt_panda_*`` messages, Drake's C++ status
 receiver), stepped as fast as it goes (unpaced)."""
 
+import os
+
 import numpy as np
 import pytest
 from drake import lcmt_panda_command, lcmt_panda_status
@@ -375,6 +377,8 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
     # paced by the wall clock, latency and success rate depend on the machine; a reflex
     # would mean a command the robot refuses, on any machine
     assert r["cycles"] == 301 and r["paced"] is True and r["reflexes"] == 0
+    # the first command waited for the controller's initialisation: apart from the periods'
+    assert r["first_command_ms"] > 0 and r["cpus"] == sorted(os.sched_getaffinity(0))
     assert r["driver"]["rate_limited_cycles"] == 0
     assert 0 <= r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     realism = m["station"].pop("realism")
@@ -432,6 +436,58 @@ def test_the_driver_sim_program_runs_and_reports(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "driver-sim: 200 periods, 0 commands" in proc.stdout
     assert "memq://" in proc.stderr
+
+
+def test_cpus_pin_the_programs_and_refuse_what_this_machine_lacks(tmp_path, capsys):
+    import json
+    import subprocess
+    import sys
+
+    from drake_lmpc import PACKAGE_ROOT
+    from drake_lmpc.cli import main
+    from drake_lmpc.station.cpus import allowed_cpus, parse_cpus
+
+    allowed = allowed_cpus()
+    first, last = allowed[0], allowed[-1]
+    assert parse_cpus(str(first)) == {first} and parse_cpus(f"{first}-{first}") == {first}
+    assert parse_cpus(" , ".join(map(str, allowed[::-1]))) == set(allowed)
+    for bad in ("", "a", "1-0", "-1", "0-", "0,,1"):
+        with pytest.raises(ValueError, match="--cpus must be a list of CPUs such as 0"):
+            parse_cpus(bad)
+    with pytest.raises(ValueError, match=r"--cpus must name CPUs this machine has \(0"):
+        parse_cpus(f"{first},{os.cpu_count() + 1000}")
+    with pytest.raises(ValueError, match="driver.cpus must"):
+        parse_cpus("x", "driver.cpus")
+    # a program on the CPU it was given: its report says so
+    cli = [sys.executable, "-m", "drake_lmpc.cli"]
+    report, out = tmp_path / "driver.json", tmp_path / "run"
+    proc = subprocess.run(
+        [*cli, "driver-sim", "--lcm-url", "memq://", "--duration", "0.05", "--cpus",
+         str(last), "--json", str(report)],
+        capture_output=True, text=True, timeout=300, cwd=PACKAGE_ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(report.read_text())["cpus"] == [last]
+    proc = subprocess.run(
+        [*cli, "run", "moving-target", "--station", "lcm", "--driver-sim", "--duration", "0.05",
+         "--cpus", str(first), "--out", str(out)],
+        capture_output=True, text=True, timeout=300, cwd=PACKAGE_ROOT,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads((out / "metrics.json").read_text())["realtime"]["cpus"] == [first]
+    for program in (["driver-sim"], ["lcm-hub", "--port", "0"]):
+        proc = subprocess.run([*cli, *program, "--cpus", "4096"], capture_output=True,
+                              text=True, timeout=300, cwd=PACKAGE_ROOT)  # fmt: skip
+        assert proc.returncode == 2 and "--cpus must name CPUs this" in proc.stderr, proc.stderr
+    # in this process only what is refused before anything is pinned
+    with pytest.raises(SystemExit):
+        main(["run", "moving-target", "--cpus", str(first), "--out", str(out)])
+    assert "--cpus needs --station lcm" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "moving-target", "--station", "lcm", "--driver-sim", "--cpus", "x",
+              "--out", str(out)])  # fmt: skip
+    assert "--cpus must be a list of CPUs" in capsys.readouterr().err
+    assert allowed_cpus() == allowed
 
 
 def _status(rng, n=7):

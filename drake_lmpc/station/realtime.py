@@ -10,10 +10,10 @@ and then calls :meth:`LcmBridge.cycle`:
 2. the in-process driver (a :class:`~drake_lmpc.station.driver_sim.DriverSim`, if given)
    takes the last command, steps its plant at its next period of the wall clock (paced)
    and publishes the next status;
-3. the loop handles the status channel until a new status arrives (with a driver
-   elsewhere, at most two periods after the last one, so that a driver that stops
-   sending leaves the watchdog to act) and puts it into the subscribers' state (their
-   forced update);
+3. the loop handles the status channel, blocked in LCM's handle (its core free for
+   others meanwhile), until a new status arrives (with a driver elsewhere, at most two
+   periods after the last one, so that a driver that stops sending leaves the watchdog
+   to act) and puts it into the subscribers' state (their forced update);
 4. the period's events run (``AdvancePendingEvents``) on that status, and the command
    they give is published at once (``ForcedPublish``) and recorded as published (the
    guard's rate reference); the time from the status message's arrival to here is the
@@ -26,7 +26,9 @@ and then calls :meth:`LcmBridge.cycle`:
    its solve is off the status-to-command path; rows are recorded and the next inputs
    written; the simulator's advance to the next period follows, before its status is due.
 
-The first period computes from the status :meth:`LcmBridge.start` took (steps 4–5).
+The first period computes from the status :meth:`LcmBridge.start` took (steps 4–5); its
+latency holds the controller's initialisation (the first plan) and is reported apart
+(``first_command_ms``), not among the periods'.
 
 A deadline miss is a driver period that began before its command was out. With a driver
 elsewhere it is a command published more than a period after its status was stamped
@@ -50,6 +52,7 @@ import time
 
 import numpy as np
 
+from .cpus import allowed_cpus
 from .lcm import LcmStationConfig, guard, publisher, status_header
 
 __all__ = ["LcmBridge"]
@@ -92,6 +95,7 @@ class LcmBridge:
         ]
         self._cycles = 0  # periods run (cycle calls)
         self._latency: list[float] = []
+        self._first_latency = None  # the first command's (start-up), not in _latency
         # the controller's own work per period: from one period's end to the next, less the
         # waiting (and the in-process driver's period) in between
         self._busy: list[float] = []
@@ -135,14 +139,15 @@ class LcmBridge:
         """Handle the status channel until a new message arrived (True) or ``deadline``
         (a ``clock`` time; None: one period from now) passed (False). Messages that
         queued up behind it are handled too, so that the next period computes from the
-        newest status; each one skipped counts in ``skipped_statuses``."""
+        newest status; each one skipped counts in ``skipped_statuses``. (LCM's wait is in
+        whole milliseconds: a deadline is kept to within one.)"""
         seen = self._count
         end = self.clock() + self.period if deadline is None else deadline
         while self._count == seen:
             left = end - self.clock()
             if left <= 0:
                 return False
-            self.lcm.HandleSubscriptions(max(int(left * 1e3), 0))
+            self.lcm.HandleSubscriptions(max(math.ceil(left * 1e3), 0))
         while self.lcm.HandleSubscriptions(0) > 0:
             pass
         self.skipped_statuses += self._count - seen - 1
@@ -200,7 +205,10 @@ class LcmBridge:
             self.held_commands += 1
         now = self._published = self.clock()
         if self._arrival is not None:
-            self._latency.append(now - self._arrival)
+            if self._cycles:
+                self._latency.append(now - self._arrival)
+            else:  # the status start() took, before the simulator's initialisation
+                self._first_latency = now - self._arrival
             self._arrival = None
         if self._cycles % self._plan_every == 0:
             self._mpc.plan(simulator.get_mutable_context())
@@ -296,12 +304,17 @@ class LcmBridge:
             # the controller's own work per period (tracker, MPC, recording, the simulator's
             # advance), without waiting for the status or the in-process driver's period
             "busy_ms": {"median": b(50), "p99": b(99), "max": b(100)},
-            "cycles": int(lat.size),
+            # the first command, computed from the status taken before the controller's
+            # initialisation (its first plan): a start-up figure, not a period's
+            "first_command_ms": (None if self._first_latency is None
+                                 else 1e3 * self._first_latency),  # fmt: skip
+            "cycles": int(lat.size) + (self._first_latency is not None),
             "deadline_misses": int(self.deadline_misses),
             "status_timeouts": int(self.status_timeouts),
             "skipped_statuses": int(self.skipped_statuses),
             "held_commands": int(self.held_commands),
             "paced": self.paced,
+            "cpus": allowed_cpus(),  # the CPUs the loop ran on (--cpus)
         }
         if self.driver is not None:
             d = self.driver.report()
