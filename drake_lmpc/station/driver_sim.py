@@ -26,7 +26,9 @@ share ``drop_rate`` of the messages lost on each (seeded). ``drake-lmpc driver-s
 it as a program (:func:`run_driver`), paced by the wall clock, as a robot runs: at each
 period's start it publishes the state measured then and applies the newest command, which
 a controller had the whole previous period to send, while it computes the period's motion.
-In-process (``memq://``) the real-time loop of :mod:`drake_lmpc.station.realtime` steps it
+It gives up its CPU after publishing and while it waits for the next period, so that an
+``lcm-hub`` on the same core relays the status at once rather than after the period's
+step. In-process (``memq://``) the real-time loop of :mod:`drake_lmpc.station.realtime` steps it
 between the controller's ticks instead.
 """
 
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -348,6 +351,8 @@ def run_driver(lcm, config: DriverSimConfig | None = None, duration: float | Non
                 break
             if driver.cycle:
                 driver.publish_status()  # the state measured at this period's start
+                # the CPU to a hub beside it, to relay the status now, not after the step
+                os.sched_yield()
             lcm.HandleSubscriptions(0)  # the commands that arrived during the last period
             driver.step(publish=False)
             due = start + driver.cycle * period
@@ -355,7 +360,7 @@ def run_driver(lcm, config: DriverSimConfig | None = None, duration: float | Non
             if left > 2e-4:
                 time.sleep(left - 2e-4)
             while clock() < due:
-                pass
+                os.sched_yield()  # (the hub's relay of a command meanwhile)
             if progress is not None and driver.cycle % 1000 == 0:
                 progress(driver.cycle * period)
     except KeyboardInterrupt:
