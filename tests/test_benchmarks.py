@@ -1,6 +1,7 @@
 """The benchmarks run end to end on tiny configurations."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -140,6 +141,13 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
     assert r["cycles"] > 100 and r["driver_session_cycles"] > 100
     assert 0 < r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     assert r["busy_ms"]["median"] > 0
+    # with two CPUs or more, the controller on the first and the programs on the second
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) >= 2:
+        assert f"driver-sim and lcm-hub on CPU {cpus[1]}" in proc.stdout
+        assert r["cpus"] == [cpus[0]] and r["driver_cpus"] == [cpus[1]]
+    else:
+        assert "CPUs: not pinned" in proc.stdout
 
 
 def test_sweep_benchmark_times_one_and_two_workers_and_ray(tmp_path):
