@@ -345,17 +345,29 @@ def simulate(
     summary = RunSummary()
     pushed = {"t": -np.inf}
 
+    written: dict = {}  # the values last written to each port (as arrays)
+
+    def fix(name, value, array):
+        """``value`` into the port ``name`` unless it holds it already: a value written
+        again would only invalidate what depends on it (a period's work, with a bridge)."""
+        last = written.get(name)
+        if last is None or last.shape != array.shape or not np.array_equal(last, array):
+            ports[name].FixValue(ctx, value)
+            written[name] = array.copy()
+
     def write_inputs(t):
-        ports["target_pose"].FixValue(ctx, _target_value(target_fn(t)))
+        X_t = _target_value(target_fn(t))
+        fix("target_pose", X_t, X_t.GetAsMatrix34())
         w = np.asarray(wrench_fn(t), dtype=float)
         if np.any(w != 0):
             pushed["t"] = t
         if bridge is None:
-            ports["external_wrench"].FixValue(ctx, w)
+            fix("external_wrench", w, w)
         else:
             bridge.apply_wrench(w)
         if has_humans:
-            ports["human_positions"].FixValue(ctx, np.asarray(humans_fn(t), dtype=float))
+            h = np.asarray(humans_fn(t), dtype=float)
+            fix("human_positions", h, h)
 
     truth = diagram.HasOutputPort("true_state")  # a noisy sensor: judge the plant itself
     out = {

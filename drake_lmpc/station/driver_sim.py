@@ -151,7 +151,8 @@ class DriverSim:
         self.counts = {"commands": 0, "fresh_cycles": 0, "expired_cycles": 0, "reflexes": 0,
                        "rate_limited_cycles": 0}  # fmt: skip
         self.reflex_reasons: list[str] = []
-        self._wrench.FixValue(self.context, self.wrench)
+        self._wrench_fixed = self.wrench.copy()
+        self._wrench.FixValue(self.context, self._wrench_fixed)
         self._torque.FixValue(self.context, np.zeros(NQ))
         self.simulator.Initialize()
         # the model's compiled functions, compiled (or loaded) now rather than in the first
@@ -295,7 +296,9 @@ class DriverSim:
         self.counts["fresh_cycles"] += fresh
         self._applied = tau - self.model.gravity_forces(q)  # + the holding torque −τ_g
         self._torque.FixValue(self.context, self._applied)
-        self._wrench.FixValue(self.context, self.wrench)
+        if not np.array_equal(self.wrench, self._wrench_fixed):  # (unchanged: no recompute)
+            self._wrench_fixed = np.array(self.wrench, dtype=float)
+            self._wrench.FixValue(self.context, self._wrench_fixed)
         self.cycle += 1
         self.simulator.AdvanceTo(self.cycle * self.config.control_period)
         x = np.asarray(self._state.Eval(self.context), dtype=float)
