@@ -1087,7 +1087,7 @@ def _stop_on_sigterm() -> None:
 
 
 def _pin(cpus: str, parser: argparse.ArgumentParser) -> list[int]:
-    """This process on the CPUs of ``--cpus`` (a usage error names those allowed)."""
+    """This process on the CPUs of ``--cpus`` (a usage error names the machine's CPUs)."""
     from drake_lmpc.station.cpus import pin_cpus
 
     try:
