@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drake_lmpc import lie, qp, robot
-from drake_lmpc.mpc import acceleration, condensed, constraints, horizon
+from drake_lmpc.mpc import acceleration, condensed, constraints, horizon, velocity
 
 RNG_SEED = 20240611
 
@@ -271,8 +271,9 @@ def test_working_set_clamped_rows_ordered_and_within_match_their_twins():
 
 
 def test_mpc_kernels_match_their_numpy_twins():
-    """``_lerp_rows``, ``_pose_enclosure``, ``_jerk_enclosure``, ``_lifted_problem`` and
-    ``_stacked`` (parts with and without pairs, empty parts) against their twins."""
+    """``_lerp_rows``, ``_pose_enclosure``, ``_jerk_enclosure``, ``_lifted_problem``,
+    ``_stacked`` (parts with and without pairs, empty parts) and ``_kron_cost`` against
+    their twins."""
     rng = np.random.default_rng(RNG_SEED + 5)
     for _ in range(30):
         h = int(rng.integers(1, 12))
@@ -307,6 +308,14 @@ def test_mpc_kernels_match_their_numpy_twins():
         np.testing.assert_array_equal(got[0], want[0])
         np.testing.assert_array_equal(got[1], want[1])
         assert got[2] == want[2]
+        # the ch. 3 MPC's Kronecker cost: a grid, dlog at a random lift, the weights
+        Lam = rng.normal(size=(h, h))
+        tau, lam, R_diag = rng.uniform(1e-3, 1e-2, h), rng.normal(size=h), rng.uniform(0, 1, 6 * h)
+        D = lie.right_jacobian_inv(0.6 * rng.normal(size=6))
+        stage, terminal = rng.uniform(0, 10, 6), rng.uniform(0, 10, 6)
+        args = (Lam, tau, lam, R_diag, D, stage, terminal)
+        for a, b in zip(velocity._kron_cost(*args), velocity.kron_cost(*args), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * np.abs(b).max())
 
 
 @pytest.mark.parametrize("box", [0, 1, 2])

@@ -96,7 +96,8 @@ class CondensedQp:
 
     The prediction matrices are cached and rebuilt only when ``A`` or ``B`` change, so an
     MPC whose linearisation is constant (the ch. 4 lift at the current pose) pays for them
-    once.
+    once; they are built when first read, so one whose cost and rows do not read them
+    (the ch. 3 MPC with its Kronecker cost and input rows) does not pay for them at all.
     """
 
     def __init__(self, nx: int, nu: int, durations, channels: Mapping[str, Channel]):
@@ -107,7 +108,8 @@ class CondensedQp:
         self._rate_dt = durations[:-1]
         self.channels = dict(channels)
         self._AB_key = None
-        self.A_hat = self.B_hat = None
+        self._AB = None  # the (A, B) of set_dynamics
+        self._prediction = None  # (Â, B̂) of _AB, once read
         self._H_key = None
         self._H = None
         # revisions for the solver (qp.DaqpQp): each changes exactly when the H that
@@ -126,9 +128,27 @@ class CondensedQp:
         """One ``(A, B)`` for every step, or sequences of ``h`` matrices each."""
         key = (np.asarray(A).tobytes(), np.asarray(B).tobytes())
         if key != self._AB_key:
-            self.A_hat, self.B_hat = prediction_matrices(A, B, self.h)
+            self._AB = (np.array(A, dtype=float), np.array(B, dtype=float))
+            self._prediction = None
             self._AB_key = key
             self._H_key = None
+
+    @property
+    def A_hat(self) -> np.ndarray | None:
+        """``Â`` of (4.37) for the dynamics of :meth:`set_dynamics` (None before it)."""
+        return self._predicted()[0]
+
+    @property
+    def B_hat(self) -> np.ndarray | None:
+        """``B̂`` of (4.37), as :attr:`A_hat`."""
+        return self._predicted()[1]
+
+    def _predicted(self):
+        if self._prediction is None:
+            if self._AB is None:
+                return None, None
+            self._prediction = prediction_matrices(*self._AB, self.h)
+        return self._prediction
 
     def cost(self, x0, X_target, P_diag, R_diag) -> tuple[np.ndarray, np.ndarray]:
         """``H, f`` of ½UᵀHU + fᵀU for the weighted target distance (4.39)."""

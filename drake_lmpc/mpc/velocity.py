@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from numba import njit
 
 from .. import lie
 from .base import CondensedMpc, finite_vector, symmetric_box
@@ -51,6 +52,7 @@ class VelocityMPC(CondensedMpc):
         )
         self._phi_hint: np.ndarray | None = None
         self._grid_terms = self._time_grid()
+        self._R_diag = np.ascontiguousarray(np.diag(self._grid_terms[4]))
 
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
@@ -77,18 +79,24 @@ class VelocityMPC(CondensedMpc):
         key = ("kron", D.tobytes())
         if key != qp._H_key:
             stage, terminal, _ = self._weight_vectors()
-            Lam, lam, per_k, tau, R = self._grid_terms
-            DtW, DtP = D.T * stage, D.T * terminal
-            H = 2.0 * (_kron(Lam, DtW @ D) + _kron(np.outer(tau, tau), DtP @ D) + R)
-            F_x = 2.0 * (_kron(lam[:, None], DtW) + _kron(tau[:, None], DtP))
-            F_t = 2.0 * _kron(per_k, DtW)  # block (m, k): Σ_{nodes of k} w ℓ_m · DᵀW
-            F_t[:, -6:] += 2.0 * _kron(tau[:, None], DtP)
+            Lam, lam, _, tau, _ = self._grid_terms
+            H, F_x = _kron_cost(Lam, tau, lam, self._R_diag, D, stage, terminal)
             H.setflags(write=False)
-            qp._H, qp._integral, qp._H_key = H, (F_x, np.ascontiguousarray(F_t)), key
+            qp._H, qp._integral, qp._H_key = H, (F_x, None), key
             qp.hessian_revision += 1
         F_x, F_t = qp._integral
+        f = F_x @ np.asarray(x0, dtype=float)
         targets = np.asarray(X_target, dtype=float).reshape(-1)
-        return qp._H, F_x @ np.asarray(x0, dtype=float) - F_t @ targets
+        if targets.any():  # (this MPC's own target is the origin of its lift)
+            if F_t is None:
+                stage, terminal, _ = self._weight_vectors()
+                _, _, per_k, tau, _ = self._grid_terms
+                DtW, DtP = D.T * stage, D.T * terminal
+                F_t = 2.0 * _kron(per_k, DtW)  # block (m, k): Σ_{nodes of k} w ℓ_m · DᵀW
+                F_t[:, -6:] += 2.0 * _kron(tau[:, None], DtP)
+                qp._integral = (F_x, F_t)
+            f = f - F_t @ targets
+        return qp._H, f
 
     def _time_grid(self):
         """``(Λ, λ, per_k, τ, R̄)``: Σ_i w_i ℓ_iℓ_iᵀ, Σ_i w_i ℓ_i, the latter per interval
@@ -174,7 +182,8 @@ class VelocityMPC(CondensedMpc):
             return Horizon.holding(times, X, v, out.status, out.solve_time)
         self._phi_hint = xi0[3:].copy()
         U = out.U.reshape(h, 6)
-        xis = np.vstack((xi0, self._qp.predict(xi0, out.U)))
+        # (3.50) step by step: ξ_{k+1} = ξ_k + dlog·τ_k u_k
+        xis = xi0 + np.vstack((np.zeros(6), np.cumsum((U * tau[:, None]) @ dlog.T, axis=0)))
         twists = np.vstack((U, U[-1]))
         acc = np.vstack((np.diff(twists, axis=0) / tau[:, None], np.zeros(6)))
         jerks = np.diff(acc, axis=0) / tau[:, None]
@@ -191,6 +200,47 @@ class VelocityMPC(CondensedMpc):
             origin=Xt,
             lifted=xis,
         )
+
+
+def kron_cost(Lam, tau, lam, R_diag, D, stage, terminal):
+    """``H, F_x`` of :meth:`VelocityMPC._cost`: ``H = 2(kron(Λ, DᵀWD) + kron(ττᵀ, DᵀPD) +
+    R)``, ``F_x = 2(kron(λ, DᵀW) + kron(τ, DᵀP))``, W and P the stage and terminal
+    diagonals, R = diag(R_diag) (numpy; :func:`_kron_cost` is the compiled twin that the
+    MPC uses, and a test compares them)."""
+    DtW, DtP = D.T * stage, D.T * terminal
+    H = 2.0 * (_kron(Lam, DtW @ D) + _kron(np.outer(tau, tau), DtP @ D) + np.diag(R_diag))
+    F_x = 2.0 * (_kron(lam[:, None], DtW) + _kron(tau[:, None], DtP))
+    return H, F_x
+
+
+@njit(cache=True)
+def _kron_cost(Lam, tau, lam, R_diag, D, stage, terminal):
+    """:func:`kron_cost` in one pass over the entries of H and F_x."""
+    h, n = Lam.shape[0], D.shape[0]
+    DtW, DtP = np.empty((n, n)), np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            DtW[i, j] = D[j, i] * stage[j]
+            DtP[i, j] = D[j, i] * terminal[j]
+    M1, M2 = np.zeros((n, n)), np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                M1[i, j] += DtW[i, k] * D[k, j]
+                M2[i, j] += DtP[i, k] * D[k, j]
+    H = np.empty((h * n, h * n))
+    F_x = np.empty((h * n, n))
+    for a in range(h):
+        for b in range(h):
+            lam_ab, tt = Lam[a, b], tau[a] * tau[b]
+            for i in range(n):
+                for j in range(n):
+                    H[a * n + i, b * n + j] = 2.0 * (lam_ab * M1[i, j] + tt * M2[i, j])
+        for i in range(n):
+            H[a * n + i, a * n + i] += 2.0 * R_diag[a * n + i]
+            for j in range(n):
+                F_x[a * n + i, j] = 2.0 * (lam[a] * DtW[i, j] + tau[a] * DtP[i, j])
+    return H, F_x
 
 
 def _kron(A: np.ndarray, B: np.ndarray) -> np.ndarray:
