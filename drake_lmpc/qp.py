@@ -409,8 +409,8 @@ def _leading_identity_rows(G) -> int:
 def leading_identity_rows(G) -> int:
     """The readable twin of the compiled :func:`_leading_identity_rows`."""
     G = np.asarray(G, dtype=float)
-    k = 0
-    while k < min(G.shape) and np.array_equal(G[k], np.eye(G.shape[1])[k]):
+    eye, k = np.eye(G.shape[1]), 0
+    while k < min(G.shape) and np.array_equal(G[k], eye[k]):
         k += 1
     return k
 

@@ -351,7 +351,7 @@ def simulate(
         """``value`` into the port ``name`` unless it holds it already: a value written
         again would only invalidate what depends on it (a period's work, with a bridge)."""
         last = written.get(name)
-        if last is None or last.shape != array.shape or not np.array_equal(last, array):
+        if last is None or not np.array_equal(last, array):
             ports[name].FixValue(ctx, value)
             written[name] = array.copy()
 

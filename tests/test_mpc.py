@@ -292,6 +292,14 @@ def test_the_velocity_mpcs_kronecker_cost_is_the_quadrature(fraction):
         H_ref, f_ref = CondensedMpc._cost(mpc, x0, targets)
         np.testing.assert_allclose(H, H_ref, rtol=1e-12, atol=1e-12 * np.abs(H_ref).max())
         np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-12 * np.abs(f_ref).max())
+    # a solve's lifted knots, (3.50) step by step, are the condensed prediction's
+    X = np.eye(4)
+    X[:3, :3], X[:3, 3] = lie.so3_exp(np.array([0.3, -0.2, 0.1])), (0.04, 0.01, 0.03)
+    hz = mpc.solve(X, np.zeros(6), np.eye(4))
+    assert hz.ok
+    xi0 = hz._lifted[0]
+    U = hz.twists[:-1].reshape(-1)
+    np.testing.assert_allclose(hz._lifted[1:], mpc._qp.predict(xi0, U), atol=1e-12)
 
 
 def _velocity_loop(config, mode: str, period=0.02, dt=1e-3, duration=3.0) -> np.ndarray:

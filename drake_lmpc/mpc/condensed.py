@@ -126,9 +126,10 @@ class CondensedQp:
     # ---------------------------------------------------------------- dynamics and cost
     def set_dynamics(self, A, B) -> None:
         """One ``(A, B)`` for every step, or sequences of ``h`` matrices each."""
-        key = (np.asarray(A).tobytes(), np.asarray(B).tobytes())
+        A, B = np.array(A, dtype=float), np.array(B, dtype=float)  # copies: kept for later
+        key = (A.tobytes(), B.tobytes())
         if key != self._AB_key:
-            self._AB = (np.array(A, dtype=float), np.array(B, dtype=float))
+            self._AB = (A, B)
             self._prediction = None
             self._AB_key = key
             self._H_key = None

@@ -28,8 +28,8 @@ period's start it publishes the state measured then and applies the newest comma
 a controller had the whole previous period to send, while it computes the period's motion.
 It gives up its CPU after publishing and while it waits for the next period, so that an
 ``lcm-hub`` on the same core relays the status at once rather than after the period's
-step. In-process (``memq://``) the real-time loop of :mod:`drake_lmpc.station.realtime` steps it
-between the controller's ticks instead.
+step. In-process (``memq://``) the real-time loop of :mod:`drake_lmpc.station.realtime`
+steps it between the controller's ticks instead.
 """
 
 from __future__ import annotations
