@@ -737,7 +737,64 @@ def right_jacobian_inv(xi) -> np.ndarray:
     return _right_jacobian_inv(xi)
 
 
-def _right_jacobian_inv(xi: np.ndarray) -> np.ndarray:
+@njit(cache=True)
+def _mm3(A, B):
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return out
+
+
+@njit(cache=True)
+def _skew3(w0, w1, w2):
+    out = np.zeros((3, 3))
+    out[0, 1], out[0, 2], out[1, 2] = -w2, w1, -w0
+    out[1, 0], out[2, 0], out[2, 1] = w2, -w1, w0
+    return out
+
+
+@njit(cache=True)
+def _right_jacobian_inv(xi):
+    """:func:`right_jacobian_inv` compiled: ``J = J_r⁻¹(φ) = I + ½K + c(θ)K²`` (K = φ^)
+    on the diagonal, ``−J Q(−ρ, −φ) J`` above it, Q as :func:`_Q_left` forms it (the
+    numpy twin, :func:`_right_jacobian_inv_np`, in matrix products)."""
+    K = _skew3(xi[3], xi[4], xi[5])
+    KK = _mm3(K, K)
+    theta = math.sqrt(xi[3] * xi[3] + xi[4] * xi[4] + xi[5] * xi[5])
+    c = _so3_jr_inv_coeff(theta)
+    J = 0.5 * K + c * KK
+    for i in range(3):
+        J[i, i] += 1.0
+    P = -K  # Q(−ρ, −φ): P = (−φ)^, Rh = (−ρ)^
+    Rh = _skew3(-xi[0], -xi[1], -xi[2])
+    if theta < _SMALL_Q:
+        t2 = theta * theta
+        t4 = t2 * t2
+        c1 = 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0 - t4 * t2 / 362880.0
+        c2 = 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0 - t4 * t2 / 3628800.0
+        c3 = 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0 - t4 * t2 / 9979200.0
+    else:
+        s, co = math.sin(theta), math.cos(theta)
+        t2 = theta * theta
+        c1 = (theta - s) / (t2 * theta)
+        c2 = (t2 + 2.0 * co - 2.0) / (2.0 * t2 * t2)
+        c3 = (2.0 * theta - 3.0 * s + theta * co) / (2.0 * t2 * t2 * theta)
+    PR, RP = _mm3(P, Rh), _mm3(Rh, P)
+    PRP = _mm3(PR, P)
+    Q = (0.5 * Rh + c1 * (PR + RP + PRP) + c2 * (_mm3(P, PR) + _mm3(RP, P) - 3.0 * PRP)
+         + c3 * (_mm3(PRP, P) + _mm3(P, PRP)))  # fmt: skip
+    JQJ = _mm3(_mm3(J, Q), J)
+    out = np.zeros((6, 6))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = out[i + 3, j + 3] = J[i, j]
+            out[i, j + 3] = -JQJ[i, j]
+    return out
+
+
+def _right_jacobian_inv_np(xi: np.ndarray) -> np.ndarray:
+    """The readable twin of the compiled :func:`_right_jacobian_inv`."""
     Jinv = _so3_jr_inv(xi[3:])
     Q = _Q_left(-xi[:3], -xi[3:])
     out = np.zeros((6, 6))

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
+from scipy.linalg import blas, lapack
 
 from .arrays import equal
 from .checks import check_fields
@@ -194,12 +195,14 @@ class DaqpQp:
     least-distance form. DAQP transforms new rows with
     its H factor by plain loops; G L⁻ᵀ is one BLAS product, so changing rows every tick
     (the analyzer's sets) cost about a third less per solve. The returned u = L⁻ᵀ w.
-    That holds for a *standing* H, one whose revision the last solve had too. An H new at
-    this solve (the ch. 3 MPC's, whose dlog changes at every re-plan) is sent to the
-    workspace as it is: DAQP refactors it and keeps its working set, and leading rows of
-    G that are rows of the identity (the twist box on the inputs) go to DAQP as simple
-    bounds on the variables, which it handles without transforming them
-    (``benchmarks/mpc_solve.py --mpc velocity`` prints the QP's time).
+    That holds for a *standing* H, one whose revision the last solve had too. A large H
+    new at this solve (the ch. 3 MPC's, whose dlog changes at every re-plan) is put in the
+    same coordinates at every solve by LAPACK and BLAS (``potrf``, then one ``trsm`` for
+    G L⁻ᵀ): DAQP's own factorisation and transform of the same QP took about twice as
+    long (``benchmarks/mpc_solve.py --mpc velocity`` prints the QP's time). A small new H
+    (up to :attr:`VERIFY_NEW_H_UP_TO` variables) is sent as it is: DAQP refactors it,
+    and leading rows of G that are rows of the identity go to DAQP as simple bounds on
+    the variables, which it handles without transforming them.
 
     A warm solve first tries the last working set (the rows DAQP's multipliers marked
     active): the minimiser with those rows at their bounds, if it meets every KKT
@@ -244,6 +247,7 @@ class DaqpQp:
         self._simple = 0  # leading identity rows of G sent as simple bounds (plain workspace)
         self._seen_rev = None  # the H revision of the last solve
         self._W = None  # the rows active at the last solve (+1 upper, −1 lower bound)
+        self._factored = False  # the workspace holds a new H's LAPACK coordinates
 
     # ---- one workspace (daqp.Model)
     def _setup(self, H, f, G, hi, lo, H_rev, G_rev, standing: bool):
@@ -274,9 +278,46 @@ class DaqpQp:
         if G is not None:
             self._G, self._G_rev = (G if G_rev is not None else G.copy()), G_rev
 
+    def _solve_factored(self, H, f, G, hi, lo, warm: bool, G_rev):
+        """``(x, exitflag, working set)`` for a large H new at this solve: H = L Lᵀ by
+        LAPACK, DAQP sent ½‖w‖² + (L⁻¹f)ᵀw over the rows G L⁻ᵀ (one BLAS solve), u = L⁻ᵀ w.
+        DAQP's own factorisation and row transform are plain loops, several times slower
+        at the MPC's 90 variables; with H = I it does neither."""
+        L = _lapack_cholesky(H)
+        if L is None:
+            self._model = None
+            return None, -5, None  # not positive definite: DAQP's "nonconvex"
+        A = blas.dtrsm(1.0, L, G.T, side=0, lower=1).T  # (L⁻¹ Gᵀ)ᵀ = G L⁻ᵀ, C-ordered
+        fw = blas.dtrsv(L, f, lower=1)
+        if warm and self._factored and self._model is not None and self._G.shape == G.shape:
+            flag = self._model.update(f=fw, A=A, bupper=hi, blower=lo)
+            if flag is not None and flag < 0:
+                self._model = None
+                return None, flag, None
+        else:
+            import daqp
+
+            self._model, self._Ri, self._simple = daqp.Model(), None, 0
+            sense = np.zeros(G.shape[0], dtype=np.intc)
+            flag = self._model.setup(np.eye(H.shape[0]), fw, A, hi, lo, sense)
+            if (flag[0] if isinstance(flag, tuple) else flag) < 0:
+                self._model = None
+                return None, -5, None
+        self._factored = True
+        self._hold(None, None, G, G_rev)
+        w, _, exitflag, info = self._model.solve()
+        if exitflag < 0:
+            return None, exitflag, None
+        x = blas.dtrsv(L, np.asarray(w, dtype=np.float64), lower=1, trans=1)
+        return x, exitflag, _working_set(np.asarray(info["lam"], dtype=np.float64))
+
     def _solve_model(self, H, f, G, hi, lo, warm: bool, H_rev, G_rev, standing: bool):
         """``(x, exitflag, working set)`` from the workspace (the set None on failure);
         ``standing``: H is the last solve's (see the class doc)."""
+        if not standing and H.shape[0] > self.VERIFY_NEW_H_UP_TO:
+            return self._solve_factored(H, f, G, hi, lo, warm, G_rev)
+        if self._factored:
+            self._model, self._factored = None, False  # that workspace holds other coordinates
         same_shape = self._model is not None and self._G.shape == G.shape
         # a standing H in Cholesky coordinates, a new one in DAQP's own: a workspace in the
         # other ones, or in the coordinates of another H, needs a fresh setup
@@ -583,6 +624,15 @@ def _cholesky_coordinates(H: np.ndarray) -> np.ndarray | None:
         return None
     ok, L = cholesky(H)
     return lower_inverse(L).T if ok else None
+
+
+def _lapack_cholesky(H: np.ndarray) -> np.ndarray | None:
+    """The lower factor L of ``H = L Lᵀ`` (Fortran-ordered, LAPACK's ``potrf``), or None
+    when H is not finite or not positive definite."""
+    if not np.isfinite(H).all():
+        return None
+    L, info = lapack.dpotrf(H.T, lower=1, clean=1)  # H.T: the Fortran view of H, no copy
+    return L if info == 0 else None
 
 
 def _writable(a: np.ndarray) -> np.ndarray:

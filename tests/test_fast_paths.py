@@ -292,6 +292,59 @@ def test_daqp_takes_leading_identity_rows_as_simple_bounds(revised):
     assert daqp_qp._W is not None and daqp_qp._W.shape == (G.shape[0],)
 
 
+def test_daqp_solves_a_large_new_hessian_in_its_own_cholesky_coordinates():
+    """A large H new at each solve (the ch. 3 MPC's, 90 variables) is factored here and
+    DAQP gets the identity: the solutions are those of DAQP given H itself in a fresh
+    workspace (and Clarabel's optimal value) through new H, new rows, a shape change, a
+    standing H in between, an infeasible problem and an H that is not positive definite
+    (both fail cleanly, the next solve succeeds)."""
+    import daqp
+
+    rng = np.random.default_rng(10)
+    n = 24
+    qp = DaqpQp(n, SolverSettings("daqp"))
+    clarabel = DrakeQp(n, SolverSettings("clarabel"))
+
+    def reference(H, f, G, lo, hi):
+        bounds = np.minimum(hi, 1e20), np.maximum(lo, -1e20)
+        sense = np.zeros(G.shape[0], dtype=np.intc)
+        x, value, flag, _ = daqp.solve(H.copy(), f, G.copy(), *bounds, sense)
+        assert flag == 1
+        other = clarabel.solve(H, f, G, lo, hi).x  # Clarabel stops within ~1e-5 of x here
+        assert value == pytest.approx(0.5 * other @ H @ other + f @ other, rel=1e-7)
+        return x
+
+    G = np.vstack((np.eye(n), np.diff(np.eye(n), axis=0), rng.normal(size=(4, n))))
+    guess = None
+    for k in range(14):
+        A = rng.normal(size=(n, n))
+        H = A @ A.T + np.eye(n)
+        rev = 3 if k in (6, 7) else 10 + k  # k = 7 repeats 6's revision: a standing H
+        if k == 9:  # more rows: the workspace is set up again
+            G = np.vstack((G, rng.normal(size=(3, n))))
+        f = 30.0 * rng.normal(size=n)
+        hi = 0.3 + rng.random(G.shape[0])
+        lo = np.where(rng.random(G.shape[0]) < 0.2, -np.inf, -hi)
+        r = qp.solve(H, f, G, lo, hi, guess, hessian_revision=rev, rows_revision=k // 9)
+        assert qp._factored == (k != 7) and (qp._Ri is not None) == (k == 7), k
+        assert r.success, (k, r.status)
+        np.testing.assert_allclose(r.x, reference(H, f, G, lo, hi), atol=1e-8)
+        assert np.isclose(np.abs(r.x), hi[:n], atol=1e-7).any()  # a box row binds
+        guess = r.x
+    m = G.shape[0]
+    bad = qp.solve(H, f, G, np.ones(m), np.full(m, 0.5), guess, hessian_revision=99)
+    assert not bad.success
+    indefinite = H - 2.0 * np.abs(np.linalg.eigvalsh(H)).max() * np.eye(n)
+    bad = qp.solve(indefinite, f, G, lo, hi, guess, hessian_revision=100)
+    assert not bad.success and bad.status == "nonconvex"
+    nan_H = H.copy()
+    nan_H[0, 0] = np.nan
+    assert not qp.solve(nan_H, f, G, lo, hi, guess, hessian_revision=101).success
+    r = qp.solve(H, f, G, lo, hi, guess, hessian_revision=102)
+    assert r.success
+    np.testing.assert_allclose(r.x, reference(H, f, G, lo, hi), atol=1e-8)
+
+
 def test_a_read_only_matrix_means_nothing_to_daqp():
     """Only the revisions say that a matrix is constant: a read-only H without one is
     compared by value and solved as it is, not in Cholesky coordinates."""

@@ -101,6 +101,16 @@ def test_exp_log_adjoint_and_pose_products_match_their_numpy_twins():
             np.testing.assert_allclose(lie._se3_log(A), lie._se3_log_np(A), rtol=0, atol=atol)
 
 
+def test_dlog_matches_its_numpy_twin():
+    """The compiled SE(3) inverse right Jacobian against its matrix-product twin, on both
+    sides of the series switch of Q and of the J_r⁻¹ coefficient, up to θ → π."""
+    rng = np.random.default_rng(RNG_SEED)
+    for xi in _twists(rng):
+        want = lie._right_jacobian_inv_np(xi)
+        got = lie._right_jacobian_inv(xi)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * max(1.0, np.abs(want).max()))
+
+
 @pytest.mark.parametrize("axis", [[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, -2, 3]])
 def test_so3_log_at_exactly_pi_matches_up_to_the_sign_of_the_axis(axis):
     a = np.asarray(axis, float) / np.linalg.norm(axis)
@@ -315,6 +325,10 @@ def test_mpc_kernels_match_their_numpy_twins():
         stage, terminal = rng.uniform(0, 10, 6), rng.uniform(0, 10, 6)
         args = (Lam, tau, lam, R_diag, D, stage, terminal)
         for a, b in zip(velocity._kron_cost(*args), velocity.kron_cost(*args), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * np.abs(b).max())
+        # and its knots from a plan
+        args = (rng.normal(size=6), rng.normal(size=(h, 6)), tau, D)
+        for a, b in zip(velocity._knots(*args), velocity.knots(*args), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13 * np.abs(b).max())
 
 

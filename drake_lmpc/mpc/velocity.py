@@ -53,6 +53,7 @@ class VelocityMPC(CondensedMpc):
         self._phi_hint: np.ndarray | None = None
         self._grid_terms = self._time_grid()
         self._R_diag = np.ascontiguousarray(np.diag(self._grid_terms[4]))
+        self._identities = np.broadcast_to(np.eye(6), (c.horizon_steps, 6, 6))  # A of (3.50)
 
     def _box_sets(self) -> ConstraintSet:
         return self._boxes
@@ -164,11 +165,11 @@ class VelocityMPC(CondensedMpc):
                 tw = recoverable(constraints.twist, u_prev, c.a_max * steps)
                 if tw is not constraints.twist:
                     constraints = dataclasses.replace(constraints, twist=tw)
-        dlog = lie.right_jacobian_inv(xi0)
+        dlog = lie._right_jacobian_inv(xi0)  # ξ0 is a 6-vector of _se3_log_near
         self._dlog = dlog
         out = self._solve_qp(
-            [np.eye(6)] * h,
-            [dlog * t for t in tau],
+            self._identities,
+            dlog[None] * tau[:, None, None],
             xi0,
             np.zeros(6 * h),
             constraints,
@@ -181,12 +182,7 @@ class VelocityMPC(CondensedMpc):
         if out.U is None:
             return Horizon.holding(times, X, v, out.status, out.solve_time)
         self._phi_hint = xi0[3:].copy()
-        U = out.U.reshape(h, 6)
-        # (3.50) step by step: ξ_{k+1} = ξ_k + dlog·τ_k u_k
-        xis = xi0 + np.vstack((np.zeros(6), np.cumsum((U * tau[:, None]) @ dlog.T, axis=0)))
-        twists = np.vstack((U, U[-1]))
-        acc = np.vstack((np.diff(twists, axis=0) / tau[:, None], np.zeros(6)))
-        jerks = np.diff(acc, axis=0) / tau[:, None]
+        xis, twists, acc, jerks = _knots(xi0, out.U.reshape(h, 6), tau, dlog)
         return Horizon(  # retracted X_t exp(ξ_k) (3.51) when the poses are read
             times,
             None,
@@ -200,6 +196,42 @@ class VelocityMPC(CondensedMpc):
             origin=Xt,
             lifted=xis,
         )
+
+
+def knots(xi0, U, tau, D):
+    """``(ξ, twists, accelerations, jerks)`` at the knots of a plan ``U`` (h×6): (3.50)
+    step by step, ξ_{k+1} = ξ_k + D τ_k u_k; the twist held after the horizon, the
+    accelerations (u_{k+1} − u_k)/τ_k then zero, their differences over τ_k (numpy; the
+    MPC uses the compiled twin :func:`_knots`)."""
+    xis = xi0 + np.vstack((np.zeros(6), np.cumsum((U * tau[:, None]) @ D.T, axis=0)))
+    twists = np.vstack((U, U[-1]))
+    acc = np.vstack((np.diff(twists, axis=0) / tau[:, None], np.zeros(6)))
+    jerks = np.diff(acc, axis=0) / tau[:, None]
+    return xis, twists, acc, jerks
+
+
+@njit(cache=True)
+def _knots(xi0, U, tau, D):
+    """:func:`knots` in one pass over the horizon."""
+    h, n = U.shape
+    xis, twists = np.empty((h + 1, n)), np.empty((h + 1, n))
+    acc, jerks = np.zeros((h + 1, n)), np.empty((h, n))
+    xis[0] = xi0
+    for k in range(h):
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += D[i, j] * U[k, j]
+            xis[k + 1, i] = xis[k, i] + tau[k] * s
+            twists[k, i] = U[k, i]
+    twists[h] = U[h - 1]
+    for k in range(h):
+        for i in range(n):
+            acc[k, i] = (twists[k + 1, i] - twists[k, i]) / tau[k]
+    for k in range(h):
+        for i in range(n):
+            jerks[k, i] = (acc[k + 1, i] - acc[k, i]) / tau[k]
+    return xis, twists, acc, jerks
 
 
 def kron_cost(Lam, tau, lam, R_diag, D, stage, terminal):
