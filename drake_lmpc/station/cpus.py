@@ -15,11 +15,28 @@ import os
 __all__ = ["allowed_cpus", "machine_cpus", "parse_cpus", "pin_cpus"]
 
 
+def _threads() -> list[int]:
+    """The ids of this process's threads (``/proc/self/task``), or ``[0]``: the calling
+    thread, where the system does not list them."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except (OSError, ValueError):
+        return [0]
+
+
 def allowed_cpus() -> list[int] | None:
-    """The CPUs this process may run on now (None where the system does not say)."""
+    """The CPUs this process's threads may run on now, all of them together (None where
+    the system does not say): a pinned loop whose helper threads may run elsewhere shows
+    it."""
     if not hasattr(os, "sched_getaffinity"):
         return None
-    return sorted(os.sched_getaffinity(0))
+    cpus = set(os.sched_getaffinity(0))
+    for tid in _threads():
+        try:
+            cpus |= os.sched_getaffinity(tid)
+        except OSError:  # the thread ended meanwhile
+            pass
+    return sorted(cpus)
 
 
 def _ranges(cpus) -> str:
@@ -64,13 +81,20 @@ def parse_cpus(text: str, field: str = "--cpus") -> frozenset[int]:
 
 
 def pin_cpus(text: str, field: str = "--cpus") -> list[int]:
-    """Run this process (and the processes it starts from now on) on the CPUs ``text``
-    names (:func:`parse_cpus`); returns them. CPUs that the machine has but this process
-    may not use (a container's share) are refused with what it may use."""
+    """Run this process, every thread of it (the BLAS libraries' worker threads, started
+    when numpy and scipy load, would otherwise stay free to run beside the driver), and
+    the threads and processes it starts from now on, on the CPUs ``text`` names
+    (:func:`parse_cpus`); returns them. CPUs that the machine has but this process may
+    not use (a container's share) are refused with what it may use."""
     cpus = parse_cpus(text, field)
     try:
         os.sched_setaffinity(0, cpus)
     except OSError as e:
         raise ValueError(f"{field}: this process may not run on {text!r} ({e.strerror}); "
                          f"it runs on {_ranges(allowed_cpus())}") from None  # fmt: skip
+    for tid in _threads():
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # the thread ended meanwhile
+            pass
     return sorted(cpus)
