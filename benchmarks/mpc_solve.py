@@ -29,7 +29,10 @@ early, on the first ticks of the run, and the table says so.
 and twist-rate boxes, its default integral cost), re-planned every 20 ms while the plan's
 twist is followed at 1 ms, from rest to a target 0.3 m and 0.36 rad away; the ticks
 while it moves (dlog, hence the QP's Hessian, changes at every one) are replayed warm (in
-sequence, each backend's warm start) and cold (``reset()`` before each solve).
+sequence, each backend's warm start) and cold (``reset()`` before each solve). Its DAQP
+backend factors each new H with LAPACK: ``OPENBLAS_NUM_THREADS=1`` (one BLAS thread, as a
+real-time loop on a CPU of its own would run) was 0.05-0.07 ms faster per solve than
+OpenBLAS's default here, side by side.
 """
 
 from __future__ import annotations
@@ -502,7 +505,8 @@ def velocity_main(args) -> int:
           "each). Times in ms; QP = Horizon.solve_time, wall = the solve() call.")  # fmt: skip
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
     print(f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} "
-          f"CPUs, load average {load:.2f} at start\n")  # fmt: skip
+          f"CPUs, load average {load:.2f} at start; BLAS threads (OPENBLAS_NUM_THREADS) "
+          f"{os.environ.get('OPENBLAS_NUM_THREADS', 'unset: one per CPU')}\n")  # fmt: skip
     head = (f"{'backend':<16} {'mode':<5} {'QP med':>7} {'QP p99':>7} {'wall med':>9} "
             f"{'wall p99':>9} {'fail':>5}")  # fmt: skip
     print(head)
