@@ -685,11 +685,9 @@ def _Ad_np(X) -> np.ndarray:  # noqa: N802
     return np.block([[R, _skew(p) @ R], [np.zeros((3, 3)), R]])
 
 
-def _Q_left(rho: np.ndarray, phi: np.ndarray) -> np.ndarray:  # noqa: N802
-    """The off-diagonal block of the SE(3) left Jacobian (Barfoot & Furgale 2014, eq. 102)."""
-    theta = math.sqrt(phi @ phi)
-    P = _skew(phi)
-    Rh = _skew(rho)
+@njit(cache=True)
+def _q_coeffs(theta: float):
+    """The coefficients of :func:`_Q_left` at θ, by their series below ``_SMALL_Q``."""
     if theta < _SMALL_Q:
         t2 = theta * theta
         t4 = t2 * t2
@@ -702,6 +700,15 @@ def _Q_left(rho: np.ndarray, phi: np.ndarray) -> np.ndarray:  # noqa: N802
         c1 = (theta - s) / (t2 * theta)
         c2 = (t2 + 2.0 * co - 2.0) / (2.0 * t2 * t2)
         c3 = (2.0 * theta - 3.0 * s + theta * co) / (2.0 * t2 * t2 * theta)
+    return c1, c2, c3
+
+
+def _Q_left(rho: np.ndarray, phi: np.ndarray) -> np.ndarray:  # noqa: N802
+    """The off-diagonal block of the SE(3) left Jacobian (Barfoot & Furgale 2014, eq. 102)."""
+    theta = math.sqrt(phi @ phi)
+    P = _skew(phi)
+    Rh = _skew(rho)
+    c1, c2, c3 = _q_coeffs(theta)
     PR = P @ Rh
     RP = Rh @ P
     PRP = PR @ P
@@ -768,18 +775,7 @@ def _right_jacobian_inv(xi):
         J[i, i] += 1.0
     P = -K  # Q(−ρ, −φ): P = (−φ)^, Rh = (−ρ)^
     Rh = _skew3(-xi[0], -xi[1], -xi[2])
-    if theta < _SMALL_Q:
-        t2 = theta * theta
-        t4 = t2 * t2
-        c1 = 1.0 / 6.0 - t2 / 120.0 + t4 / 5040.0 - t4 * t2 / 362880.0
-        c2 = 1.0 / 24.0 - t2 / 720.0 + t4 / 40320.0 - t4 * t2 / 3628800.0
-        c3 = 1.0 / 120.0 - t2 / 2520.0 + t4 / 120960.0 - t4 * t2 / 9979200.0
-    else:
-        s, co = math.sin(theta), math.cos(theta)
-        t2 = theta * theta
-        c1 = (theta - s) / (t2 * theta)
-        c2 = (t2 + 2.0 * co - 2.0) / (2.0 * t2 * t2)
-        c3 = (2.0 * theta - 3.0 * s + theta * co) / (2.0 * t2 * t2 * theta)
+    c1, c2, c3 = _q_coeffs(theta)
     PR, RP = _mm3(P, Rh), _mm3(Rh, P)
     PRP = _mm3(PR, P)
     Q = (0.5 * Rh + c1 * (PR + RP + PRP) + c2 * (_mm3(P, PR) + _mm3(RP, P) - 3.0 * PRP)
