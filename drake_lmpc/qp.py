@@ -281,8 +281,8 @@ class DaqpQp:
     def _solve_factored(self, H, f, G, hi, lo, warm: bool, G_rev):
         """``(x, exitflag, working set)`` for a large H new at this solve: H = L Lᵀ by
         LAPACK, DAQP sent ½‖w‖² + (L⁻¹f)ᵀw over the rows G L⁻ᵀ (one BLAS solve), u = L⁻ᵀ w.
-        DAQP's own factorisation and row transform are plain loops, several times slower
-        at the MPC's 90 variables; with H = I it does neither."""
+        DAQP's own factorisation and row transform are plain loops, about twice as slow at
+        the ch. 3 MPC's 90 variables; with H = I it does neither."""
         L = _lapack_cholesky(H)
         if L is None:
             self._model = None
