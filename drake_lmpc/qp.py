@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 from scipy.linalg import blas, lapack
 
-from .arrays import equal
+from .arrays import all_finite, equal
 from .checks import check_fields
 from .linalg import cholesky, gram, lower_inverse, spd_inverse
 
@@ -629,7 +629,7 @@ def _cholesky_coordinates(H: np.ndarray) -> np.ndarray | None:
 def _lapack_cholesky(H: np.ndarray) -> np.ndarray | None:
     """The lower factor L of ``H = L Lᵀ`` (Fortran-ordered, LAPACK's ``potrf``), or None
     when H is not finite or not positive definite."""
-    if not np.isfinite(H).all():
+    if not all_finite(H):
         return None
     L, info = lapack.dpotrf(H.T, lower=1, clean=1)  # H.T: the Fortran view of H, no copy
     return L if info == 0 else None

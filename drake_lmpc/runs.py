@@ -26,6 +26,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from . import lie
+from .arrays import equal
 from .mpc import STATUS_FIELDS
 from .robot import FRANKA_LIMITS, NQ, FrankaLimits
 
@@ -351,7 +352,7 @@ def simulate(
         """``value`` into the port ``name`` unless it holds it already: a value written
         again would only invalidate what depends on it (a period's work, with a bridge)."""
         last = written.get(name)
-        if last is None or not np.array_equal(last, array):
+        if last is None or not equal(last, array):
             ports[name].FixValue(ctx, value)
             written[name] = array.copy()
 

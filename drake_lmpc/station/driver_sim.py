@@ -45,6 +45,7 @@ import numpy as np
 from drake import lcmt_panda_command, lcmt_panda_status
 from pydrake.systems.analysis import Simulator
 
+from ..arrays import equal
 from ..checks import check_fields
 from ..robot import FRANKA_LIMITS, HOME_Q, NQ, PandaDynamics
 from .realism import low_pass_gain
@@ -296,7 +297,7 @@ class DriverSim:
         self.counts["fresh_cycles"] += fresh
         self._applied = tau - self.model.gravity_forces(q)  # + the holding torque −τ_g
         self._torque.FixValue(self.context, self._applied)
-        if not np.array_equal(self.wrench, self._wrench_fixed):  # (unchanged: no recompute)
+        if not equal(self.wrench, self._wrench_fixed):  # (unchanged: no recompute)
             self._wrench_fixed = np.array(self.wrench, dtype=float)
             self._wrench.FixValue(self.context, self._wrench_fixed)
         self.cycle += 1
