@@ -169,13 +169,16 @@ def run_two_process(config, duration: float, record_period: float, seed: int, tm
 
 def _line(name, duration, wall, r, record_us, qd_ratio):
     lat = r["latency_ms"]
+    by_second = r["deadline_misses_per_s"] or [0]
+    per_s = (float(np.median(by_second)), max(by_second))
     return (
         f"{name}: {duration:g} s in {wall:.1f} s wall; latency ms median "
         f"{lat['median']:.3f}, p99 {lat['p99']:.3f}, p99.9 {lat['p999']:.3f}, max "
         f"{lat['max']:.3f} (first command {r['first_command_ms']:.1f}); controller's work "
         f"per period ms median "
         f"{r['busy_ms']['median']:.3f}, p99 {r['busy_ms']['p99']:.3f}; "
-        f"deadline misses {r['deadline_misses']}, command success rate "
+        f"deadline misses {r['deadline_misses']} (per second: median {per_s[0]:g}, worst "
+        f"{per_s[1]:g}), command success rate "
         f"{r['command_success_rate']:.5f}, reflexes {r['reflexes']}, rate-limited periods "
         f"{r['rate_limited_cycles']}; recording "
         f"{record_us:.1f} µs per tick; max |qd|/qd_max {qd_ratio:.4f}"

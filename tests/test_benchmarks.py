@@ -130,7 +130,11 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
     proc = run_benchmark("realtime", "--duration", "0.3", "--only-default", "--json", str(out))
     assert "latency ms median" in proc.stdout and "Aims" in proc.stdout
     assert "controller's work per period ms median" in proc.stdout
+    assert proc.stdout.count("(per second: median ") == 2
     data = json.loads(out.read_text())
+    for r in data.values():  # one count per second of the run, summing to the run's
+        assert len(r["deadline_misses_per_s"]) == 1
+        assert sum(r["deadline_misses_per_s"]) == r["deadline_misses"]
     r = data["default ch. 4, memq"]
     assert r["cycles"] == 301 and r["reflexes"] == 0 and r["paced"] is True
     assert r["rate_limited_cycles"] == 0

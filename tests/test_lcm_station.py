@@ -78,6 +78,42 @@ def test_the_lcm_path_reaches_the_target_with_gravity_off_the_wire(low_pass_hz):
     assert log.summary.max_qd_ratio <= 1.0
 
 
+def test_deadline_misses_are_counted_in_the_second_they_happen():
+    """Paced by a clock at a fifth of the wall clock's speed, the loop has time to spare
+    once it runs: after the start-up's misses (the first plan, in the first second), the
+    only ones are the ~10 periods of a 10.5 ms stall injected 1.1 s into the run, all in
+    its second second."""
+    import time
+
+    class Slow:
+        """A fifth of perf_counter's speed, and 10.5 ms later once ``stall`` is set."""
+
+        def __init__(self):
+            self.start, self.offset, self.stall = time.perf_counter(), 0.0, False
+
+        def __call__(self):
+            if self.stall:
+                self.stall, self.offset = False, self.offset + 10.5e-3
+            return 0.2 * (time.perf_counter() - self.start) + self.offset
+
+    clock = Slow()
+    lcm = DrakeLcm("memq://")
+    diagram = build_lcm_cascade(lcm=lcm)
+    bridge = LcmBridge(diagram, lcm, driver=DriverSim(lcm, DriverSimConfig(low_pass_hz=None)),
+                       paced=True, clock=clock)  # fmt: skip
+
+    def stall_once(t):
+        if abs(t - 1.1) < 5e-4:
+            clock.stall = True
+        return GOOD
+
+    log = simulate(diagram, 1.2, stall_once, bridge=bridge, record_period=0.01)
+    r = log.realtime
+    per_s = r["deadline_misses_per_s"]
+    assert len(per_s) == 2 and sum(per_s) == r["deadline_misses"]
+    assert 9 <= per_s[1] <= 11, per_s
+
+
 def test_moving_target_through_the_lcm_station_meets_its_aims(tmp_path):
     from drake_lmpc.scenarios.moving_target import run_moving_target
 

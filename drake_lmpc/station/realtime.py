@@ -33,7 +33,9 @@ latency holds the controller's initialisation (the first plan) and is reported a
 A deadline miss is a driver period that began before its command was out. With a driver
 elsewhere it is a command published more than a period after its status was stamped
 (``utime``, the driver's wall clock), or a status that arrived while the loop was still
-busy with the one before (the loop then skips to the newest).
+busy with the one before (the loop then skips to the newest). The report counts them per
+second of the run too (``deadline_misses_per_s``), which tells the loop's own late periods
+(a few in every second) from stalls of the machine (a burst in one second).
 
 ``busy_ms`` in the report is the controller's own work per period, the waiting (and the
 in-process driver's period) taken out: what a robot's machine must fit into one period.
@@ -104,6 +106,7 @@ class LcmBridge:
         self._arrival = None
         self._start = None
         self.deadline_misses = 0
+        self._misses_by_second: list[int] = []  # deadline misses in each second of the run
         self.status_timeouts = 0
         self.skipped_statuses = 0
         self.held_commands = 0  # periods that published nothing (_publishes)
@@ -241,7 +244,8 @@ class LcmBridge:
                 end = max(end, self._last_arrival + 2 * self.period)
             if not self._wait_for_status(end):
                 self.status_timeouts += 1
-            self.deadline_misses += bool(late) or self.skipped_statuses > skipped
+            if late or self.skipped_statuses > skipped:
+                self._missed(1)
         self._waited = self.clock() - waiting
         for subscriber, sub in zip(self._subscribers, self._subscriber_contexts, strict=True):
             subscriber.ExecuteForcedEvents(sub, publish=False)
@@ -271,7 +275,7 @@ class LcmBridge:
         if self.paced:
             if published >= self._driver_next:  # the driver's periods began without it
                 missed = math.floor((published - self._driver_next) / self.period) + 1
-                self.deadline_misses += missed
+                self._missed(missed)
                 self._driver_next += missed * self.period
             self.lcm.HandleSubscriptions(0)
             while self.clock() < self._driver_next:
@@ -282,6 +286,15 @@ class LcmBridge:
         self.driver.step()
         if not self._wait_for_status(self.clock() + self.period):
             self.status_timeouts += 1
+
+    def _missed(self, count: int) -> None:
+        """``count`` deadline misses at this period, counted in its second of the run."""
+        self.deadline_misses += count
+        second = int(self._cycles * self.period)
+        by_second = self._misses_by_second
+        if second >= len(by_second):
+            by_second.extend([0] * (second + 1 - len(by_second)))
+        by_second[second] += count
 
     def stop(self) -> None:
         if self._gc_was_enabled:
@@ -298,6 +311,7 @@ class LcmBridge:
         q = (lambda p: float(np.percentile(lat, p))) if lat.size else (lambda p: None)
         busy = np.array(self._busy) * 1e3
         b = (lambda p: float(np.percentile(busy, p))) if busy.size else (lambda p: None)
+        seconds = math.ceil(self._cycles * self.period - 1e-9)
         out = {
             "latency_ms": {"median": q(50), "p99": q(99), "p999": q(99.9),
                            "max": float(lat.max()) if lat.size else None},  # fmt: skip
@@ -310,6 +324,10 @@ class LcmBridge:
                                  else 1e3 * self._first_latency),  # fmt: skip
             "cycles": int(lat.size) + (self._first_latency is not None),
             "deadline_misses": int(self.deadline_misses),
+            # ... in each second of the run: a few in every second are the loop's own late
+            # periods; tens in one second, a stall of the machine's (e.g. a shared host's)
+            "deadline_misses_per_s": self._misses_by_second
+            + [0] * (seconds - len(self._misses_by_second)),
             "status_timeouts": int(self.status_timeouts),
             "skipped_statuses": int(self.skipped_statuses),
             "held_commands": int(self.held_commands),
