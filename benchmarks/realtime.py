@@ -116,10 +116,11 @@ def cpu_layout(pin: bool):
 
 def run_two_process(config, duration: float, record_period: float, seed: int, tmp: Path,
                     low_pass_hz: float = 0.0, expire_sec: float = 0.1,
-                    qd_margin: float = 0.02, driver_cpu: int | None = None):  # fmt: skip
+                    qd_margin: float = 0.02, driver_cpu: int | None = None,
+                    rt_priority: int | None = None):  # fmt: skip
     """``(log, driver report)`` of a paced run against ``drake-lmpc driver-sim`` in its own
     process, both on ``drake-lmpc lcm-hub`` (127.0.0.1); ``driver_cpu``: the CPU of the
-    two programs (their ``--cpus``)."""
+    two programs (their ``--cpus``), ``rt_priority`` their ``--rt-priority``."""
     import signal
     import subprocess
 
@@ -131,6 +132,8 @@ def run_two_process(config, duration: float, record_period: float, seed: int, tm
     url = f"tcpq://127.0.0.1:{port}"
     cli = [sys.executable, "-m", "drake_lmpc.cli"]
     pin = [] if driver_cpu is None else ["--cpus", str(driver_cpu)]
+    if rt_priority is not None:
+        pin += ["--rt-priority", str(rt_priority)]
     # the programs import the drake_lmpc this process runs, whose compiled functions the
     # warm-up has cached (PACKAGE_ROOT)
     hub = subprocess.Popen(cli + ["lcm-hub", "--port", str(port), *pin], stderr=subprocess.PIPE,
@@ -220,6 +223,11 @@ def main(argv=None) -> int:
         help="leave every process on any CPU (default: the controller on the first CPU, "
         "driver-sim and lcm-hub on the second, with --cpus)",
     )  # fmt: skip
+    parser.add_argument(
+        "--rt-priority", type=int, default=None, metavar="N",
+        help="run this process, driver-sim and lcm-hub under SCHED_FIFO at priority N "
+        "(needs OPENBLAS_NUM_THREADS=1 and the right to; default: the time-shared policy)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     shared = bool(sysconfig.get_config_var("Py_ENABLE_SHARED"))
@@ -234,6 +242,18 @@ def main(argv=None) -> int:
         pin_cpus(str(layout[0]))
         print(f"CPUs: the controller (and the in-process driver) on CPU {layout[0]}, "
               f"driver-sim and lcm-hub on CPU {layout[1]}")  # fmt: skip
+    if args.rt_priority is not None:
+        from drake_lmpc.station.cpus import set_realtime_priority
+
+        if args.transport != "tcpq":
+            parser.error("--rt-priority needs --transport tcpq: the in-process driver "
+                         "spins between the loop's periods, which SCHED_FIFO throttles")
+
+        try:
+            print(f"scheduling: {set_realtime_priority(args.rt_priority)}, the two programs "
+                  "too")  # fmt: skip
+        except ValueError as e:
+            parser.error(str(e))
     results = {}
     transports = ("memq", "tcpq") if args.transport == "both" else (args.transport,)
     for name, config in configs(args.mpc_period).items():
@@ -255,12 +275,14 @@ def main(argv=None) -> int:
                     log, driver = run_two_process(
                         config, args.duration, args.record_period, args.seed, Path(tmp),
                         *driver_args, driver_cpu=None if layout is None else layout[1],
+                        rt_priority=args.rt_priority,
                     )
                 r = dict(log.realtime, command_success_rate=driver["session_success_rate"],
                          reflexes=driver["reflexes"], reflex_reasons=driver["reflex_reasons"],
                          driver_session_cycles=driver["session_cycles"],
                          rate_limited_cycles=driver["rate_limited_cycles"],
-                         driver_cpus=driver["cpus"])  # fmt: skip
+                         driver_cpus=driver["cpus"],
+                         driver_scheduling=driver["scheduling"])  # fmt: skip
             wall = time.perf_counter() - started
             steps = max(log.summary.steps, 1)
             record_us = 1e6 * log.summary.record_s / steps

@@ -17,10 +17,10 @@ Commands:
   options: ``moving-target --seed N --hold {force,grip}``, ``velocity-modulation
   --cascade {ch4,ch3}``.
 - ``run moving-target --station lcm [--lcm-url URL] [--driver-sim] [--qd-margin S]
-  [--cpus LIST]``: the scenario's controller on the LCM station, against a Panda driver
-  (the real one, or the simulated one in-process with ``--driver-sim``), paced by the wall
-  clock, on the CPUs ``--cpus`` lists; ``metrics.json`` gains the loop's ``"realtime"``
-  figures.
+  [--cpus LIST] [--rt-priority N]``: the scenario's controller on the LCM station, against
+  a Panda driver (the real one, or the simulated one in-process with ``--driver-sim``),
+  paced by the wall clock, on the CPUs ``--cpus`` lists, under ``SCHED_FIFO`` at
+  ``--rt-priority``; ``metrics.json`` gains the loop's ``"realtime"`` figures.
 - ``sweep SCENARIO [--config BASE] --grid KEY=V1,V2,... [--grid ...] [--seeds N]
   [--workers K] [--ray [ADDRESS]] [--duration S] [--timeout S] [--artefacts] [--out DIR]``:
   many runs of a scenario, the product of the grids times the seeds
@@ -29,8 +29,8 @@ Commands:
   the same command again resumes.
 - ``driver-sim [--lcm-url URL] [--duration S] [--expire-sec S] [--low-pass-hz HZ]
   [--delay-ms MS] [--drop-rate P] [--seed N] [--no-limit-rate] [--json FILE]
-  [--cpus LIST]``: the simulated Panda driver as a program.
-- ``lcm-hub [--host H] [--port P] [--cpus LIST]``: a relay for LCM's ``tcpq://``
+  [--cpus LIST] [--rt-priority N]``: the simulated Panda driver as a program.
+- ``lcm-hub [--host H] [--port P] [--cpus LIST] [--rt-priority N]``: a relay for LCM's ``tcpq://``
   transport, so that the controller and ``driver-sim`` talk between processes without a
   multicast group.
 - ``graph SCENARIO [--format dot|svg|png] --out FILE [--config FILE]``: the scenario's
@@ -657,6 +657,15 @@ def _run_scenario(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
         if options.get("station") != "lcm":
             parser.error("--cpus needs --station lcm")
         _pin(args.cpus, parser)
+    if getattr(args, "rt_priority", None) is not None:
+        if options.get("station") != "lcm":
+            parser.error("--rt-priority needs --station lcm")
+        if options.get("driver_sim"):
+            parser.error("--rt-priority is for a driver elsewhere: the in-process simulated "
+                         "driver (--driver-sim) spins between the loop's periods on its "
+                         "thread, which under SCHED_FIFO the kernel throttles; run "
+                         "drake-lmpc driver-sim as a program instead")  # fmt: skip
+        _realtime(args.rt_priority, parser)
     meshcat = None
     if args.meshcat or name == "interactive":
         from drake_lmpc.viz import make_meshcat
@@ -817,6 +826,15 @@ def _add_run(commands) -> None:
                 help="with --station lcm: run this process on these CPUs only (Linux), e.g. a "
                 "core of its own for the real-time loop: 0, 1,3 or 2-3 (default: any)",
             )
+            sub.add_argument(
+                "--rt-priority",
+                type=int,
+                default=None,
+                metavar="N",
+                help="with --station lcm: run this process under SCHED_FIFO at priority N "
+                "(Linux; needs OPENBLAS_NUM_THREADS=1 and the right to, e.g. root or "
+                "ulimit -r) so that no other task on its CPU delays the loop",
+            )
         if "realism" in spec.options:
             sub.add_argument(
                 "--realism",
@@ -911,6 +929,7 @@ BENCHMARKS = {
     "soak": ["--minutes", "0.5"],
     "realtime": ["--duration", "5", "--only-default"],
     "sweep": ["--repeats", "1", "--runs-seconds", "0.5"],
+    "jitter": ["--duration", "2"],
 }
 
 
@@ -1096,6 +1115,22 @@ def _pin(cpus: str, parser: argparse.ArgumentParser) -> list[int]:
         parser.error(str(e))
 
 
+def _realtime(priority: int, parser: argparse.ArgumentParser) -> str:
+    """This process under SCHED_FIFO at ``--rt-priority`` (a usage error says why not)."""
+    from drake_lmpc.station.cpus import set_realtime_priority
+
+    try:
+        return set_realtime_priority(priority, "--rt-priority")
+    except ValueError as e:
+        parser.error(str(e))
+
+
+_RT_PRIORITY_HELP = (
+    "run under SCHED_FIFO at priority N (Linux; needs OPENBLAS_NUM_THREADS=1 and the right "
+    "to, e.g. root or ulimit -r)"
+)
+
+
 def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from pydrake.lcm import DrakeLcm
 
@@ -1114,6 +1149,8 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
         parser.error(str(e))
     if args.cpus is not None:
         _pin(args.cpus, parser)
+    if args.rt_priority is not None:
+        _realtime(args.rt_priority, parser)
     url = args.lcm_url if args.lcm_url is not None else ""
     print(
         f"driver-sim: a simulated Panda on {url or 'LCM default URL'}, status on "
@@ -1132,9 +1169,9 @@ def _driver_sim(args: argparse.Namespace, parser: argparse.ArgumentParser) -> in
     for signum in (signal.SIGTERM, signal.SIGINT):
         signal.signal(signum, lambda *_: stopped.set())
     driver = run_driver(DrakeLcm(url), config, duration=args.duration, stop=stopped.is_set)
-    from drake_lmpc.station.cpus import allowed_cpus
+    from drake_lmpc.station.cpus import allowed_cpus, scheduling
 
-    r = {**driver.report(), "cpus": allowed_cpus()}
+    r = {**driver.report(), "cpus": allowed_cpus(), "scheduling": scheduling()}
     if args.json is not None:
         args.json.write_text(json.dumps(r, indent=2) + "\n")
     print(
@@ -1175,6 +1212,7 @@ def _add_driver_sim(commands) -> None:
     p.add_argument("--cpus", default=None, metavar="LIST",
                    help="run on these CPUs only (Linux), e.g. another core than the "
                    "controller's: 1, 1,3 or 2-3 (default: any)")  # fmt: skip
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N", help=_RT_PRIORITY_HELP)
     p.set_defaults(handler=_driver_sim)
 
 
@@ -1186,6 +1224,8 @@ def _lcm_hub(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     if args.cpus is not None:
         _pin(args.cpus, parser)
+    if args.rt_priority is not None:
+        _realtime(args.rt_priority, parser)
     try:
         hub = LcmHub(args.host, args.port)
     except OSError as e:
@@ -1219,6 +1259,7 @@ def _add_lcm_hub(commands) -> None:
     p.add_argument("--cpus", default=None, metavar="LIST",
                    help="run on these CPUs only (Linux), e.g. the driver's: 1, 1,3 or 2-3 "
                    "(default: any)")  # fmt: skip
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N", help=_RT_PRIORITY_HELP)
     p.set_defaults(handler=_lcm_hub)
 
 

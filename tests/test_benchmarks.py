@@ -154,6 +154,46 @@ def test_realtime_benchmark_runs_and_prints_its_figures(tmp_path):
         assert "CPUs: not pinned" in proc.stdout
 
 
+def test_jitter_benchmark_spins_on_each_cpu_alone_and_on_all_at_once(tmp_path):
+    out = tmp_path / "jitter.json"
+    proc = run_benchmark("jitter", "--duration", "0.3", "--json", str(out))
+    cpus = sorted(os.sched_getaffinity(0))
+    keys = [f"CPU {c} alone: CPU {c}" for c in cpus] + [f"all CPUs at once: CPU {c}" for c in cpus]
+    assert [line.split(": >")[0] for line in proc.stdout.splitlines()] == keys
+    data = json.loads(out.read_text())
+    assert list(data) == keys
+    for cells in data.values():
+        assert list(cells) == ["0.1", "0.2", "0.5", "1.0"]
+        rates = [c["per_s"] for c in cells.values()]  # fewer gaps over a higher threshold
+        assert all(a >= b >= 0 for a, b in zip(rates, rates[1:]))
+        assert all(0 <= c["worst_s"] and 0 <= c["lost_ms"] <= 300 for c in cells.values())
+
+
+def test_jitter_counts_the_gaps_a_spinner_sees():
+    """A spinner whose clock jumps 3 ms at its 1000th read (the CPU taken away) sees that
+    gap, over every threshold, in the second it happened."""
+    import time
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import jitter
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    reads, offset = [0], [0.0]
+
+    def clock():
+        reads[0] += 1
+        if reads[0] == 1000:
+            offset[0] = 3e-3
+        return time.perf_counter() + offset[0]
+
+    gaps = jitter.spin(0.05, clock)
+    assert len([g for _, g in gaps if g >= 3e-3]) == 1
+    s = jitter.summary(gaps, 0.05)
+    assert all(v["per_s"] >= 20 and v["worst_s"] >= 1 and v["lost_ms"] >= 3.0
+               for v in s.values())  # fmt: skip
+
+
 def test_sweep_benchmark_times_one_and_two_workers_and_ray(tmp_path):
     out = tmp_path / "sweep.json"
     proc = run_benchmark("sweep", "--repeats", "1", "--runs-seconds", "0.1", "--workers", "2",

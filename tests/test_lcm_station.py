@@ -415,6 +415,7 @@ def test_run_through_the_lcm_station_with_the_driver_sim_writes_realtime_figures
     assert r["cycles"] == 301 and r["paced"] is True and r["reflexes"] == 0
     # the first command waited for the controller's initialisation: apart from the periods'
     assert r["first_command_ms"] > 0 and r["cpus"] == sorted(os.sched_getaffinity(0))
+    assert r["scheduling"] == "other"  # the default policy (--rt-priority: "fifo N")
     assert r["driver"]["rate_limited_cycles"] == 0
     assert 0 <= r["command_success_rate"] <= 1 and r["latency_ms"]["median"] > 0
     realism = m["station"].pop("realism")
@@ -524,6 +525,94 @@ def test_cpus_pin_the_programs_and_refuse_what_this_machine_lacks(tmp_path, caps
               "--out", str(out)])  # fmt: skip
     assert "--cpus must be a list of CPUs" in capsys.readouterr().err
     assert allowed_cpus() == allowed
+
+
+def _program(args, blas_threads=None, timeout=300):
+    """``python ARGS`` with OpenBLAS's thread variables unset, or set to ``blas_threads``."""
+    import subprocess
+    import sys
+
+    from drake_lmpc import PACKAGE_ROOT
+
+    names = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+    env = {k: v for k, v in os.environ.items() if k not in names}
+    if blas_threads is not None:
+        env["OPENBLAS_NUM_THREADS"] = str(blas_threads)
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=PACKAGE_ROOT, env=env)  # fmt: skip
+
+
+def test_rt_priority_runs_a_program_under_sched_fifo_only_with_openblas_on_one_thread(
+    tmp_path, capsys
+):
+    """``--rt-priority`` is refused, naming the fix, where OpenBLAS keeps worker threads (a
+    real-time thread beside them would hang the loop) or out of range; with
+    OPENBLAS_NUM_THREADS=1 the program runs under SCHED_FIFO and its report says so, or,
+    where the process may not raise its priority, it is refused saying what it needs."""
+    import json
+
+    from drake_lmpc.cli import main
+    from drake_lmpc.station.cpus import scheduling
+
+    cli = ["-m", "drake_lmpc.cli", "driver-sim", "--lcm-url", "memq://", "--duration", "0.05"]
+    proc = _program([*cli, "--rt-priority", "10"])
+    assert proc.returncode == 2 and "OPENBLAS_NUM_THREADS=1" in proc.stderr, proc.stderr
+    for bad in ("0", "100"):
+        proc = _program([*cli, "--rt-priority", bad], blas_threads=1)
+        assert proc.returncode == 2 and "--rt-priority must be an integer in [1, 99]" in (
+            proc.stderr), proc.stderr  # fmt: skip
+    report = tmp_path / "driver.json"
+    proc = _program([*cli, "--rt-priority", "10", "--json", str(report)], blas_threads=1)
+    if proc.returncode == 0:
+        assert json.loads(report.read_text())["scheduling"] == "fifo 10"
+    else:
+        assert proc.returncode == 2 and "may not run at a real-time priority" in proc.stderr
+    # what the run command refuses, before changing anything in this process
+    for args, why in (
+        (["--rt-priority", "10"], "--rt-priority needs --station lcm"),
+        (["--station", "lcm", "--driver-sim", "--rt-priority", "10"],
+         "--rt-priority is for a driver elsewhere"),
+    ):  # fmt: skip
+        with pytest.raises(SystemExit):
+            main(["run", "moving-target", *args, "--out", str(tmp_path / "run")])
+        assert why in capsys.readouterr().err
+    assert scheduling() == "other"
+
+
+def test_the_control_loop_refuses_a_realtime_policy_beside_openblas_threads():
+    """Put under SCHED_FIFO from outside (``chrt``), with OpenBLAS's worker threads, the
+    loop stops at its start with the fix, not hanging in its first large solve; with
+    OPENBLAS_NUM_THREADS=1 it runs, and its report gives its policy."""
+    code = """
+import os, sys
+from pydrake.lcm import DrakeLcm
+from drake_lmpc.diagram import build_lcm_cascade
+from drake_lmpc.runs import simulate
+from drake_lmpc.station.driver_sim import DriverSim
+from drake_lmpc.station.realtime import LcmBridge
+from pydrake.math import RigidTransform
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+except PermissionError:
+    print("not permitted"); sys.exit(0)
+lcm = DrakeLcm("memq://")
+diagram = build_lcm_cascade(lcm=lcm)
+bridge = LcmBridge(diagram, lcm, driver=DriverSim(lcm), paced=False)
+try:
+    log = simulate(diagram, 0.01, RigidTransform([0.4, 0.0, 0.4]), bridge=bridge)
+except RuntimeError as e:
+    print("refused:", e); sys.exit(0)
+print("ran:", log.realtime["scheduling"])
+"""
+    proc = _program(["-c", code], timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    if proc.stdout.strip() != "not permitted":
+        assert proc.stdout.startswith("refused: the control loop runs under the real-time "
+                                      "policy 'fifo 10'"), proc.stdout  # fmt: skip
+        assert "OPENBLAS_NUM_THREADS=1" in proc.stdout
+        proc = _program(["-c", code], blas_threads=1, timeout=120)
+        assert proc.returncode == 0 and proc.stdout.strip() == "ran: fifo 10", (
+            proc.stdout + proc.stderr)  # fmt: skip
 
 
 def _status(rng, n=7):

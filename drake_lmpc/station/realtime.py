@@ -54,7 +54,7 @@ import time
 
 import numpy as np
 
-from .cpus import allowed_cpus
+from .cpus import allowed_cpus, check_realtime_blas, scheduling
 from .lcm import LcmStationConfig, guard, publisher, status_header
 
 __all__ = ["LcmBridge"]
@@ -165,7 +165,9 @@ class LcmBridge:
     def start(self, simulator) -> None:
         """Before the controller initialises: the first status, delivered into the
         subscribers' state, so that the controller's first measured pose is the robot's;
-        the garbage collector stopped."""
+        the garbage collector stopped. Under a real-time policy, only with OpenBLAS on
+        this thread (:func:`~drake_lmpc.station.cpus.check_realtime_blas`)."""
+        check_realtime_blas("the control loop")
         if self.driver is not None:
             self.driver.publish_status(now=True)
         wait = self.config.first_status_s
@@ -333,6 +335,7 @@ class LcmBridge:
             "held_commands": int(self.held_commands),
             "paced": self.paced,
             "cpus": allowed_cpus(),  # the CPUs the loop ran on (--cpus)
+            "scheduling": scheduling(),  # "other", or "fifo N" (--rt-priority N)
         }
         if self.driver is not None:
             d = self.driver.report()
