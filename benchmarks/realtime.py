@@ -248,7 +248,6 @@ def main(argv=None) -> int:
         if args.transport != "tcpq":
             parser.error("--rt-priority needs --transport tcpq: the in-process driver "
                          "spins between the loop's periods, which SCHED_FIFO throttles")
-
         try:
             print(f"scheduling: {set_realtime_priority(args.rt_priority)}, the two programs "
                   "too")  # fmt: skip

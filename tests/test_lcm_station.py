@@ -579,6 +579,32 @@ def test_rt_priority_runs_a_program_under_sched_fifo_only_with_openblas_on_one_t
     assert scheduling() == "other"
 
 
+def test_a_realtime_policy_is_refused_unless_openblas_runs_on_one_thread(monkeypatch):
+    """The check itself, in this process, on any machine (no priority is changed): under
+    a real-time policy it refuses while OpenBLAS may start workers, names the fix, and
+    lets a process go on whose OpenBLAS is told to use one thread."""
+    from drake_lmpc.station import cpus
+
+    for name in ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(cpus, "_threads", lambda: [1, 2, 3])  # the main one and two workers
+    cpus.check_realtime_blas()  # the time-shared policy: nothing to refuse
+    monkeypatch.setattr(cpus, "scheduling", lambda: "fifo 10")
+    with pytest.raises(RuntimeError, match=r"the loop runs under the real-time policy "
+                       r"'fifo 10'.*OPENBLAS_NUM_THREADS=1"):  # fmt: skip
+        cpus.check_realtime_blas("the loop")
+    for value, refused in (("4", True), ("1", False)):
+        monkeypatch.setenv("OPENBLAS_NUM_THREADS", value)
+        if refused:
+            with pytest.raises(RuntimeError, match="OPENBLAS_NUM_THREADS=1"):
+                cpus.check_realtime_blas()
+        else:
+            cpus.check_realtime_blas()
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS")
+    monkeypatch.setattr(cpus, "_threads", lambda: [1])  # no worker thread at all
+    cpus.check_realtime_blas()
+
+
 def test_the_control_loop_refuses_a_realtime_policy_beside_openblas_threads():
     """Put under SCHED_FIFO from outside (``chrt``), with OpenBLAS's worker threads, the
     loop stops at its start with the fix, not hanging in its first large solve; with

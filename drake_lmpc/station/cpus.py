@@ -42,6 +42,15 @@ def _threads() -> list[int]:
         return [0]
 
 
+def _on_every_thread(set_one) -> None:
+    """``set_one(tid)`` for each thread of this process (one that ended meanwhile skipped)."""
+    for tid in _threads():
+        try:
+            set_one(tid)
+        except OSError:  # the thread ended meanwhile
+            pass
+
+
 def allowed_cpus() -> list[int] | None:
     """The CPUs this process's threads may run on now, all of them together (None where
     the system does not say): a pinned loop whose helper threads may run elsewhere shows
@@ -110,11 +119,7 @@ def pin_cpus(text: str, field: str = "--cpus") -> list[int]:
     except OSError as e:
         raise ValueError(f"{field}: this process may not run on {text!r} ({e.strerror}); "
                          f"it runs on {_ranges(allowed_cpus())}") from None  # fmt: skip
-    for tid in _threads():
-        try:
-            os.sched_setaffinity(tid, cpus)
-        except OSError:  # the thread ended meanwhile
-            pass
+    _on_every_thread(lambda tid: os.sched_setaffinity(tid, cpus))
     return sorted(cpus)
 
 
@@ -176,9 +181,5 @@ def set_realtime_priority(priority: int, field: str = "--rt-priority") -> str:
             "CAP_SYS_NICE or a real-time priority limit: `ulimit -r`, or an rtprio line in "
             "/etc/security/limits.conf)"
         ) from None
-    for tid in _threads():
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-        except OSError:  # the thread ended meanwhile
-            pass
+    _on_every_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param))
     return scheduling()

@@ -292,7 +292,7 @@ class LcmBridge:
     def _missed(self, count: int) -> None:
         """``count`` deadline misses at this period, counted in its second of the run."""
         self.deadline_misses += count
-        second = int(self._cycles * self.period)
+        second = int(self._cycles * self.period + 1e-9)  # (k·Δt may fall just short of k s)
         by_second = self._misses_by_second
         if second >= len(by_second):
             by_second.extend([0] * (second + 1 - len(by_second)))
